@@ -1,0 +1,40 @@
+"""Batched, differentiable geometry for LiDAR-camera calibration.
+
+Everything here is a pure function on batched tensors (Kornia's habit): it works on
+any device and dtype, keeps autograd intact, and imports nothing else of ours.
+"""
+
+from dxq_lightning.geometry.se3 import (
+    euler_to_matrix,
+    inverse_transform,
+    make_transform,
+    matrix_to_euler,
+    se3_exp,
+    se3_log,
+)
+from dxq_lightning.geometry.perturbation import sample_perturbation
+from dxq_lightning.geometry.projection import project_points, transform_points
+from dxq_lightning.geometry.rasterize import (
+    calibration_flow,
+    pixel_indices,
+    render_inverse_depth,
+)
+from dxq_lightning.geometry.errors import ERROR_KEYS, calibration_error, geodesic_angle
+
+__all__ = [
+    "ERROR_KEYS",
+    "calibration_error",
+    "calibration_flow",
+    "euler_to_matrix",
+    "geodesic_angle",
+    "inverse_transform",
+    "make_transform",
+    "matrix_to_euler",
+    "pixel_indices",
+    "project_points",
+    "render_inverse_depth",
+    "sample_perturbation",
+    "se3_exp",
+    "se3_log",
+    "transform_points",
+]

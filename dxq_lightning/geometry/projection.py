@@ -1,0 +1,61 @@
+"""Pinhole projection of LiDAR points through an extrinsic."""
+
+from __future__ import annotations
+
+import torch
+from kornia.geometry.camera import project_points as kornia_project_points
+
+from dxq_lightning.geometry._checks import check_shape
+
+MIN_DEPTH = 0.1
+"""Points closer than this (metres, along the optical axis) count as not in front of the camera."""
+
+
+def transform_points(T: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """Apply rigid transforms to point sets.
+
+    Args:
+        T: ``(B, 4, 4)``.
+        points: ``(B, N, 3)``.
+
+    Returns:
+        ``(B, N, 3)`` equal to ``R @ p + t`` for every point.
+    """
+    check_shape("T", T, "B", 4, 4)
+    check_shape("points", points, "B", "N", 3)
+    return points @ T[:, :3, :3].transpose(1, 2) + T[:, None, :3, 3]
+
+
+def project_points(
+    points: torch.Tensor,
+    T_cam_lidar: torch.Tensor,
+    K: torch.Tensor,
+    min_depth: float = MIN_DEPTH,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Project LiDAR points into the image (the paper's eqs. 1-2).
+
+    Args:
+        points: LiDAR-frame points ``(B, N, 3)``.
+        T_cam_lidar: extrinsics ``(B, 4, 4)`` mapping LiDAR points into the camera frame.
+        K: intrinsics ``(B, 3, 3)``.
+        min_depth: points with camera ``z <= min_depth`` are marked invalid.
+
+    Returns:
+        - ``uv`` ``(B, N, 2)``: pixel coordinates, pixel centres at integers. For invalid
+          points ``uv`` is finite but meaningless (their depth is clamped before the divide).
+        - ``inv_depth`` ``(B, N)``: ``1 / z`` for valid points, 0 for invalid ones.
+        - ``valid`` ``(B, N)`` bool: in front of the camera (``z > min_depth``). Whether the
+          pixel lies inside the image is decided by the rasteriser.
+    """
+    check_shape("points", points, "B", "N", 3)
+    check_shape("K", K, points.shape[0], 3, 3)
+    p_cam = transform_points(T_cam_lidar, points)
+    z = p_cam[..., 2]
+    valid = z > min_depth
+    # Clamp before Kornia's divide so that points behind the camera give finite values and
+    # finite gradients; they are masked out by `valid` anyway.
+    z_safe = torch.where(valid, z, torch.full_like(z, min_depth))
+    p_safe = torch.cat([p_cam[..., :2], z_safe.unsqueeze(-1)], dim=-1)
+    uv = kornia_project_points(p_safe, K[:, None])
+    inv_depth = torch.where(valid, 1.0 / z_safe, torch.zeros_like(z_safe))
+    return uv, inv_depth, valid

@@ -1,0 +1,35 @@
+"""Shared fixtures: where the real KITTI / KITTI-360 frames live.
+
+The real frames are read from ``../shared/data`` next to the repository (never copied
+into it: they are CC BY-NC-SA 3.0). ``DXQ_DATA_ROOT`` overrides the location. When
+``DXQ_REQUIRE_DATA=1`` (set by ``.ci/run``) a missing folder is a test failure, not a skip.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_DATA_ROOT = REPO_ROOT.parent / "shared" / "data"
+
+
+def _data_root() -> Path:
+    return Path(os.environ.get("DXQ_DATA_ROOT", DEFAULT_DATA_ROOT))
+
+
+@pytest.fixture(scope="session")
+def data_root() -> Path:
+    """Root of the real frames (``kitti_object/``, ``kitti_raw/``, ``kitti360/`` ...)."""
+    root = _data_root()
+    if not (root / "SOURCES.md").is_file():
+        message = (
+            f"real test frames not found at {root} (set DXQ_DATA_ROOT to the folder "
+            "holding kitti_object/, kitti_raw/, kitti360/ and SOURCES.md)"
+        )
+        if os.environ.get("DXQ_REQUIRE_DATA") == "1":
+            pytest.fail(message)
+        pytest.skip(message)
+    return root
