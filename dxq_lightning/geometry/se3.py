@@ -9,6 +9,10 @@ Conventions:
 Kornia 0.9's ``Se3.exp``/``Se3.log`` pass ``gradcheck`` in float64 at the identity and
 at 1e-6 rad (see ``tests/test_geometry_se3.py``); earlier releases returned NaN gradients
 at the identity, which is why those tests exist.
+
+Kornia stores an ``Se3`` translation that does not require grad as an ``nn.Parameter``
+(kornia#3208), so its outputs would require grad even for constant inputs and keep a
+stray autograd graph alive. :func:`_detach_if_constant` undoes that in one place.
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ def se3_exp(xi: torch.Tensor) -> torch.Tensor:
         Homogeneous transforms ``(B, 4, 4)``.
     """
     check_shape("xi", xi, "B", 6)
-    return Se3.exp(xi).matrix()
+    return _detach_if_constant(Se3.exp(xi).matrix(), xi)
 
 
 def se3_log(T: torch.Tensor) -> torch.Tensor:
@@ -43,7 +47,12 @@ def se3_log(T: torch.Tensor) -> torch.Tensor:
         Twists ``(B, 6)`` as ``[rho, omega]``.
     """
     check_shape("T", T, "B", 4, 4)
-    return Se3.from_matrix(T).log()
+    return _detach_if_constant(Se3.from_matrix(T).log(), T)
+
+
+def _detach_if_constant(result: torch.Tensor, source: torch.Tensor) -> torch.Tensor:
+    """Drop the graph Kornia attaches to results of inputs that need no gradient."""
+    return result if source.requires_grad else result.detach()
 
 
 def make_transform(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:

@@ -1,0 +1,145 @@
+"""Projection against OpenCV, the z-buffer against a brute-force loop, flow by construction."""
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from dxq_lightning.geometry import (
+    calibration_flow,
+    inverse_transform,
+    project_points,
+    render_inverse_depth,
+    sample_perturbation,
+    se3_exp,
+)
+
+KITTI_K = torch.tensor([[721.5, 0.0, 609.6], [0.0, 721.5, 172.9], [0.0, 0.0, 1.0]], dtype=torch.float64)
+# LiDAR x forward, y left, z up -> camera x right, y down, z forward.
+AXES = torch.tensor(
+    [[0, -1, 0, 0.0], [0, 0, -1, -0.08], [1, 0, 0, -0.27], [0, 0, 0, 1]], dtype=torch.float64
+)
+
+
+def _street_points(n, seed, behind=0.1):
+    g = torch.Generator().manual_seed(seed)
+    x = torch.rand(n, generator=g, dtype=torch.float64) * 45 + 3  # forward
+    y = (torch.rand(n, generator=g, dtype=torch.float64) * 2 - 1) * x * 0.6
+    z = (torch.rand(n, generator=g, dtype=torch.float64) * 2 - 1) * 2.0
+    pts = torch.stack([x, y, z], -1)
+    n_behind = int(n * behind)
+    pts[:n_behind, 0] *= -1  # some points behind the camera
+    return pts
+
+
+def test_projection_matches_cv2_project_points():
+    pts = _street_points(500, seed=0, behind=0.0)
+    T = AXES @ se3_exp(torch.tensor([[0.03, -0.02, 0.05, 0.01, -0.02, 0.015]], dtype=torch.float64))[0]
+    uv, inv_depth, valid = project_points(pts[None], T[None], KITTI_K[None])
+    rvec, _ = cv2.Rodrigues(T[:3, :3].numpy())
+    ref, _ = cv2.projectPoints(pts.numpy(), rvec, T[:3, 3].numpy(), KITTI_K.numpy(), None)
+    assert valid.all()
+    np.testing.assert_allclose(uv[0].numpy(), ref[:, 0, :], atol=1e-8)
+    z = (pts @ T[:3, :3].T + T[:3, 3])[:, 2]
+    np.testing.assert_allclose(inv_depth[0].numpy(), (1 / z).numpy(), rtol=1e-12)
+
+
+def test_points_behind_camera_are_invalid_and_finite():
+    pts = _street_points(200, seed=1, behind=0.5)
+    uv, inv_depth, valid = project_points(pts[None], AXES[None], KITTI_K[None])
+    z = (pts @ AXES[:3, :3].T + AXES[:3, 3])[:, 2]
+    assert torch.equal(valid[0], z > 0.1)
+    assert torch.isfinite(uv).all() and torch.isfinite(inv_depth).all()
+    assert (inv_depth[~valid] == 0).all()
+
+
+def test_projection_gradients_are_finite_behind_camera():
+    pts = _street_points(50, seed=2, behind=0.5)[None].requires_grad_(True)
+    uv, inv_depth, valid = project_points(pts, AXES[None], KITTI_K[None])
+    (uv[valid].sum() + inv_depth.sum()).backward()
+    assert torch.isfinite(pts.grad).all()
+
+
+def _brute_force_zbuffer(uv, inv_depth, valid, H, W):
+    depth = np.zeros((H, W))
+    winner = -np.ones((H, W), dtype=np.int64)
+    for i in range(len(uv)):
+        if not valid[i]:
+            continue
+        c, r = math.floor(uv[i, 0] + 0.5), math.floor(uv[i, 1] + 0.5)
+        if 0 <= c < W and 0 <= r < H and inv_depth[i] > depth[r, c]:
+            depth[r, c] = inv_depth[i]
+            winner[r, c] = i
+    return depth, winner
+
+
+def test_zbuffer_matches_brute_force_with_collisions():
+    H, W, N = 12, 17, 600  # many more points than pixels: heavy collisions
+    g = torch.Generator().manual_seed(3)
+    uv = torch.rand(2, N, 2, generator=g, dtype=torch.float64) * torch.tensor([W + 2, H + 2]) - 1.5
+    inv_depth = torch.rand(2, N, generator=g, dtype=torch.float64) + 0.01
+    valid = torch.rand(2, N, generator=g) > 0.2
+    depth, winner = render_inverse_depth(uv, inv_depth, valid, H, W)
+    for b in range(2):
+        ref_depth, ref_winner = _brute_force_zbuffer(uv[b].numpy(), inv_depth[b].numpy(), valid[b].numpy(), H, W)
+        np.testing.assert_array_equal(winner[b].numpy(), ref_winner)
+        np.testing.assert_allclose(depth[b, 0].numpy(), ref_depth, rtol=0, atol=0)
+    assert valid.sum() > 2 * (winner >= 0).sum()  # the test really had heavy collisions
+
+
+def test_zbuffer_ties_go_to_lowest_index_and_depth_is_differentiable():
+    uv = torch.tensor([[[2.0, 1.0], [2.2, 0.9], [0.0, 0.0]]], dtype=torch.float64)
+    inv_depth = torch.tensor([[0.5, 0.5, 0.2]], dtype=torch.float64, requires_grad=True)
+    valid = torch.ones(1, 3, dtype=torch.bool)
+    depth, winner = render_inverse_depth(uv, inv_depth, valid, 3, 4)
+    assert winner[0, 1, 2] == 0 and winner[0, 0, 0] == 2
+    assert (winner >= 0).sum() == 2
+    depth.sum().backward()
+    torch.testing.assert_close(inv_depth.grad, torch.tensor([[1.0, 0.0, 1.0]], dtype=torch.float64))
+
+
+def test_calibration_flow_moves_init_pixels_onto_gt_pixels():
+    pts = _street_points(4000, seed=4)[None].expand(3, -1, -1).contiguous()
+    T_gt = AXES.expand(3, 4, 4)
+    dT = sample_perturbation(3, generator=torch.Generator().manual_seed(5))
+    T_init = T_gt @ inverse_transform(dT)
+    K = KITTI_K.expand(3, 3, 3)
+    H, W = 375, 1242
+    flow, mask = calibration_flow(pts, K, T_gt, T_init, H, W)
+    uv_init, inv_init, valid_init = project_points(pts, T_init, K)
+    uv_gt, _, _ = project_points(pts, T_gt, K)
+    _, winner = render_inverse_depth(uv_init, inv_init, valid_init, H, W)
+    assert mask.sum() > 500
+    for b in range(3):
+        rows, cols = torch.nonzero(mask[b, 0], as_tuple=True)
+        idx = winner[b, rows, cols]
+        moved = uv_init[b, idx] + flow[b, :, rows, cols].T
+        torch.testing.assert_close(moved, uv_gt[b, idx], atol=1e-9, rtol=0)
+        # and the winners really sit at those pixels in the miscalibrated image
+        np.testing.assert_array_equal(np.floor(uv_init[b, idx, 0].numpy() + 0.5), cols.numpy())
+    assert (flow[~mask.expand(-1, 2, -1, -1)] == 0).all()
+
+
+def test_flow_is_zero_without_perturbation():
+    pts = _street_points(1000, seed=6)[None]
+    flow, mask = calibration_flow(pts, KITTI_K[None], AXES[None], AXES[None], 375, 1242)
+    assert mask.any() and (flow == 0).all()
+
+
+def test_sample_perturbation_ranges_and_reproducibility():
+    dT = sample_perturbation(2000, 0.1, 5.0, generator=torch.Generator().manual_seed(7))
+    again = sample_perturbation(2000, 0.1, 5.0, generator=torch.Generator().manual_seed(7))
+    assert torch.equal(dT, again)
+    t = dT[:, :3, 3]
+    assert t.abs().max() <= 0.1 and t.abs().max() > 0.099
+    from dxq_lightning.geometry import matrix_to_euler
+
+    euler = torch.rad2deg(matrix_to_euler(dT[:, :3, :3]))
+    assert euler.abs().max() <= 5.0 + 1e-9 and euler.abs().max() > 4.99
+    # uniform per axis: mean ~0, variance ~ a^2/3
+    assert t.mean(0).abs().max() < 0.01
+    torch.testing.assert_close(t.var(0), torch.full((3,), 0.01 / 3, dtype=torch.float64), rtol=0.1, atol=0)
+    with pytest.raises(ValueError, match="ranges must be >= 0"):
+        sample_perturbation(1, max_translation=-1.0)
