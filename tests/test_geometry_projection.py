@@ -18,9 +18,7 @@ from dxq_lightning.geometry import (
 
 KITTI_K = torch.tensor([[721.5, 0.0, 609.6], [0.0, 721.5, 172.9], [0.0, 0.0, 1.0]], dtype=torch.float64)
 # LiDAR x forward, y left, z up -> camera x right, y down, z forward.
-AXES = torch.tensor(
-    [[0, -1, 0, 0.0], [0, 0, -1, -0.08], [1, 0, 0, -0.27], [0, 0, 0, 1]], dtype=torch.float64
-)
+AXES = torch.tensor([[0, -1, 0, 0.0], [0, 0, -1, -0.08], [1, 0, 0, -0.27], [0, 0, 0, 1]], dtype=torch.float64)
 
 
 def _street_points(n, seed, behind=0.1):
@@ -83,7 +81,9 @@ def test_zbuffer_matches_brute_force_with_collisions():
     valid = torch.rand(2, N, generator=g) > 0.2
     depth, winner = render_inverse_depth(uv, inv_depth, valid, H, W)
     for b in range(2):
-        ref_depth, ref_winner = _brute_force_zbuffer(uv[b].numpy(), inv_depth[b].numpy(), valid[b].numpy(), H, W)
+        ref_depth, ref_winner = _brute_force_zbuffer(
+            uv[b].numpy(), inv_depth[b].numpy(), valid[b].numpy(), H, W
+        )
         np.testing.assert_array_equal(winner[b].numpy(), ref_winner)
         np.testing.assert_allclose(depth[b, 0].numpy(), ref_depth, rtol=0, atol=0)
     assert valid.sum() > 2 * (winner >= 0).sum()  # the test really had heavy collisions
@@ -143,3 +143,28 @@ def test_sample_perturbation_ranges_and_reproducibility():
     torch.testing.assert_close(t.var(0), torch.full((3,), 0.01 / 3, dtype=torch.float64), rtol=0.1, atol=0)
     with pytest.raises(ValueError, match="ranges must be >= 0"):
         sample_perturbation(1, max_translation=-1.0)
+
+
+def test_calibration_targets_visibility_padding_and_gather():
+    from dxq_lightning.geometry import gather_pixels, render_calibration_targets
+
+    pts = _street_points(3000, seed=8)[None].expand(2, -1, -1).clone()
+    point_mask = torch.ones(2, 3000, dtype=torch.bool)
+    point_mask[1, 1500:] = False
+    pts[1, 1500:] = torch.tensor([10.0, 0.0, 0.0], dtype=torch.float64)  # padding in plain view
+    T_gt = AXES.expand(2, 4, 4)
+    T_init = T_gt @ inverse_transform(sample_perturbation(2, generator=torch.Generator().manual_seed(9)))
+    K = KITTI_K.expand(2, 3, 3)
+    t = render_calibration_targets(pts, K, T_gt, T_init, 375, 1242, point_mask=point_mask)
+    assert not t.visible[1, 1500:].any()  # padding never owns a pixel
+    # every visible point is the winner of its own pixel, and their count equals the mask count
+    for b in range(2):
+        idx = torch.nonzero(t.visible[b]).squeeze(1)
+        assert torch.equal(t.winner[b].view(-1)[t.pixel[b, idx]], idx)
+        assert int(t.visible[b].sum()) == int(t.mask[b].sum())
+    # reading the flow image back at the points' pixels gives uv_gt - uv_init
+    per_point = gather_pixels(t.flow, t.pixel)
+    vis = t.visible
+    torch.testing.assert_close(per_point[vis], (t.uv_gt - t.uv_init)[vis], atol=1e-9, rtol=0)
+    flow, mask = calibration_flow(pts[:1], K[:1], T_gt[:1], T_init[:1], 375, 1242)
+    assert torch.equal(flow, t.flow[:1]) and torch.equal(mask, t.mask[:1])

@@ -4,6 +4,21 @@ Everything here is a pure function on batched tensors (Kornia's habit): it works
 any device and dtype, keeps autograd intact, and imports nothing else of ours.
 """
 
+from dxq_lightning.geometry.errors import ERROR_KEYS, calibration_error, geodesic_angle
+from dxq_lightning.geometry.perturbation import (
+    perturbation_from_parameters,
+    sample_perturbation,
+    scale_unit_parameters,
+)
+from dxq_lightning.geometry.projection import project_points, transform_points
+from dxq_lightning.geometry.rasterize import (
+    CalibrationTargets,
+    calibration_flow,
+    gather_pixels,
+    pixel_indices,
+    render_calibration_targets,
+    render_inverse_depth,
+)
 from dxq_lightning.geometry.se3 import (
     euler_to_matrix,
     inverse_transform,
@@ -12,28 +27,25 @@ from dxq_lightning.geometry.se3 import (
     se3_exp,
     se3_log,
 )
-from dxq_lightning.geometry.perturbation import sample_perturbation
-from dxq_lightning.geometry.projection import project_points, transform_points
-from dxq_lightning.geometry.rasterize import (
-    calibration_flow,
-    pixel_indices,
-    render_inverse_depth,
-)
-from dxq_lightning.geometry.errors import ERROR_KEYS, calibration_error, geodesic_angle
 
 __all__ = [
     "ERROR_KEYS",
+    "CalibrationTargets",
     "calibration_error",
     "calibration_flow",
     "euler_to_matrix",
+    "gather_pixels",
     "geodesic_angle",
     "inverse_transform",
     "make_transform",
     "matrix_to_euler",
+    "perturbation_from_parameters",
     "pixel_indices",
     "project_points",
+    "render_calibration_targets",
     "render_inverse_depth",
     "sample_perturbation",
+    "scale_unit_parameters",
     "se3_exp",
     "se3_log",
     "transform_points",

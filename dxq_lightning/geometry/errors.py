@@ -21,9 +21,7 @@ def geodesic_angle(R: torch.Tensor) -> torch.Tensor:
         ``(B,)`` angles in ``[0, pi]``.
     """
     check_shape("R", R, "B", 3, 3)
-    skew = torch.stack(
-        [R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], dim=-1
-    )
+    skew = torch.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], dim=-1)
     cos = (R.diagonal(dim1=1, dim2=2).sum(-1) - 1.0) / 2.0
     return torch.atan2(skew.norm(dim=-1) / 2.0, cos)
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import torch
-from kornia.geometry.camera import project_points as kornia_project_points
+from kornia.geometry.conversions import denormalize_points_with_intrinsics
 
 from dxq_lightning.geometry._checks import check_shape
 
@@ -52,10 +52,10 @@ def project_points(
     p_cam = transform_points(T_cam_lidar, points)
     z = p_cam[..., 2]
     valid = z > min_depth
-    # Clamp before Kornia's divide so that points behind the camera give finite values and
-    # finite gradients; they are masked out by `valid` anyway.
+    # Clamp before the divide so that points behind the camera give finite values and finite
+    # gradients; they are masked out by `valid` anyway. This is kornia's `project_points`
+    # (divide, then apply K) with the clamp in between, which kornia does not do (kornia#4555).
     z_safe = torch.where(valid, z, torch.full_like(z, min_depth))
-    p_safe = torch.cat([p_cam[..., :2], z_safe.unsqueeze(-1)], dim=-1)
-    uv = kornia_project_points(p_safe, K[:, None])
+    uv = denormalize_points_with_intrinsics(p_cam[..., :2] / z_safe.unsqueeze(-1), K[:, None])
     inv_depth = torch.where(valid, 1.0 / z_safe, torch.zeros_like(z_safe))
     return uv, inv_depth, valid

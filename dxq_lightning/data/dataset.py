@@ -1,0 +1,324 @@
+"""Frames -> training/test samples: resize with K, perturb the extrinsic, keep points sparse.
+
+The sample keeps the scan as points; the sparse depth image and the ground-truth flow are
+rendered later, batched on the device, at the network resolution with the adjusted K
+(never by resizing a rendered depth image, NOTES §3).
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+
+from dxq_lightning.data.errors import DataError
+from dxq_lightning.data.frame import Frame
+from dxq_lightning.geometry import (
+    inverse_transform,
+    matrix_to_euler,
+    perturbation_from_parameters,
+    scale_unit_parameters,
+)
+
+logger = logging.getLogger(__name__)
+
+PERTURBATION_COLUMNS = ("frame_id", "tx_m", "ty_m", "tz_m", "roll_deg", "pitch_deg", "yaw_deg")
+"""Header of the test-perturbation CSV (``dT`` such that ``T_gt = T_init @ dT``)."""
+
+
+def resize_to_cover(image: np.ndarray, K: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Scale an image so it covers ``size`` and centre-crop it; adjust K to match.
+
+    Pixel centres sit at integer coordinates, so a scale ``s`` maps ``u -> (u + 0.5) s - 0.5``
+    (OpenCV's resize convention) and a crop of ``c`` pixels shifts ``u -> u - c``.
+
+    Args:
+        image: ``(h, w, 3)`` uint8.
+        K: ``(3, 3)`` intrinsics of ``image``.
+        size: target ``(H, W)``.
+
+    Returns:
+        The ``(H, W, 3)`` image and its ``(3, 3)`` intrinsics.
+    """
+    H, W = size
+    h, w = image.shape[:2]
+    scale = max(H / h, W / w)
+    new_w, new_h = max(W, round(w * scale)), max(H, round(h * scale))
+    if (new_h, new_w) != (h, w):
+        interpolation = cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR
+        image = cv2.resize(image, (new_w, new_h), interpolation=interpolation)
+    sx, sy = new_w / w, new_h / h
+    x0, y0 = (new_w - W) // 2, (new_h - H) // 2
+    image = image[y0 : y0 + H, x0 : x0 + W]
+    K = K.copy()
+    K[0, 0], K[0, 1], K[1, 1] = K[0, 0] * sx, K[0, 1] * sx, K[1, 1] * sy
+    K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5 - x0
+    K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5 - y0
+    return np.ascontiguousarray(image), K
+
+
+def points_near_view(
+    points: np.ndarray, T_cam_lidar: np.ndarray, K: np.ndarray, size: tuple[int, int], margin: float
+) -> np.ndarray:
+    """Mask of points in front of the camera that project within the image grown by ``margin``.
+
+    A perturbed extrinsic moves points by at most a few degrees, so points far outside the
+    true view can never enter the miscalibrated one; dropping them keeps batches small.
+
+    Args:
+        points: ``(N, 3)`` LiDAR points.
+        T_cam_lidar: ``(4, 4)``.
+        K: ``(3, 3)``.
+        size: ``(H, W)``.
+        margin: fraction of the image size added on every side.
+
+    Returns:
+        ``(N,)`` bool.
+    """
+    H, W = size
+    cam = points @ T_cam_lidar[:3, :3].T + T_cam_lidar[:3, 3]
+    z = cam[:, 2]
+    front = z > 0.5
+    z_safe = np.where(front, z, 1.0)
+    u = K[0, 0] * cam[:, 0] / z_safe + K[0, 1] * cam[:, 1] / z_safe + K[0, 2]
+    v = K[1, 1] * cam[:, 1] / z_safe + K[1, 2]
+    mu, mv = margin * W, margin * H
+    return front & (u >= -mu) & (u < W + mu) & (v >= -mv) & (v < H + mv)
+
+
+def points_in_image(points: np.ndarray, T_cam_lidar: np.ndarray, K: np.ndarray, size: tuple[int, int]) -> int:
+    """Number of points that land inside the ``(H, W)`` image under ``T_cam_lidar``."""
+    return int(points_near_view(points, T_cam_lidar, K, size, margin=0.0).sum())
+
+
+class CalibrationDataset(torch.utils.data.Dataset):
+    """Samples for training and evaluating calibration networks.
+
+    Each item is a dict:
+
+    - ``image`` ``(3, H, W)`` float32 RGB in ``[0, 1]`` at the network size,
+    - ``points`` ``(N, 3)`` float32 LiDAR points near the camera view, ``intensity`` ``(N,)``,
+    - ``point_mask`` ``(N,)`` bool (all True here; :func:`collate_calibration` pads),
+    - ``K`` ``(3, 3)`` float64 adjusted for the resize and crop,
+    - ``T_gt``, ``T_init``, ``dT`` ``(4, 4)`` float64 with ``T_init = T_gt @ inv(dT)``,
+    - ``frame_id`` str, ``index`` int.
+
+    Perturbations: in the ``"train"`` split a fresh ``dT`` on every access (from torch's
+    global RNG, which PyTorch seeds per worker); in the ``"test"`` split a fixed ``dT`` per
+    ``(seed, index)`` from ``numpy.random.default_rng([seed, index])``, identical on every
+    machine and for any number of workers, or read from ``perturbations_csv`` (matched by
+    ``frame_id``). :meth:`export_perturbations` writes that CSV.
+
+    Frames with fewer than ``min_points`` points inside the image under ``T_gt`` raise a
+    :class:`DataError` in the test split (a test set must be exactly what it claims) and are
+    replaced by the next usable frame, with a warning, in the train split (one bad frame
+    must not stop a long run).
+
+    Args:
+        source: a sequence of :class:`Frame` (any reader, or synthetic scenes).
+        image_size: network input ``(H, W)``; both must be divisible by 8.
+        max_translation: perturbation half-range per axis, metres.
+        max_rotation_deg: perturbation half-range per Euler angle, degrees.
+        split: ``"train"`` or ``"test"``.
+        seed: seed of the fixed test perturbations.
+        perturbations_csv: optional CSV of test perturbations (columns :data:`PERTURBATION_COLUMNS`).
+        max_points: optional cap on points per sample (random subset; fixed per index in test).
+        view_margin: points projecting this fraction outside the image are dropped.
+        min_points: minimum number of points inside the image for a usable frame.
+    """
+
+    def __init__(
+        self,
+        source: Sequence[Frame],
+        image_size: tuple[int, int] = (256, 832),
+        max_translation: float = 0.10,
+        max_rotation_deg: float = 5.0,
+        split: str = "train",
+        seed: int = 0,
+        perturbations_csv: str | Path | None = None,
+        max_points: int | None = None,
+        view_margin: float = 0.25,
+        min_points: int = 500,
+    ) -> None:
+        if split not in ("train", "test"):
+            raise ValueError(f"split must be 'train' or 'test', got {split!r}")
+        H, W = (int(s) for s in image_size)
+        if H <= 0 or W <= 0 or H % 8 or W % 8:
+            raise ValueError(f"image_size must be positive and divisible by 8, got {tuple(image_size)}")
+        if max_points is not None and max_points < 1:
+            raise ValueError(f"max_points must be >= 1 or None, got {max_points}")
+        scale_unit_parameters(torch.zeros(1, 6), max_translation, max_rotation_deg)  # validates ranges
+        self.source = source
+        self.image_size = (H, W)
+        self.max_translation = float(max_translation)
+        self.max_rotation_deg = float(max_rotation_deg)
+        self.split = split
+        self.seed = int(seed)
+        self.max_points = max_points
+        self.view_margin = float(view_margin)
+        self.min_points = int(min_points)
+        self._csv_params: dict[str, np.ndarray] | None = None
+        if perturbations_csv is not None:
+            self._csv_params = read_perturbations_csv(perturbations_csv)
+            self._check_csv_covers_source(Path(perturbations_csv))
+
+    def __len__(self) -> int:
+        return len(self.source)
+
+    # -- perturbations ------------------------------------------------------------------
+    def perturbation_parameters(self, index: int) -> np.ndarray:
+        """``(6,)`` ``[tx, ty, tz (m), roll, pitch, yaw (deg)]`` of the test perturbation of ``index``."""
+        if self._csv_params is not None:
+            return self._csv_params[self._frame_id(index)]
+        unit = np.random.default_rng([self.seed, index]).uniform(-1.0, 1.0, size=6)
+        return scale_unit_parameters(
+            torch.from_numpy(unit)[None], self.max_translation, self.max_rotation_deg
+        )[0].numpy()
+
+    def export_perturbations(self, path: str | Path) -> Path:
+        """Write the fixed test perturbations of every frame to ``path`` (CSV) and return it."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with path.open("w", newline="") as f:
+            writer = csv.writer(f)
+            writer.writerow(PERTURBATION_COLUMNS)
+            for i in range(len(self)):
+                writer.writerow(
+                    [self._frame_id(i)] + [repr(float(v)) for v in self.perturbation_parameters(i)]
+                )
+        return path
+
+    def _sample_dT(self, index: int) -> torch.Tensor:
+        if self.split == "test":
+            params = torch.from_numpy(np.asarray(self.perturbation_parameters(index), dtype=np.float64))
+        else:
+            unit = torch.rand(6, dtype=torch.float64) * 2.0 - 1.0
+            params = scale_unit_parameters(unit[None], self.max_translation, self.max_rotation_deg)[0]
+        return perturbation_from_parameters(params[None])[0]
+
+    # -- items ----------------------------------------------------------------------------
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        if not 0 <= index < len(self):
+            raise IndexError(f"index {index} out of range for {len(self)} frames")
+        for attempt in range(len(self)):
+            frame = self.source[(index + attempt) % len(self)]
+            sample = self._make_sample(frame, index)
+            if sample is not None:
+                if attempt:
+                    logger.warning("frame %s replaced by %s (too few points in view)", index, frame.frame_id)
+                return sample
+            if self.split == "test":
+                raise DataError(
+                    frame.frame_id,
+                    f"fewer than {self.min_points} LiDAR points land inside the image with the "
+                    "ground-truth calibration; remove the frame from the test set or check its calibration",
+                )
+        raise DataError(str(getattr(self.source, "root", "source")), "no frame has enough points in view")
+
+    def _make_sample(self, frame: Frame, index: int) -> dict[str, Any] | None:
+        image, K = resize_to_cover(frame.image, frame.K, self.image_size)
+        T_gt = frame.T_cam_lidar
+        xyz = frame.points[:, :3].astype(np.float64)
+        if points_in_image(xyz, T_gt, K, self.image_size) < self.min_points:
+            return None
+        keep = np.flatnonzero(points_near_view(xyz, T_gt, K, self.image_size, self.view_margin))
+        if self.max_points is not None and len(keep) > self.max_points:
+            rng = np.random.default_rng([self.seed, index, 1]) if self.split == "test" else None
+            chosen = (
+                rng.choice(len(keep), self.max_points, replace=False)
+                if rng is not None
+                else torch.randperm(len(keep))[: self.max_points].numpy()
+            )
+            keep = keep[np.sort(chosen)]
+        dT = self._sample_dT(index)
+        T_gt_t = torch.from_numpy(T_gt)
+        points = torch.from_numpy(frame.points[keep, :3].copy())
+        return {
+            "image": torch.from_numpy(image).permute(2, 0, 1).float().div_(255.0),
+            "points": points,
+            "intensity": torch.from_numpy(frame.points[keep, 3].copy()),
+            "point_mask": torch.ones(len(keep), dtype=torch.bool),
+            "K": torch.from_numpy(K),
+            "T_gt": T_gt_t,
+            "T_init": T_gt_t @ inverse_transform(dT[None])[0],
+            "dT": dT,
+            "frame_id": frame.frame_id,
+            "index": index,
+        }
+
+    def _frame_id(self, index: int) -> str:
+        ids = getattr(self.source, "frame_ids", None)
+        return ids[index] if ids is not None else self.source[index].frame_id
+
+    def _check_csv_covers_source(self, path: Path) -> None:
+        assert self._csv_params is not None
+        missing = [self._frame_id(i) for i in range(len(self)) if self._frame_id(i) not in self._csv_params]
+        if missing:
+            shown = ", ".join(missing[:5]) + (" ..." if len(missing) > 5 else "")
+            raise DataError(path, f"no perturbation for {len(missing)} frame(s) of the dataset: {shown}")
+
+
+def read_perturbations_csv(path: str | Path) -> dict[str, np.ndarray]:
+    """Read a test-perturbation CSV into ``{frame_id: (6,) parameters}``.
+
+    Raises:
+        DataError: the file is missing, lacks a column, or holds a non-numeric value.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(path, "perturbation CSV not found")
+    with path.open(newline="") as f:
+        reader = csv.DictReader(f)
+        missing = [c for c in PERTURBATION_COLUMNS if c not in (reader.fieldnames or [])]
+        if missing:
+            raise DataError(path, f"missing column(s) {missing}; expected {list(PERTURBATION_COLUMNS)}")
+        params: dict[str, np.ndarray] = {}
+        for line, row in enumerate(reader, start=2):
+            try:
+                params[row["frame_id"]] = np.array([float(row[c]) for c in PERTURBATION_COLUMNS[1:]])
+            except ValueError as err:
+                raise DataError(path, f"line {line}: {err}") from None
+    return params
+
+
+def perturbation_parameters_of(dT: torch.Tensor) -> torch.Tensor:
+    """Inverse of :func:`~dxq_lightning.geometry.perturbation_from_parameters`.
+
+    Args:
+        dT: ``(B, 4, 4)``.
+
+    Returns:
+        ``(B, 6)`` as ``[tx, ty, tz (m), roll, pitch, yaw (deg)]``.
+    """
+    return torch.cat([dT[:, :3, 3], torch.rad2deg(matrix_to_euler(dT[:, :3, :3]))], dim=-1)
+
+
+def collate_calibration(samples: list[dict[str, Any]]) -> dict[str, Any]:
+    """Batch samples whose scans have different sizes: pad points with zeros and a False mask.
+
+    Returns:
+        The same keys as a sample, batched: ``points`` ``(B, N_max, 3)``, ``intensity`` and
+        ``point_mask`` ``(B, N_max)``; tensors stacked; ``frame_id`` a list; ``index`` a tensor.
+    """
+    if not samples:
+        raise ValueError("cannot collate an empty list of samples")
+    n_max = max(s["points"].shape[0] for s in samples)
+    B = len(samples)
+    points = torch.zeros(B, n_max, 3, dtype=samples[0]["points"].dtype)
+    intensity = torch.zeros(B, n_max, dtype=samples[0]["intensity"].dtype)
+    mask = torch.zeros(B, n_max, dtype=torch.bool)
+    for b, s in enumerate(samples):
+        n = s["points"].shape[0]
+        points[b, :n], intensity[b, :n], mask[b, :n] = s["points"], s["intensity"], s["point_mask"]
+    batch: dict[str, Any] = {"points": points, "intensity": intensity, "point_mask": mask}
+    for key in ("image", "K", "T_gt", "T_init", "dT"):
+        batch[key] = torch.stack([s[key] for s in samples])
+    batch["frame_id"] = [s["frame_id"] for s in samples]
+    batch["index"] = torch.tensor([s["index"] for s in samples])
+    return batch
