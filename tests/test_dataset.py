@@ -143,3 +143,15 @@ def test_bad_arguments_are_named():
         CalibrationDataset(TinySource(), split="val")
     with pytest.raises(ValueError, match="ranges must be >= 0"):
         CalibrationDataset(TinySource(), max_rotation_deg=-1)
+
+
+def test_unreadable_training_frames_are_skipped_but_test_frames_raise():
+    class Broken(TinySource):
+        def __getitem__(self, i):
+            if i == 1:
+                raise DataError(f"/data/velodyne/{i:06d}.bin", "size 17 bytes is not a multiple of 16")
+            return super().__getitem__(i)
+
+    assert CalibrationDataset(Broken(), image_size=(128, 416), split="train")[1]["frame_id"] == "tiny/002"
+    with pytest.raises(DataError, match=r"000001\.bin: size 17 bytes"):
+        CalibrationDataset(Broken(), image_size=(128, 416), split="test")[1]

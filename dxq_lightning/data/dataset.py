@@ -115,10 +115,10 @@ class CalibrationDataset(torch.utils.data.Dataset):
     machine and for any number of workers, or read from ``perturbations_csv`` (matched by
     ``frame_id``). :meth:`export_perturbations` writes that CSV.
 
-    Frames with fewer than ``min_points`` points inside the image under ``T_gt`` raise a
-    :class:`DataError` in the test split (a test set must be exactly what it claims) and are
-    replaced by the next usable frame, with a warning, in the train split (one bad frame
-    must not stop a long run).
+    Frames that cannot be read, or with fewer than ``min_points`` points inside the image
+    under ``T_gt``, raise a :class:`DataError` in the test split (a test set must be exactly
+    what it claims) and are replaced by the next usable frame, with a logged warning, in the
+    train split (one bad frame must not stop a long run).
 
     Args:
         source: a sequence of :class:`Frame` (any reader, or synthetic scenes).
@@ -207,11 +207,18 @@ class CalibrationDataset(torch.utils.data.Dataset):
         if not 0 <= index < len(self):
             raise IndexError(f"index {index} out of range for {len(self)} frames")
         for attempt in range(len(self)):
-            frame = self.source[(index + attempt) % len(self)]
+            position = (index + attempt) % len(self)
+            try:
+                frame = self.source[position]
+            except DataError as err:
+                if self.split == "test":
+                    raise
+                logger.warning("skipping unreadable training frame %d: %s", position, err)
+                continue
             sample = self._make_sample(frame, index)
             if sample is not None:
                 if attempt:
-                    logger.warning("frame %s replaced by %s (too few points in view)", index, frame.frame_id)
+                    logger.warning("training frame %d replaced by %s", index, frame.frame_id)
                 return sample
             if self.split == "test":
                 raise DataError(
@@ -219,7 +226,8 @@ class CalibrationDataset(torch.utils.data.Dataset):
                     f"fewer than {self.min_points} LiDAR points land inside the image with the "
                     "ground-truth calibration; remove the frame from the test set or check its calibration",
                 )
-        raise DataError(str(getattr(self.source, "root", "source")), "no frame has enough points in view")
+            logger.warning("training frame %s has fewer than %d points in view", frame.frame_id, self.min_points)
+        raise DataError(str(getattr(self.source, "root", "source")), "no frame is readable with enough points in view")
 
     def _make_sample(self, frame: Frame, index: int) -> dict[str, Any] | None:
         image, K = resize_to_cover(frame.image, frame.K, self.image_size)

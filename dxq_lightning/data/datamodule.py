@@ -1,0 +1,149 @@
+"""The LightningDataModule: config blocks -> readers -> CalibrationDataset -> loaders."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import replace
+from pathlib import Path
+
+import lightning as L
+from torch.utils.data import DataLoader
+
+from dxq_lightning.data.dataset import CalibrationDataset, collate_calibration
+from dxq_lightning.data.sources import SourceConfig, build_source, check_source_config
+
+logger = logging.getLogger(__name__)
+
+STAGE_SPLIT = {"train": "train", "val": "test", "test": "test", "predict": "test"}
+"""Validation, test and prediction all use fixed perturbations (``split="test"``)."""
+
+
+class DXQDataModule(L.LightningDataModule):
+    """Data for ``dxq fit / validate / test / predict``.
+
+    Each stage has its own :class:`~dxq_lightning.data.sources.SourceConfig`, so a config
+    can train on KITTI odometry 01-21, test on 00 with the right camera, or fine-tune on one
+    KITTI-360 sequence and test on others. Validation, test and prediction use fixed
+    perturbations drawn from ``(test_seed, index)`` or read from ``test_perturbations_csv``.
+
+    Args:
+        train, val, test, predict: the frame source of each stage (``None``: stage unavailable).
+        root: dataset root used by every source that does not set its own ``root``
+            (so ``--data.root /datasets/kitti`` points a whole config at your copy).
+        image_size: network input ``[H, W]``, both divisible by 8.
+        max_translation: perturbation half-range per axis in metres (paper: 0.10).
+        max_rotation_deg: perturbation half-range per Euler angle in degrees (paper: 5).
+        test_seed: seed of the fixed validation/test perturbations.
+        test_perturbations_csv: CSV of test perturbations (overrides ``test_seed`` for ``test``).
+        predict_perturbed: if False, ``predict`` starts from each frame's own calibration
+            (an own rig: no ground truth, nothing to perturb).
+        max_points: cap on LiDAR points per sample (None: all points near the view).
+        batch_size: samples per device and step.
+        num_workers: DataLoader worker processes.
+    """
+
+    def __init__(
+        self,
+        train: SourceConfig | None = None,
+        val: SourceConfig | None = None,
+        test: SourceConfig | None = None,
+        predict: SourceConfig | None = None,
+        root: str | None = None,
+        image_size: tuple[int, int] = (256, 832),
+        max_translation: float = 0.10,
+        max_rotation_deg: float = 5.0,
+        test_seed: int = 0,
+        test_perturbations_csv: str | None = None,
+        predict_perturbed: bool = True,
+        max_points: int | None = None,
+        batch_size: int = 8,
+        num_workers: int = 4,
+    ) -> None:
+        super().__init__()
+        H, W = (int(v) for v in image_size)
+        if H <= 0 or W <= 0 or H % 8 or W % 8:
+            raise ValueError(f"data.image_size: both sides must be positive multiples of 8, got {list(image_size)}")
+        if batch_size < 1:
+            raise ValueError(f"data.batch_size: must be >= 1, got {batch_size}")
+        if num_workers < 0:
+            raise ValueError(f"data.num_workers: must be >= 0, got {num_workers}")
+        self.configs = {
+            stage: replace(cfg, root=root) if cfg is not None and cfg.root is None and cfg.kind != "synthetic" else cfg
+            for stage, cfg in {"train": train, "val": val, "test": test, "predict": predict}.items()
+        }
+        for stage, cfg in self.configs.items():
+            if cfg is not None:
+                check_source_config(cfg, f"data.{stage}")
+        if test_perturbations_csv is not None and not Path(test_perturbations_csv).is_file():
+            raise ValueError(f"data.test_perturbations_csv: file does not exist: {test_perturbations_csv}")
+        self.image_size = (H, W)
+        self.max_translation = max_translation
+        self.max_rotation_deg = max_rotation_deg
+        self.test_seed = test_seed
+        self.test_perturbations_csv = test_perturbations_csv
+        self.predict_perturbed = predict_perturbed
+        self.max_points = max_points
+        self.batch_size = batch_size
+        self.num_workers = num_workers
+        self.datasets: dict[str, CalibrationDataset] = {}
+
+    def prepare_data(self) -> None:
+        # Synthetic caches are written here, once, on the main process.
+        for cfg in self.configs.values():
+            if cfg is not None and cfg.kind == "synthetic" and cfg.root is not None:
+                build_source(cfg)
+
+    def setup(self, stage: str | None = None) -> None:
+        wanted = {
+            "fit": ("train", "val"),
+            "validate": ("val",),
+            "test": ("test",),
+            "predict": ("predict",),
+        }.get(stage or "", tuple(self.configs))
+        for name in wanted:
+            if name not in self.datasets and self.configs[name] is not None:
+                self.datasets[name] = self._make_dataset(name)
+
+    def _make_dataset(self, name: str) -> CalibrationDataset:
+        source = build_source(self.configs[name])
+        perturb = name != "predict" or self.predict_perturbed
+        return CalibrationDataset(
+            source,
+            image_size=self.image_size,
+            max_translation=self.max_translation if perturb else 0.0,
+            max_rotation_deg=self.max_rotation_deg if perturb else 0.0,
+            split=STAGE_SPLIT[name],
+            seed=self.test_seed,
+            perturbations_csv=self.test_perturbations_csv if name == "test" else None,
+            max_points=self.max_points,
+        )
+
+    def dataset(self, name: str) -> CalibrationDataset:
+        """The dataset of a stage (``train``, ``val``, ``test``, ``predict``), built on demand."""
+        if name not in self.datasets:
+            if self.configs.get(name) is None:
+                raise ValueError(f"data.{name}: no source configured for this stage")
+            self.datasets[name] = self._make_dataset(name)
+        return self.datasets[name]
+
+    def _loader(self, name: str, shuffle: bool) -> DataLoader:
+        return DataLoader(
+            self.dataset(name),
+            batch_size=self.batch_size,
+            shuffle=shuffle,
+            num_workers=self.num_workers,
+            collate_fn=collate_calibration,
+            persistent_workers=self.num_workers > 0,
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader("train", shuffle=True)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader("val", shuffle=False)
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader("test", shuffle=False)
+
+    def predict_dataloader(self) -> DataLoader:
+        return self._loader("predict", shuffle=False)
