@@ -1,0 +1,107 @@
+"""``dxq make-synthetic``: write a procedural dataset in the KITTI object layout."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from multiprocessing import get_context
+from pathlib import Path
+
+from tqdm import tqdm
+
+from dxq_lightning.data.errors import DataError
+from dxq_lightning.data.synthetic.generator import SyntheticScenes
+from dxq_lightning.data.synthetic.writer import prepare_output, write_frame, write_metadata
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="dxq make-synthetic",
+        description=(
+            "Generate procedural LiDAR-camera street scenes (synthetic, exact ground truth) and "
+            "write them in the KITTI object layout: OUT/<split>/{velodyne,image_2,calib}."
+        ),
+    )
+    parser.add_argument("--out", required=True, type=Path, help="dataset root to create")
+    parser.add_argument("--frames", type=int, default=100, help="number of frames (default 100)")
+    parser.add_argument("--seed", type=int, default=0, help="set seed; frame i depends only on (seed, i)")
+    parser.add_argument(
+        "--image-size",
+        type=int,
+        nargs=2,
+        default=(375, 1242),
+        metavar=("H", "W"),
+        help="image height and width (default 375 1242, KITTI's)",
+    )
+    scan = parser.add_mutually_exclusive_group()
+    scan.add_argument(
+        "--full-scan", dest="scan", action="store_const", const="full", help="360-degree scans (default)"
+    )
+    scan.add_argument(
+        "--fov-scan",
+        dest="scan",
+        action="store_const",
+        const="fov",
+        help="only the rays that can reach the image (like velodyne_reduced; faster)",
+    )
+    parser.set_defaults(scan="full")
+    parser.add_argument("--no-shadows", action="store_true", help="skip sun shadows (faster)")
+    parser.add_argument("--split", default="training", help="split folder name (default training)")
+    parser.add_argument("--workers", type=int, default=1, help="generator processes (default 1)")
+    parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="write into a non-empty --out (its old frames of --split are removed)",
+    )
+    return parser
+
+
+_SCENES: SyntheticScenes | None = None
+_SPLIT_DIR: Path | None = None
+
+
+def _init_worker(scenes: SyntheticScenes, split_dir: Path) -> None:
+    global _SCENES, _SPLIT_DIR
+    _SCENES, _SPLIT_DIR = scenes, split_dir
+
+
+def _write_one(index: int) -> int:
+    write_frame(_SCENES[index], _SPLIT_DIR, f"{index:06d}")
+    return index
+
+
+def make_synthetic_main(argv: list[str]) -> int:
+    """Run ``dxq make-synthetic`` with the arguments after the sub-command; returns the exit code."""
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.frames < 1:
+        parser.error(f"--frames must be >= 1, got {args.frames}")
+    if min(args.image_size) < 8:
+        parser.error(f"--image-size must be at least 8 x 8, got {args.image_size[0]} {args.image_size[1]}")
+    if args.workers < 1:
+        parser.error(f"--workers must be >= 1, got {args.workers}")
+    try:
+        split_dir = prepare_output(args.out, args.split, overwrite=args.overwrite)
+    except DataError as err:
+        sys.stderr.write(f"dxq make-synthetic: error: {err}\n")
+        return 2
+    scenes = SyntheticScenes(
+        args.frames,
+        seed=args.seed,
+        image_size=tuple(args.image_size),
+        scan=args.scan,
+        shadows=not args.no_shadows,
+    )
+    with tqdm(total=args.frames, desc="make-synthetic", unit="frame") as bar:
+        if args.workers == 1:
+            _init_worker(scenes, split_dir)
+            for i in range(args.frames):
+                _write_one(i)
+                bar.update(1)
+        else:
+            with get_context("spawn").Pool(args.workers, _init_worker, (scenes, split_dir)) as pool:
+                for _ in pool.imap_unordered(_write_one, range(args.frames)):
+                    bar.update(1)
+    write_metadata(scenes, args.out, args.split, args.frames)
+    sys.stderr.write(f"wrote {args.frames} synthetic frames to {split_dir}\n")
+    return 0

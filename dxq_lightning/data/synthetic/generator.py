@@ -1,0 +1,147 @@
+"""``SyntheticScenes``: a Frame source of procedural street scenes, generated on access."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from dxq_lightning.data.frame import Frame
+from dxq_lightning.data.synthetic.camera import CameraRender, render_camera
+from dxq_lightning.data.synthetic.lidar import Scan, camera_view_rays, scan_lidar
+from dxq_lightning.data.synthetic.rig import kitti_extrinsic, kitti_intrinsics
+from dxq_lightning.data.synthetic.scene import Scene, generate_scene
+
+CAMERA = "image_2"
+
+
+@dataclass
+class SyntheticSample:
+    """A generated frame with everything known by construction.
+
+    Attributes:
+        frame: the :class:`Frame` (what any reader returns).
+        scene: the world it was rendered from.
+        camera: the image's per-pixel depth, primitive and material.
+        scan: the scan's per-point primitive, material, beam and azimuth column.
+    """
+
+    frame: Frame
+    scene: Scene
+    camera: CameraRender
+    scan: Scan
+
+
+def _rigid_inverse(T: np.ndarray) -> np.ndarray:
+    inv = np.eye(4)
+    inv[:3, :3] = T[:3, :3].T
+    inv[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return inv
+
+
+def generate_sample(
+    seed: int,
+    index: int,
+    image_size: tuple[int, int] = (375, 1242),
+    scan: Literal["full", "fov"] = "full",
+    shadows: bool = True,
+) -> SyntheticSample:
+    """Generate frame ``index`` of the set ``seed`` (a pure function of its arguments).
+
+    The scene and rig come from ``numpy.random.default_rng([seed, index])`` (the scene
+    does not depend on ``image_size`` or ``scan``); sensor noise is drawn from streams
+    spawned from it.
+    """
+    # default_rng([seed, index]) seeds from this SeedSequence; its children are the
+    # streams (Generator.spawn needs NumPy >= 1.25)
+    streams = np.random.SeedSequence([seed, index]).spawn(4)
+    scene_rng, rig_rng, camera_rng, lidar_rng = (np.random.default_rng(s) for s in streams)
+    scene = generate_scene(scene_rng)
+    K = kitti_intrinsics(image_size, rig_rng)
+    T_cam_lidar = kitti_extrinsic(rig_rng)
+    T_world_cam = scene.T_world_lidar @ _rigid_inverse(T_cam_lidar)
+    render = render_camera(scene, K, T_world_cam, image_size, camera_rng, shadows=shadows)
+    view = camera_view_rays(K, T_cam_lidar, image_size) if scan == "fov" else None
+    lidar = scan_lidar(scene, int(lidar_rng.integers(0, 2**31 - 1)), view)
+    frame = Frame(
+        image=render.image,
+        points=lidar.points,
+        K=K,
+        T_cam_lidar=T_cam_lidar,
+        frame_id=f"synthetic/s{seed}/{index:06d}",
+        camera=CAMERA,
+    )
+    return SyntheticSample(frame, scene, render, lidar)
+
+
+class SyntheticScenes(Sequence):
+    """Procedural LiDAR-camera street scenes with exact ground truth, no files needed.
+
+    Each frame is ray-cast when indexed: a street (road, lane markings, kerbs, buildings
+    with windows and doors, poles, signs, trees, cars, pedestrians) under a random sun,
+    seen by a KITTI-like camera (``image_2``) and an HDL-64E-like LiDAR mounted 1.73 m
+    above the road, with per-frame variation of ``K`` and of the true extrinsic.
+    Frame ``i`` depends only on ``(seed, i)`` and the options: the same in every process,
+    worker and access order.
+
+    Args:
+        num_frames: length of the set.
+        seed: set seed; use different seeds for train / val / test.
+        image_size: ``(H, W)`` of the images; ``K`` keeps KITTI's field of view.
+        scan: ``"full"`` (360 degrees, ~100-130k points) or ``"fov"`` (only the rays that
+            can reach the image plus a margin, like ``velodyne_reduced``; much faster).
+        shadows: render sun shadows.
+    """
+
+    def __init__(
+        self,
+        num_frames: int,
+        seed: int = 0,
+        image_size: tuple[int, int] = (375, 1242),
+        scan: Literal["full", "fov"] = "full",
+        shadows: bool = True,
+    ) -> None:
+        if int(num_frames) < 0:
+            raise ValueError(f"num_frames must be >= 0, got {num_frames}")
+        if len(image_size) != 2 or min(int(image_size[0]), int(image_size[1])) < 8:
+            raise ValueError(f"image_size must be (H, W) with both >= 8, got {image_size}")
+        if scan not in ("full", "fov"):
+            raise ValueError(f"scan must be 'full' or 'fov', got {scan!r}")
+        self.num_frames = int(num_frames)
+        self.seed = int(seed)
+        self.image_size = (int(image_size[0]), int(image_size[1]))
+        self.scan = scan
+        self.shadows = bool(shadows)
+
+    def __len__(self) -> int:
+        return self.num_frames
+
+    def _index(self, index: int) -> int:
+        i = int(index)
+        if i < 0:
+            i += self.num_frames
+        if not 0 <= i < self.num_frames:
+            raise IndexError(f"frame index {index} out of range for {self.num_frames} synthetic frames")
+        return i
+
+    @property
+    def frame_ids(self) -> list[str]:
+        """``"synthetic/s<seed>/<index:06d>"`` of every frame."""
+        return [f"synthetic/s{self.seed}/{i:06d}" for i in range(self.num_frames)]
+
+    def sample(self, index: int) -> SyntheticSample:
+        """The frame with its ground truth (scene, depth and primitive maps, per-point labels)."""
+        return generate_sample(self.seed, self._index(index), self.image_size, self.scan, self.shadows)
+
+    def __getitem__(self, index):  # type: ignore[override]
+        if isinstance(index, slice):
+            return [self[i] for i in range(*index.indices(self.num_frames))]
+        return self.sample(index).frame
+
+    def __repr__(self) -> str:
+        return (
+            f"SyntheticScenes(num_frames={self.num_frames}, seed={self.seed}, "
+            f"image_size={self.image_size}, scan={self.scan!r}, shadows={self.shadows})"
+        )

@@ -1,0 +1,387 @@
+"""Procedural street scenes: ray casting against closed forms and a brute-force caster,
+determinism, ground truth by construction, KITTI-like realism bounds, the disk round trip
+through the KITTI object reader, and the ``dxq make-synthetic`` command."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from dxq_lightning.data.alignment import edge_alignment_score, project_lidar, rotated_extrinsics
+from dxq_lightning.data.kitti import KittiObject
+from dxq_lightning.data.synthetic import SyntheticScenes, generate_sample, write_kitti_object
+from dxq_lightning.data.synthetic import materials as mat
+from dxq_lightning.data.synthetic.cli import make_synthetic_main
+from dxq_lightning.data.synthetic.lidar import AZIMUTH_STEPS, BEAM_AZIMUTH_OFFSETS, BEAM_ELEVATIONS, MAX_RANGE
+from dxq_lightning.data.synthetic.raycast import (
+    OrthoGrid,
+    PinholeGrid,
+    SphericalGrid,
+    cast,
+    cast_brute_force,
+    sphere_hole,
+    surface,
+)
+from dxq_lightning.data.synthetic.rig import AXES_CAM_FROM_LIDAR, CAMERA_CENTER_IN_LIDAR, KITTI_FOCAL
+from dxq_lightning.data.synthetic.scene import Lighting, Road, Scene
+
+SMALL = (64, 208)
+
+
+def _scene(boxes=(), cylinders=(), spheres=()) -> Scene:
+    boxes = np.array(boxes, float).reshape(-1, 7)
+    cylinders = np.array(cylinders, float).reshape(-1, 5)
+    spheres = np.array(spheres, float).reshape(-1, 6)
+    P = 1 + len(boxes) + len(cylinders) + len(spheres)
+    road = Road(
+        -5,
+        5,
+        np.zeros((0, 5)),
+        np.zeros(0, bool),
+        np.zeros((0, 3)),
+        np.zeros(2, int),
+        np.full(3, 0.1),
+        0.2,
+        3.5,
+        -3.5,
+    )
+    light = Lighting(np.array([0, 0, 1.0]), np.ones(3), np.ones(3), np.ones(3), np.ones(3), 0.0, 1000.0)
+    return Scene(
+        boxes,
+        cylinders,
+        spheres,
+        np.zeros(P, int),
+        np.full((P, 3), 0.5),
+        np.full(P, 0.3),
+        np.zeros((P, 8)),
+        road,
+        light,
+        np.eye(4),
+        0,
+    )
+
+
+def _unit(*v):
+    v = np.array(v, float)
+    return v / np.linalg.norm(v)
+
+
+# ---------------------------------------------------------------- ray casting
+
+
+def test_intersections_match_closed_forms():
+    half_pi = math.pi / 2
+    scene = _scene(
+        boxes=[[10, 0, 1, 1, 2, 1, 0.0], [0, -10, 1, 1, 2, 1, half_pi]],
+        cylinders=[[0, 5, 0, 3, 0.5]],
+        spheres=[[0, 0, 10, 2, 0, 1]],
+    )
+    origins = np.array([[0, 0, 1], [0, 0, 1], [0, 0, 1], [0, 5, 10], [0, 0, 0.5], [0, 0, 1.73]], float).T
+    dirs = np.stack(
+        [_unit(1, 0, 0), _unit(0, -1, 0), _unit(0, 1, 0), _unit(0, 0, -1), _unit(0, 0, 1), _unit(1, 0.3, -1)],
+        axis=1,
+    )
+    hits = cast_brute_force(scene, origins, dirs)
+    # box front face at x = 9; the yawed box's half size 2 now lies along x, so its +y face is at
+    # y = -9; the cylinder side at y = 4.5; its top cap from above; the sphere from below; the ground
+    expected_t = [9.0, 9.0, 4.5, 7.0, 7.5, 1.73 / math.sin(math.atan2(1, math.hypot(1, 0.3)))]
+    np.testing.assert_allclose(hits.t, expected_t, rtol=1e-6)
+    np.testing.assert_array_equal(hits.prim, [1, 2, 3, 3, 4, 0])
+
+    class _Rays:  # a grid-like holder for surface()
+        pass
+
+    rays = _Rays()
+    rays.dirs, rays.origin = dirs.astype(np.float32), origins.astype(np.float32)
+    rays.origins_of = lambda idx: rays.origin[:, idx]
+    surf = surface(scene, rays, hits)
+    np.testing.assert_allclose(
+        surf.normal, [[-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1], [0, 0, 1]], atol=1e-6
+    )
+    np.testing.assert_array_equal(surf.face, [0, 1, 0, 5, 5, 5])  # the yawed box: local +x is world +y
+
+
+def test_porous_sphere_lets_rays_through_its_holes():
+    centre, r = np.array([0.0, 0.0, 0.0]), 3.0
+    scene = _scene(spheres=[[*centre, r, 0.45, 2.0]])
+    rng = np.random.default_rng(0)
+    n = 2000
+    origins = rng.normal(size=(3, n))
+    origins = origins / np.linalg.norm(origins, axis=0) * 10.0
+    target = rng.uniform(-1.5, 1.5, size=(3, n))  # aim inside the sphere: every ray crosses it
+    dirs = target - origins
+    dirs /= np.linalg.norm(dirs, axis=0)
+    hits = cast_brute_force(scene, origins, dirs, ground=False)
+    # reference: both crossing points of every line with the sphere, in float64
+    b = np.sum(origins * dirs, axis=0)
+    root = np.sqrt(b * b - (np.sum(origins**2, axis=0) - r * r))
+    t_in, t_out = -b - root, -b + root
+    params = np.repeat(scene.spheres.T.astype(np.float32), n, axis=1)
+    hole_in = sphere_hole((origins + dirs * t_in).astype(np.float32), params, scene.texture_seed)
+    hole_out = sphere_hole((origins + dirs * t_out).astype(np.float32), params, scene.texture_seed)
+    expected = np.where(~hole_in, t_in, np.where(~hole_out, t_out, np.inf))
+    agree = np.isclose(hits.t, expected, rtol=1e-5) | (np.isinf(hits.t) & np.isinf(expected))
+    assert agree.mean() > 0.995  # float32 vs float64 at hole borders
+    assert 0.1 < hole_in.mean() < 0.6 and np.isinf(hits.t).any()
+
+
+@pytest.fixture(scope="module")
+def small_sample():
+    return generate_sample(3, 5, SMALL, "full")
+
+
+def test_culled_casting_equals_brute_force_on_every_grid(small_sample):
+    scene = small_sample.scene
+    T = scene.T_world_lidar
+    R_world_cam = T[:3, :3] @ AXES_CAM_FROM_LIDAR.T
+    grids = [
+        PinholeGrid(small_sample.frame.K, R_world_cam, T[:3, 3], SMALL),
+        SphericalGrid(
+            BEAM_ELEVATIONS,
+            BEAM_AZIMUTH_OFFSETS,
+            2 * math.pi / AZIMUTH_STEPS,
+            AZIMUTH_STEPS,
+            0,
+            AZIMUTH_STEPS,
+            T,
+        ),
+        SphericalGrid(
+            BEAM_ELEVATIONS[10:40],
+            BEAM_AZIMUTH_OFFSETS[10:40],
+            2 * math.pi / AZIMUTH_STEPS,
+            AZIMUTH_STEPS,
+            AZIMUTH_STEPS - 200,
+            500,
+            T,
+        ),  # a wrapping partial turn
+        OrthoGrid(
+            _unit(0.3, 0.2, 1.0),
+            _unit(0.3, 0.2, 1.0) * 300 - [60, 40, 0],
+            _unit(1, 0, -0.3),
+            np.cross(_unit(0.3, 0.2, 1.0), _unit(1, 0, -0.3)),
+            0.5,
+            (160, 240),
+        ),
+    ]
+    rng = np.random.default_rng(1)
+    for grid in grids:
+        fast = cast(scene, grid)
+        rays = rng.choice(grid.num_rays, size=min(4000, grid.num_rays), replace=False)
+        ref = cast_brute_force(scene, grid.origins_of(rays), grid.dirs[:, rays])
+        np.testing.assert_array_equal(fast.t[rays], ref.t)
+        assert np.mean(fast.prim[rays] == ref.prim) > 0.999  # exact ties may pick another primitive
+        assert np.isfinite(ref.t).mean() > 0.3  # the test is not vacuous
+
+
+# ---------------------------------------------------------------- frame source and determinism
+
+
+def test_same_seed_and_index_give_byte_identical_frames():
+    a = SyntheticScenes(3, seed=7, image_size=SMALL, scan="fov")
+    b = SyntheticScenes(3, seed=7, image_size=SMALL, scan="fov")
+    frames_a = [a[i] for i in range(3)]
+    frames_b = [b[i] for i in (2, 1, 0)][::-1]  # another access order
+    for fa, fb in zip(frames_a, frames_b):
+        assert fa.image.tobytes() == fb.image.tobytes()
+        assert fa.points.tobytes() == fb.points.tobytes()
+        assert fa.K.tobytes() == fb.K.tobytes() and fa.T_cam_lidar.tobytes() == fb.T_cam_lidar.tobytes()
+    other = SyntheticScenes(3, seed=8, image_size=SMALL, scan="fov")[0]
+    assert other.image.tobytes() != frames_a[0].image.tobytes()
+    assert not np.array_equal(other.T_cam_lidar, frames_a[0].T_cam_lidar)
+    assert frames_a[0].points.shape != frames_a[1].points.shape or not np.array_equal(
+        frames_a[0].points, frames_a[1].points
+    )
+
+
+def test_frame_source_interface():
+    scenes = SyntheticScenes(4, seed=2, image_size=SMALL, scan="fov")
+    assert len(scenes) == 4
+    assert scenes.frame_ids == [f"synthetic/s2/{i:06d}" for i in range(4)]
+    last = scenes[-1]
+    assert last.frame_id == "synthetic/s2/000003" and last.camera == "image_2"
+    assert last.image.shape == (*SMALL, 3) and last.image.dtype == np.uint8
+    assert last.points.dtype == np.float32 and last.points.shape[1] == 4
+    assert [f.frame_id for f in scenes[1:3]] == scenes.frame_ids[1:3]
+    with pytest.raises(IndexError):
+        scenes[4]
+    with pytest.raises(ValueError, match="scan"):
+        SyntheticScenes(2, scan="half")
+    with pytest.raises(ValueError, match="image_size"):
+        SyntheticScenes(2, image_size=(4, 4))
+
+
+def test_camera_view_scan_is_the_full_scan_restricted_to_the_camera():
+    fov = generate_sample(4, 1, SMALL, "fov").frame
+    full = generate_sample(4, 1, SMALL, "full").frame
+    rows_full = {p.tobytes() for p in full.points}
+    rows_fov = [p.tobytes() for p in fov.points]
+    assert all(r in rows_full for r in rows_fov)  # same rays, same hashed noise
+    inside = project_lidar(full.points, full.T_cam_lidar, full.K, SMALL)
+    fov_set = set(rows_fov)
+    assert all(full.points[i].tobytes() in fov_set for i in inside.index)
+    assert len(fov.points) < 0.4 * len(full.points)
+
+
+# ---------------------------------------------------------------- ground truth by construction
+
+
+def test_lidar_points_and_camera_depth_agree_where_they_see_the_same_surface():
+    for index in range(3):
+        sample = generate_sample(5, index, (128, 416), "fov")
+        f = sample.frame
+        proj = project_lidar(f.points, f.T_cam_lidar, f.K, f.image_size)
+        rows, cols = proj.pixel[:, 1], proj.pixel[:, 0]
+        same = (sample.camera.prim[rows, cols] == sample.scan.prim[proj.index]) & ~np.isin(
+            sample.scan.material[proj.index], mat.TRANSPARENT
+        )
+        assert same.mean() > 0.85
+        cam_depth = sample.camera.depth[rows, cols]
+        rel = np.abs(proj.depth[same] - cam_depth[same]) / cam_depth[same]
+        assert np.median(rel) < 0.01
+        # and the wrong extrinsic does not agree: a 2-degree pan moves points off their surfaces
+        wrong = rotated_extrinsics(f.T_cam_lidar, 2.0)["+y"]
+        proj_w = project_lidar(f.points, wrong, f.K, f.image_size)
+        same_w = sample.camera.prim[proj_w.pixel[:, 1], proj_w.pixel[:, 0]] == sample.scan.prim[proj_w.index]
+        assert same_w.mean() < same.mean() - 0.05
+
+
+def test_edge_alignment_prefers_the_true_extrinsic():
+    """Measured with seeds 0-2 (80 frames at 375 x 1242): the truth beats all six +-2 degree
+    rotations on 86 % of frames and 97 % of the single comparisons (the shared real KITTI
+    frames: 19 of 26 frames). Asserted here on ten frames."""
+    scenes = SyntheticScenes(10, seed=0, image_size=(375, 1242), scan="fov")
+    wins, comparisons = 0, 0
+    for frame in scenes:
+        candidates = np.stack([frame.T_cam_lidar, *rotated_extrinsics(frame.T_cam_lidar, 2.0).values()])
+        score = edge_alignment_score(frame, candidates)
+        wins += bool(score[0] > score[1:].max())
+        comparisons += int((score[0] > score[1:]).sum())
+    assert wins >= 9
+    assert comparisons >= 0.95 * 60
+
+
+def test_rig_is_kitti_like_and_varies_per_frame():
+    Ks, Ts = [], []
+    for i in range(12):
+        f = generate_sample(6, i, (188, 621), "fov").frame
+        Ks.append(f.K)
+        Ts.append(f.T_cam_lidar)
+    Ks, Ts = np.array(Ks), np.array(Ts)
+    np.testing.assert_allclose(Ks[:, 0, 0], KITTI_FOCAL * 621 / 1242, rtol=0.021)
+    np.testing.assert_array_equal(Ks[:, 0, 0], Ks[:, 1, 1])
+    centres = -np.einsum("nji,nj->ni", Ts[:, :3, :3], Ts[:, :3, 3])  # camera centre in the LiDAR frame
+    assert np.all(np.abs(centres - CAMERA_CENTER_IN_LIDAR) <= 0.04 + 1e-12)
+    angles = [
+        math.degrees(math.acos(np.clip((np.trace(AXES_CAM_FROM_LIDAR.T @ T[:3, :3]) - 1) / 2, -1, 1)))
+        for T in Ts
+    ]
+    assert max(angles) < 2.7 and np.std(angles) > 0.1  # about a degree, never the same twice
+    assert centres.std(axis=0).min() > 0.005
+    np.testing.assert_allclose(
+        Ts[:, :3, :3] @ Ts[:, :3, :3].transpose(0, 2, 1), np.broadcast_to(np.eye(3), (12, 3, 3)), atol=1e-11
+    )
+
+
+def test_intensity_follows_the_material_but_is_not_the_grey_level():
+    per_material: dict[int, list[float]] = {}
+    grey_pairs = []
+    for index in range(3):
+        sample = generate_sample(9, index, (188, 621), "fov")
+        f = sample.frame
+        for m in np.unique(sample.scan.material):
+            per_material.setdefault(int(m), []).extend(f.points[sample.scan.material == m, 3])
+        proj = project_lidar(f.points, f.T_cam_lidar, f.K, f.image_size)
+        grey = cv2.cvtColor(f.image, cv2.COLOR_RGB2GRAY)[proj.pixel[:, 1], proj.pixel[:, 0]]
+        grey_pairs.append(np.c_[f.points[proj.index, 3], grey])
+    mean = {m: float(np.mean(v)) for m, v in per_material.items()}
+    assert mean[mat.PAINT] > mean[mat.ASPHALT] + 0.15  # lane markings stand out in both
+    if mat.LEAVES in mean:
+        assert mean[mat.LEAVES] > mean[mat.ASPHALT]  # bright at 905 nm, dark in the visible
+    pairs = np.concatenate(grey_pairs)
+    corr = np.corrcoef(pairs[:, 0], pairs[:, 1])[0, 1]
+    assert -0.5 < corr < 0.8
+
+
+# ---------------------------------------------------------------- realism bounds
+
+
+def test_full_kitti_size_frames_are_in_kittis_range():
+    for index in range(2):
+        sample = generate_sample(0, index, (375, 1242), "full")
+        f = sample.frame
+        n_inside = len(project_lidar(f.points, f.T_cam_lidar, f.K, f.image_size).index)
+        assert 100_000 <= len(f.points) <= 130_000
+        assert 15_000 <= n_inside <= 30_000
+        xyz, intensity = f.points[:, :3].astype(np.float64), f.points[:, 3]
+        assert intensity.min() >= 0.0 and intensity.max() <= 1.0
+        assert 0.1 < np.median(intensity) < 0.4
+        r = np.linalg.norm(xyz, axis=1)
+        elevation = np.degrees(np.arcsin(xyz[:, 2] / r))
+        assert r.max() <= MAX_RANGE + 0.1 and r.min() > 1.0
+        assert -26.0 < elevation.min() < -23.0 and 1.0 < elevation.max() < 3.5
+        assert (
+            np.isin(np.unique(sample.scan.beam), np.arange(64)).all()
+            and len(np.unique(sample.scan.beam)) == 64
+        )
+        # the road is 1.73 m below the LiDAR
+        near_road = (sample.scan.material == mat.ASPHALT) & (r < 10)
+        assert abs(np.median(xyz[near_road, 2]) + 1.73) < 0.08
+        grey = cv2.cvtColor(f.image, cv2.COLOR_RGB2GRAY)
+        assert 50 < grey.mean() < 190 and grey.std() > 30
+        assert (grey >= 250).mean() < 0.35 and (grey <= 5).mean() < 0.2
+        assert all(f.image[..., c].std() > 20 for c in range(3))
+        edges = cv2.Canny(cv2.GaussianBlur(grey, (5, 5), 1.0), 50, 150)
+        assert 0.005 < (edges > 0).mean() < 0.2
+
+
+# ---------------------------------------------------------------- disk round trip and command
+
+
+def test_written_set_reads_back_through_kitti_object(tmp_path):
+    scenes = SyntheticScenes(2, seed=11, image_size=SMALL, scan="fov")
+    write_kitti_object(scenes, tmp_path / "set")
+    reader = KittiObject(tmp_path / "set", split="training")
+    assert len(reader) == 2
+    for i in range(2):
+        original, read = scenes[i], reader[i]
+        np.testing.assert_array_equal(read.image, original.image)
+        np.testing.assert_array_equal(read.points, original.points)
+        np.testing.assert_array_equal(read.K, original.K)
+        np.testing.assert_array_equal(read.T_cam_lidar, original.T_cam_lidar)
+    keys = [
+        line.split(":")[0]
+        for line in (tmp_path / "set/training/calib/000000.txt").read_text().split("\n")
+        if line
+    ]
+    assert keys == ["P0", "P1", "P2", "P3", "R0_rect", "Tr_velo_to_cam", "Tr_imu_to_velo"]
+    with pytest.raises(ValueError, match="not empty"):
+        write_kitti_object(scenes, tmp_path / "set")
+
+
+def test_make_synthetic_command(tmp_path, capsys):
+    out = tmp_path / "cli"
+    args = ["--out", str(out), "--frames", "2", "--seed", "3", "--image-size", "48", "160", "--fov-scan"]
+    assert make_synthetic_main(args) == 0
+    files = sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file())
+    assert files == [
+        "synthetic.json",
+        "training/calib/000000.txt",
+        "training/calib/000001.txt",
+        "training/image_2/000000.png",
+        "training/image_2/000001.png",
+        "training/velodyne/000000.bin",
+        "training/velodyne/000001.bin",
+    ]
+    first = (out / "training/velodyne/000001.bin").read_bytes()
+    assert make_synthetic_main(args) == 2
+    assert "not empty" in capsys.readouterr().err
+    # two worker processes write the same bytes
+    assert make_synthetic_main(args + ["--overwrite", "--workers", "2"]) == 0
+    assert (out / "training/velodyne/000001.bin").read_bytes() == first
+    expected = SyntheticScenes(2, seed=3, image_size=(48, 160), scan="fov")[1].points.tobytes()
+    assert first == expected
+    with pytest.raises(SystemExit):
+        make_synthetic_main(["--frames", "2"])  # --out is required
