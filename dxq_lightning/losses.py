@@ -1,0 +1,214 @@
+"""Training losses: the sequence flow loss with uncertainty and the SE(3) geodesic loss.
+
+Conventions (NOTES §2): the network predicts a positive scale ``sigma`` per pixel and flow
+component (larger = less certain). The paper's ``Q`` is read as ``Q = 1 / sigma``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+from dxq_lightning.geometry import inverse_transform, se3_log
+from dxq_lightning.geometry._checks import check_shape
+
+__all__ = ["UNCERTAINTY_MODES", "DXQLoss", "flow_loss", "geodesic_loss"]
+
+UNCERTAINTY_MODES = ("laplace", "paper", "none")
+
+
+def flow_loss(
+    flows: Sequence[torch.Tensor],
+    uncertainties: Sequence[torch.Tensor] | None,
+    flow_gt: torch.Tensor,
+    mask: torch.Tensor,
+    gamma: float = 0.8,
+    uncertainty: str = "laplace",
+    max_flow: float | None = None,
+    min_sigma: float = 1e-3,
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """Sequence flow loss ``L_f = sum_i gamma^(N-i) l_i`` over the N GRU iterations.
+
+    ``l_i`` is the mean, over the valid pixels of the whole batch, of the per-pixel loss
+    summed over the two flow components (an L1 norm), with ``e = F_gt - F_i`` per component:
+
+    - ``"laplace"`` (default): ``|e| / sigma + log(sigma)``, the Laplace negative
+      log-likelihood up to a constant; minimised at ``sigma = |e|``.
+    - ``"paper"``: the paper's literal ``Q |e| + 1/Q`` with ``Q = 1/sigma``, i.e.
+      ``|e| / sigma + sigma``; minimised at ``sigma = sqrt(|e|)``.
+    - ``"none"``: plain L1 ``|e|`` (the baseline); ``uncertainties`` is ignored.
+
+    Valid pixels are ``mask`` and, if ``max_flow`` is set, ``|F_gt|_2 < max_flow`` (RAFT's
+    exclusion of huge flows). A batch without valid pixels gives 0 (never NaN) and a zero
+    gradient. ``sigma`` is clamped below at ``min_sigma`` (the Laplace term is unbounded as
+    ``sigma -> 0``); the head should produce ``sigma >= min_sigma`` so the clamp never acts.
+
+    Args:
+        flows: N predictions ``(B, 2, H, W)``, the last one ``F_N``.
+        uncertainties: N scales ``sigma`` ``(B, 2, H, W)`` (> 0), or None for ``"none"``.
+        flow_gt: ``(B, 2, H, W)``.
+        mask: ``(B, 1, H, W)`` bool, pixels with ground truth.
+        gamma: weight decay towards earlier iterations (the paper: 0.8).
+        uncertainty: ``"laplace"``, ``"paper"`` or ``"none"``.
+        max_flow: optional exclusion threshold in pixels.
+        min_sigma: lower clamp of ``sigma``.
+
+    Returns:
+        ``(loss, parts)``: the scalar loss and detached diagnostics of the last iteration:
+        ``flow_l1`` (mean L1 norm of ``e``), ``flow_epe`` (mean end-point error ``|e|_2``),
+        ``sigma_mean`` (mean ``sigma`` over valid pixels and components, 0 for ``"none"``)
+        and ``valid_pixels`` (count).
+    """
+    if uncertainty not in UNCERTAINTY_MODES:
+        raise ValueError(f"uncertainty must be one of {UNCERTAINTY_MODES}, got {uncertainty!r}")
+    if len(flows) == 0:
+        raise ValueError("flows must hold at least one prediction")
+    check_shape("flow_gt", flow_gt, "B", 2, "H", "W")
+    B, _, H, W = flow_gt.shape
+    check_shape("mask", mask, B, 1, H, W)
+    use_sigma = uncertainty != "none"
+    if use_sigma and (uncertainties is None or len(uncertainties) != len(flows)):
+        got = None if uncertainties is None else len(uncertainties)
+        raise ValueError(
+            f"uncertainty={uncertainty!r} needs one uncertainty map per flow ({len(flows)}), got {got}"
+        )
+
+    valid = mask.bool() & torch.isfinite(flow_gt).all(dim=1, keepdim=True)
+    if max_flow is not None:
+        valid = valid & (flow_gt.norm(dim=1, keepdim=True) < max_flow)
+    count = valid.sum()
+    denom = count.clamp(min=1).to(flow_gt.dtype)
+    gt = torch.where(valid, flow_gt, torch.zeros_like(flow_gt))
+
+    n = len(flows)
+    total = flow_gt.new_zeros(())
+    for i, flow in enumerate(flows):
+        check_shape(f"flows[{i}]", flow, B, 2, H, W)
+        abs_err = (torch.where(valid, flow, torch.zeros_like(flow)) - gt).abs()
+        if use_sigma:
+            check_shape(f"uncertainties[{i}]", uncertainties[i], B, 2, H, W)
+            sigma = torch.where(valid, uncertainties[i], torch.ones_like(uncertainties[i]))
+            sigma = sigma.clamp(min=min_sigma)
+            penalty = torch.log(sigma) if uncertainty == "laplace" else sigma
+            per_pixel = abs_err / sigma + penalty
+        else:
+            per_pixel = abs_err
+        per_pixel = torch.where(valid, per_pixel, torch.zeros_like(per_pixel))
+        total = total + gamma ** (n - 1 - i) * per_pixel.sum() / denom
+
+    with torch.no_grad():
+        err = torch.where(valid, flows[-1] - gt, torch.zeros_like(gt))
+        parts = {
+            "flow_l1": err.abs().sum() / denom,
+            "flow_epe": err.norm(dim=1, keepdim=True).sum() / denom,
+            "sigma_mean": (
+                (torch.where(valid, uncertainties[-1], torch.zeros_like(gt)).sum() / (2 * denom))
+                if use_sigma
+                else flow_gt.new_zeros(())
+            ),
+            "valid_pixels": count,
+        }
+    return total, parts
+
+
+def geodesic_loss(
+    T_pred: torch.Tensor,
+    T_gt: torch.Tensor,
+    translation_weight: float = 1.0,
+    rotation_weight: float = 1.0,
+) -> torch.Tensor:
+    """``L_g = || Log(T_pred^-1 T_gt) ||_1``, averaged over the batch (the paper's eq. 13).
+
+    ``T_pred = T_init dT``. ``Log`` is :func:`~dxq_lightning.geometry.se3_log` (Kornia's
+    ``Se3.log``), giving ``[rho, omega]``: ``omega`` is the rotation vector in radians and
+    ``rho = V(omega)^-1 dt`` in metres (``~ dt`` for calibration-sized rotations). The loss is
+    ``translation_weight * |rho|_1 + rotation_weight * |omega|_1`` per frame. Runs in float64
+    with autocast disabled (small-angle cancellation, NOTES §4) and returns ``T_pred``'s
+    dtype; finite gradients at ``T_pred == T_gt`` (``|x|`` has subgradient 0 at 0).
+
+    Args:
+        T_pred: predicted extrinsics ``(B, 4, 4)``.
+        T_gt: true extrinsics ``(B, 4, 4)``.
+        translation_weight: weight of the metre part.
+        rotation_weight: weight of the radian part.
+
+    Returns:
+        Scalar loss.
+    """
+    check_shape("T_pred", T_pred, "B", 4, 4)
+    check_shape("T_gt", T_gt, T_pred.shape[0], 4, 4)
+    with torch.autocast(device_type=T_pred.device.type, enabled=False):
+        dT = inverse_transform(T_pred.to(torch.float64)) @ T_gt.to(torch.float64)
+        xi = se3_log(dT)
+        per_frame = translation_weight * xi[:, :3].abs().sum(-1) + rotation_weight * xi[:, 3:].abs().sum(-1)
+        loss = per_frame.mean() if per_frame.numel() else per_frame.sum()
+    out_dtype = T_pred.dtype if T_pred.is_floating_point() else torch.float32
+    return loss.to(out_dtype)
+
+
+class DXQLoss(nn.Module):
+    """``L = flow_weight * L_f + geodesic_weight * L_g`` (the paper's eq. 14).
+
+    The paper gives neither lambda; both default to 1. Without ``T_pred`` (the flow-only
+    baseline) the geodesic term is left out.
+
+    Args:
+        flow_weight: ``lambda_f``.
+        geodesic_weight: ``lambda_g``.
+        gamma: sequence weight decay of :func:`flow_loss`.
+        uncertainty: ``"laplace"``, ``"paper"`` or ``"none"`` (see :func:`flow_loss`).
+        max_flow: optional flow exclusion threshold in pixels.
+        min_sigma: lower clamp of ``sigma`` in the flow loss.
+        translation_weight: weight of the metre part of :func:`geodesic_loss`.
+        rotation_weight: weight of the radian part of :func:`geodesic_loss`.
+    """
+
+    def __init__(
+        self,
+        flow_weight: float = 1.0,
+        geodesic_weight: float = 1.0,
+        gamma: float = 0.8,
+        uncertainty: str = "laplace",
+        max_flow: float | None = None,
+        min_sigma: float = 1e-3,
+        translation_weight: float = 1.0,
+        rotation_weight: float = 1.0,
+    ) -> None:
+        super().__init__()
+        if uncertainty not in UNCERTAINTY_MODES:
+            raise ValueError(f"uncertainty must be one of {UNCERTAINTY_MODES}, got {uncertainty!r}")
+        self.flow_weight = flow_weight
+        self.geodesic_weight = geodesic_weight
+        self.gamma = gamma
+        self.uncertainty = uncertainty
+        self.max_flow = max_flow
+        self.min_sigma = min_sigma
+        self.translation_weight = translation_weight
+        self.rotation_weight = rotation_weight
+
+    def forward(
+        self,
+        flows: Sequence[torch.Tensor],
+        uncertainties: Sequence[torch.Tensor] | None,
+        flow_gt: torch.Tensor,
+        mask: torch.Tensor,
+        T_pred: torch.Tensor | None = None,
+        T_gt: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Total loss and its detached parts (``loss``, ``flow_loss``, ``geodesic_loss`` and
+        the :func:`flow_loss` diagnostics); names have no "/" (NOTES §7)."""
+        l_f, parts = flow_loss(
+            flows, uncertainties, flow_gt, mask, self.gamma, self.uncertainty, self.max_flow, self.min_sigma
+        )
+        total = self.flow_weight * l_f
+        parts = {"flow_loss": l_f.detach(), **parts}
+        if T_pred is not None:
+            if T_gt is None:
+                raise ValueError("T_gt is required when T_pred is given")
+            l_g = geodesic_loss(T_pred, T_gt, self.translation_weight, self.rotation_weight)
+            total = total + self.geodesic_weight * l_g.to(total.dtype)
+            parts["geodesic_loss"] = l_g.detach()
+        parts["loss"] = total.detach()
+        return total, parts

@@ -1,0 +1,503 @@
+"""Differentiable, batched Gauss-Newton pose layer (the paper's pose estimation module).
+
+Problem (the paper's eqs. 10 and 11)::
+
+    dT* = argmin_dT  1/2 sum_i  sum_c  w_ic * (p_hat_ic - pi_c(K, T_init dT P_i))^2
+
+with ``P_i`` a LiDAR point, ``p_hat_i = p~_i + F(p~_i)`` the flow-corrected pixel and
+``w_ic`` a per-point (or per-point, per-component) weight. The result is
+``T_pred = T_init @ dT*`` (NOTES §2: the perturbation is recovered on the LiDAR side).
+
+Parametrisation and Jacobian
+----------------------------
+The increment is a right twist ``delta = [rho, omega]`` (Kornia's ``Se3.exp`` order) and
+each iteration updates ``dT <- dT @ exp(delta)``, i.e. ``T <- T @ exp(delta)`` with the
+current estimate ``T = T_init @ dT = [R | t]``. For a LiDAR point ``P`` the camera point is::
+
+    X(delta) = R (exp(delta) P) + t,      exp(delta) P = P + rho + omega x P + O(|delta|^2)
+
+so ``dX/d delta = R [I, -[P]x]`` at ``delta = 0``. (At the first iteration ``dT = I`` and this
+is ``R_init [I, -[p_l]x]`` with ``p_l = dT P = P``, the form in the issue; later iterations
+linearise about the current ``dT``, which puts ``R = R_init R_dT`` in front.) Because
+``R [P]x = [R P]x R`` and ``R P = X - t``::
+
+    R [I, -[P]x] = [I, -[X]x] Ad_T,      Ad_T = [[R, [t]x R], [0, R]]
+
+the camera-frame (left) Jacobian times the adjoint of ``T``. The layer builds the left one
+per point and applies ``Ad_T`` to the 6x6 system (``H = Ad^T H_cam Ad``, ``g = Ad^T g_cam``).
+With ``K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]]``, ``u~ = u - cx = fx X/Z + s Y/Z`` and
+``v~ = v - cy = fy Y/Z``, the pixel Jacobian is
+``d[u, v]/dX = (1/Z) [[fx, s, -u~], [0, fy, -v~]]`` and, crossing each row ``e`` with ``X``
+(``-e^T [X]x = (X x e)^T``), the rows of ``d[u, v]/d(left twist)`` are ``(1/Z) a`` with ::
+
+    a_u = [fx,  s, -u~, -(u~ Y + s Z),  fx Z + u~ X,  s X - fx Y]
+    a_v = [ 0, fy, -v~, -(fy Z + v~ Y), v~ X,         fy X      ]
+
+(for ``s = 0`` these are the textbook ``fx/Z [1, 0, -x, -xy, 1 + x^2, -y]`` and
+``fy/Z [0, 1, -y, -(1 + y^2), xy, x]``). The residual ``r = p_hat - pi`` has Jacobian ``-J``,
+and the damped normal equations ::
+
+    (H + damping * diag(H) + damping_abs * I) delta = J^T W r,     H = J^T W J  (6 x 6)
+
+are accumulated with one batched matrix product over both image axes (``a`` is kept as a
+``(B, 6, 2N)`` tensor, the ``1/Z`` factors go into the per-point weights) and solved in
+float64 with ``torch.linalg.solve``. Residuals are in pixels. The iteration count is fixed
+and the loop is unrolled, so autograd differentiates through every step (no convergence
+test inside the graph).
+"""
+
+from __future__ import annotations
+
+from contextlib import nullcontext
+from dataclasses import dataclass, field
+
+import torch
+from torch import nn
+
+from dxq_lightning.geometry import se3_exp
+from dxq_lightning.geometry._checks import check_shape
+from dxq_lightning.geometry.projection import MIN_DEPTH
+
+__all__ = ["GaussNewtonPose", "weights_from_uncertainty"]
+
+
+def weights_from_uncertainty(
+    sigma: torch.Tensor,
+    point_mask: torch.Tensor,
+    mode: str = "weighted",
+    threshold: float = 0.5,
+    normalisation: str = "rank",
+    weight_range: tuple[float, float] = (1e-3, 1e3),
+) -> torch.Tensor:
+    """Gauss-Newton weights from the network's per-point uncertainty.
+
+    ``sigma`` is a positive scale (larger = less certain; NOTES §2), per point or per point and
+    flow component.
+
+    ``mode="weighted"`` (training): ``w = 1 / sigma^2`` per component, divided by its
+    per-frame geometric mean over the valid points (and components) so that the overall
+    scale of ``sigma`` does not matter (the geometric rather than the arithmetic mean, so
+    that a few very small ``sigma`` do not set the scale for the whole frame), then clamped
+    to ``weight_range`` (relative to that mean; default ``[1e-3, 1e3]``, i.e. ``sigma``
+    within a factor ~31.6 of the typical one). Fully differentiable, the normalisation
+    included; only the clamp stops gradients of weights that are out of range. Same shape
+    as ``sigma``.
+
+    ``mode="gated"`` (inference, the paper's ``S_q``): the per-point uncertainty
+    ``s`` (the mean of the two components if ``sigma`` is ``(B, N, 2)``) is normalised per
+    frame over the valid points, and points with normalised uncertainty strictly below
+    ``threshold`` get weight 1, the others 0. Not differentiable (a hard gate). Normalisations:
+
+    - ``"rank"`` (default): ``rank(s) / (n_valid - 1)`` in ``[0, 1]`` (ties broken by point
+      index; a frame with a single valid point gives it 0). With ``threshold=0.5`` this keeps
+      the more certain half (``ceil((n_valid - 1) / 2)`` points, the lower middle excluded
+      for odd ``n_valid``, e.g. 5 of 10 and 5 of 11), independent of the scale and spread of ``sigma``.
+    - ``"minmax"``: ``(s - min) / (max - min)`` per frame (0 for all points when
+      ``max == min``). Keeps the points in the lower half of the uncertainty *range*, which
+      depends on the extremes.
+
+    The paper says "normalised uncertainty, threshold 0.5" without defining the
+    normalisation; rank is the robust choice.
+
+    Args:
+        sigma: ``(B, N, 2)`` or ``(B, N)`` positive uncertainties.
+        point_mask: ``(B, N)`` bool, valid points (padding is False).
+        mode: ``"weighted"`` or ``"gated"``.
+        threshold: gate on the normalised uncertainty (gated mode).
+        normalisation: ``"rank"`` or ``"minmax"`` (gated mode).
+        weight_range: ``(min, max)`` relative weights (weighted mode).
+
+    Returns:
+        ``weights``: weighted mode ``sigma``'s shape, gated mode ``(B, N)``; 0 where
+        ``point_mask`` is False or ``sigma`` is not finite and positive.
+    """
+    if sigma.dim() == 2:
+        check_shape("sigma", sigma, "B", "N")
+    else:
+        check_shape("sigma", sigma, "B", "N", 2)
+    check_shape("point_mask", point_mask, sigma.shape[0], sigma.shape[1])
+    good = torch.isfinite(sigma) & (sigma > 0)
+    if sigma.dim() == 3:
+        good = good.all(dim=-1)
+    valid = point_mask.bool() & good
+
+    if mode == "weighted":
+        low, high = weight_range
+        if not 0 < low <= 1 <= high:
+            raise ValueError(f"weight_range must satisfy 0 < min <= 1 <= max, got {weight_range}")
+        valid_c = valid.unsqueeze(-1).expand_as(sigma) if sigma.dim() == 3 else valid
+        log_w = -2.0 * torch.log(torch.where(valid_c, sigma, torch.ones_like(sigma)))
+        dims = tuple(range(1, sigma.dim()))
+        count = valid_c.sum(dim=dims).clamp(min=1)
+        log_ref = (log_w * valid_c).sum(dim=dims) / count
+        log_ref = log_ref.view(-1, *([1] * (sigma.dim() - 1)))
+        w = torch.exp(log_w - log_ref).clamp(low, high)
+        return torch.where(valid_c, w, torch.zeros_like(w))
+
+    if mode != "gated":
+        raise ValueError(f"mode must be 'weighted' or 'gated', got {mode!r}")
+    s = sigma.mean(dim=-1) if sigma.dim() == 3 else sigma
+    s = s.detach()
+    n_valid = valid.sum(dim=1, keepdim=True)
+    if normalisation == "rank":
+        filled = torch.where(valid, s, torch.full_like(s, float("inf")))
+        order = torch.argsort(filled, dim=1, stable=True)
+        rank = torch.empty_like(order)
+        rank.scatter_(1, order, torch.arange(s.shape[1], device=s.device).expand_as(order))
+        normalised = rank.to(s.dtype) / (n_valid - 1).clamp(min=1).to(s.dtype)
+    elif normalisation == "minmax":
+        lo = torch.where(valid, s, torch.full_like(s, float("inf"))).amin(dim=1, keepdim=True)
+        hi = torch.where(valid, s, torch.full_like(s, float("-inf"))).amax(dim=1, keepdim=True)
+        span = hi - lo
+        spread = torch.isfinite(span) & (span > 0)
+        normalised = torch.where(
+            spread, (s - lo) / torch.where(spread, span, torch.ones_like(span)), torch.zeros_like(s)
+        )
+    else:
+        raise ValueError(f"normalisation must be 'rank' or 'minmax', got {normalisation!r}")
+    keep = valid & (normalised < threshold)
+    return keep.to(sigma.dtype)
+
+
+class GaussNewtonPose(nn.Module):
+    """Weighted Gauss-Newton refinement of ``T_init`` from 2D-3D correspondences.
+
+    No learnable parameters. Batched over frames and padded points, autocast disabled
+    (half precision ruins a 6x6 solve, NOTES §6). Residuals, the 6x6 solve and the pose
+    update always run in float64; so do the Jacobian and the ``J^T W J`` accumulation unless
+    ``jacobian_dtype=torch.float32``. See the module docstring for the Jacobian.
+
+    Args:
+        iterations: fixed number of unrolled Gauss-Newton steps. From the paper's
+            +-10 cm / +-5 deg, 3-4 steps already reach the least-squares optimum (to ~1e-6 deg,
+            see the benchmark); the default 10 leaves margin for noisy flows.
+        damping: Levenberg damping relative to the diagonal of ``J^T W J``.
+        damping_abs: absolute damping (``* I``, in px^2 per unit weight), keeps empty or
+            degenerate systems solvable.
+        min_points: a frame needs at least this many usable points (mask True, some weight
+            > 0, finite inputs and in front of the camera under ``T_init``); otherwise it
+            returns ``T_init`` with ``ok=False`` (and zero gradients).
+        min_depth: points with camera depth ``<= min_depth`` metres are ignored (re-checked
+            at every iteration).
+        huber_delta: if set, Huber kernel on the per-point residual norm in pixels
+            (IRLS weights ``min(1, delta/|r_i|)``); ``None`` (default) is plain least squares.
+        grad_iterations: if set, only the last ``grad_iterations`` steps are differentiated
+            (the earlier ones run under ``no_grad``: theseus' "truncated" mode, less memory);
+            ``None`` (default) unrolls all of them.
+        jacobian_dtype: dtype of the per-point Jacobian and of the ``J^T W J``, ``J^T W r``
+            products. ``torch.float64`` (default) is exact enough for ``gradcheck``;
+            ``torch.float32`` is ~1.3x faster on a CPU (see ``benchmarks/bench_gauss_newton.py``)
+            and should help far more on GPUs with slow float64. Since the residuals stay
+            float64, a float32 Jacobian only changes the step, not the fixed point
+            ``J^T W r = 0`` (the benchmark's errors agree to 3 digits).
+        cpu_chunk_points: on the CPU, the per-point work of each iteration runs in chunks of
+            frames with about this many points in all (at least one frame) so that the
+            per-point arrays stay in cache (~1.5x faster at 32 x 5000 points); frames are
+            independent, so the result is the same. ``None`` never splits the batch; on other
+            devices it is never split either.
+    """
+
+    def __init__(
+        self,
+        iterations: int = 10,
+        damping: float = 1e-4,
+        damping_abs: float = 1e-6,
+        min_points: int = 6,
+        min_depth: float = MIN_DEPTH,
+        huber_delta: float | None = None,
+        grad_iterations: int | None = None,
+        jacobian_dtype: torch.dtype = torch.float64,
+        cpu_chunk_points: int | None = 40_000,
+    ) -> None:
+        super().__init__()
+        if iterations < 1:
+            raise ValueError(f"iterations must be >= 1, got {iterations}")
+        if damping < 0 or damping_abs <= 0:
+            raise ValueError(
+                f"need damping >= 0 and damping_abs > 0, got damping={damping}, damping_abs={damping_abs}"
+            )
+        if min_points < 3:
+            raise ValueError(f"min_points must be >= 3 (6 unknowns, 2 equations per point), got {min_points}")
+        if huber_delta is not None and huber_delta <= 0:
+            raise ValueError(f"huber_delta must be > 0 or None, got {huber_delta}")
+        if grad_iterations is not None and not 0 <= grad_iterations <= iterations:
+            raise ValueError(f"grad_iterations must be in [0, iterations], got {grad_iterations}")
+        if jacobian_dtype not in (torch.float32, torch.float64):
+            raise ValueError(f"jacobian_dtype must be torch.float32 or torch.float64, got {jacobian_dtype}")
+        self.iterations = iterations
+        self.damping = damping
+        self.damping_abs = damping_abs
+        self.min_points = min_points
+        self.min_depth = min_depth
+        self.huber_delta = huber_delta
+        self.grad_iterations = grad_iterations
+        self.jacobian_dtype = jacobian_dtype
+        if cpu_chunk_points is not None and cpu_chunk_points < 1:
+            raise ValueError(f"cpu_chunk_points must be >= 1 or None, got {cpu_chunk_points}")
+        self.cpu_chunk_points = cpu_chunk_points
+
+    def extra_repr(self) -> str:
+        return (
+            f"iterations={self.iterations}, damping={self.damping}, damping_abs={self.damping_abs}, "
+            f"min_points={self.min_points}, huber_delta={self.huber_delta}, "
+            f"grad_iterations={self.grad_iterations}, jacobian_dtype={self.jacobian_dtype}, "
+            f"cpu_chunk_points={self.cpu_chunk_points}"
+        )
+
+    def forward(
+        self,
+        points: torch.Tensor,
+        targets: torch.Tensor,
+        weights: torch.Tensor,
+        point_mask: torch.Tensor,
+        K: torch.Tensor,
+        T_init: torch.Tensor,
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Solve for ``T_pred = T_init @ dT*``.
+
+        Args:
+            points: LiDAR-frame points ``(B, N, 3)``.
+            targets: corrected pixels ``p_hat = p~ + F`` ``(B, N, 2)``.
+            weights: ``(B, N)`` per point or ``(B, N, 2)`` per component, ``>= 0``
+                (e.g. from :func:`weights_from_uncertainty`); non-positive means unused.
+            point_mask: ``(B, N)`` bool, False for padding (padded values may be garbage,
+                NaN included: they never enter the computation).
+            K: intrinsics ``(B, 3, 3)``, ``[[fx, s, cx], [0, fy, cy], [0, 0, 1]]``.
+            T_init: initial extrinsics ``(B, 4, 4)`` (LiDAR to camera).
+
+        Returns:
+            - ``T_pred`` ``(B, 4, 4)`` in ``T_init``'s dtype; differentiable w.r.t. ``targets``,
+              ``weights``, ``points``, ``K`` and ``T_init``.
+            - diagnostics, detached ``(B,)`` tensors:
+
+              - ``rms_px``: weighted RMS reprojection error at ``T_pred`` in pixels,
+                ``sqrt(sum_ic w_ic r_ic^2 / (sum_ic w_ic / 2))`` (the weighted mean of
+                ``|r_i|^2``; input weights, no Huber factor); 0 if no usable point.
+              - ``effective_points``: ``(sum_i w_i)^2 / sum_i w_i^2`` with ``w_i`` the mean of
+                the point's component weights (Kish's effective sample size: the count of
+                usable points when all weights are equal); 0 if none.
+              - ``condition``: ``lambda_max / lambda_min`` of the undamped ``J^T W J`` at the
+                last linearisation point after Jacobi scaling ``D^-1/2 H D^-1/2``
+                (``D = diag(H)``), which removes the metre/radian unit mismatch; 1 is
+                perfect, large means some direction is poorly observed; ``inf`` for frames
+                with ``ok=False`` or a singular system.
+              - ``ok`` bool: False where the frame had fewer than ``min_points`` usable
+                points and ``T_init`` was returned.
+        """
+        check_shape("points", points, "B", "N", 3)
+        B, N = points.shape[:2]
+        check_shape("targets", targets, B, N, 2)
+        if weights.dim() == 2:
+            check_shape("weights", weights, B, N)
+        else:
+            check_shape("weights", weights, B, N, 2)
+        check_shape("point_mask", point_mask, B, N)
+        check_shape("K", K, B, 3, 3)
+        check_shape("T_init", T_init, B, 4, 4)
+        out_dtype = T_init.dtype if T_init.is_floating_point() else torch.float32
+        with torch.autocast(device_type=points.device.type, enabled=False):
+            T_pred, diagnostics = self._solve(points, targets, weights, point_mask, K, T_init)
+        return T_pred.to(out_dtype), diagnostics
+
+    def _solve(self, points, targets, weights, point_mask, K, T_init):
+        f64 = torch.float64
+        B, N = points.shape[:2]
+        K, T_init = K.to(f64), T_init.to(f64)
+        if weights.dim() == 2:
+            weights = weights.unsqueeze(-1).expand(-1, -1, 2)
+        # Channel-first and contiguous: every per-point quantity below is a (B, N) row, and
+        # the two image axes are stacked along N ([u_1..u_N, v_1..v_N]) so that one bmm
+        # accumulates both.
+        points = points.transpose(1, 2).to(f64, memory_format=torch.contiguous_format)
+        targets = targets.transpose(1, 2).to(f64).reshape(B, 2 * N)
+        weights = weights.transpose(1, 2).to(f64).reshape(B, 2 * N)
+
+        # Sanitise first: padded entries may hold NaN/inf, and torch.where also keeps them
+        # out of the backward pass (their gradient is exactly zero). A sum is non-finite iff
+        # one of its terms is (or it overflows, which is garbage too); comparisons with NaN
+        # are False, so the tests below are safe on the raw values.
+        with torch.no_grad():
+            total = points.sum(dim=1) + targets[:, :N] + targets[:, N:] + weights[:, :N] + weights[:, N:]
+            has_weight = (weights[:, :N] > 0) | (weights[:, N:] > 0)
+            z_init = torch.baddbmm(T_init[:, 2:3, 3:], T_init[:, 2:3, :3], points).squeeze(1)
+            usable = point_mask.bool() & torch.isfinite(total) & has_weight & (z_init > self.min_depth)
+            ok = usable.sum(dim=1) >= self.min_points
+            keep = usable & ok.unsqueeze(-1)
+            keep2 = keep.repeat(1, 2)
+        points = torch.where(keep.unsqueeze(1), points, torch.zeros_like(points))
+        targets = torch.where(keep2, targets, torch.zeros_like(targets))
+        weights = torch.where(keep2 & (weights > 0), weights, torch.zeros_like(weights))
+        targets_c = targets - K[:, :2, 2].repeat_interleave(N, dim=1)  # relative to (cx, cy)
+        problem = _Problem(points, targets_c, weights, K, self.jacobian_dtype)
+        # On the CPU the per-point work runs in chunks of frames that stay in cache; the small
+        # per-frame steps (solve, exp) always run on the whole batch.
+        chunk = B
+        if points.device.type == "cpu" and self.cpu_chunk_points is not None:
+            chunk = max(1, self.cpu_chunk_points // max(N, 1))
+        chunks = [(slice(i, i + chunk), problem.narrow(i, chunk)) for i in range(0, B, chunk)]
+
+        eye = torch.eye(6, dtype=f64, device=points.device)
+        T = T_init
+        n_free = 0 if self.grad_iterations is None else self.iterations - self.grad_iterations
+        H = None
+        for it in range(self.iterations):
+            context = torch.no_grad() if it < n_free else nullcontext()
+            with context:
+                if len(chunks) == 1:
+                    H_a, g_a = self._normal_equations(problem, T)
+                else:
+                    parts = [self._normal_equations(sub, T[rows]) for rows, sub in chunks]
+                    H_a = torch.cat([p[0] for p in parts])
+                    g_a = torch.cat([p[1] for p in parts])
+                M = problem.row_map @ _adjoint(T)
+                H = M.transpose(1, 2) @ H_a @ M
+                g = M.transpose(1, 2) @ g_a
+                diag = torch.diagonal(H, dim1=1, dim2=2)
+                H_damped = H + torch.diag_embed(self.damping * diag) + self.damping_abs * eye
+                delta = torch.linalg.solve(H_damped, g).squeeze(-1)
+                # A non-finite step (only possible from non-finite K or T_init) is skipped.
+                finite = torch.isfinite(delta).all(dim=-1, keepdim=True)
+                delta = torch.where(finite, delta, torch.zeros_like(delta))
+                T = T @ se3_exp(delta)
+            if it + 1 == n_free:
+                T = T.detach()
+
+        T_pred = torch.where(ok.view(-1, 1, 1), T, T_init)
+        diagnostics = self._diagnostics(problem, T_pred.detach(), H.detach(), ok)
+        return T_pred, diagnostics
+
+    def _project(self, problem: _Problem, T: torch.Tensor):
+        """Camera points ``X (B, 3, N)``, ``1/Z (B, N)`` (0 behind the camera), pixels relative to
+        ``(cx, cy)`` ``(B, 2, N)``, residuals ``(B, 2N)`` and the in-front mask, in float64."""
+        X = torch.baddbmm(T[:, :3, 3:], T[:, :3, :3], problem.points)
+        Z = X[:, 2]
+        front = (Z > self.min_depth).detach()
+        # 1/Z is 0 behind the camera, which zeroes those points' weights below; the clamp
+        # keeps the division (and its gradient) finite.
+        inv_z = front.to(Z.dtype) / Z.clamp(min=self.min_depth)
+        uv_c = problem.K[:, :2, :2] @ (X[:, :2] * inv_z.unsqueeze(1))
+        residual = problem.targets_c - uv_c.reshape(uv_c.shape[0], -1)
+        return X, inv_z, uv_c, residual, front
+
+    def _normal_equations(self, problem: _Problem, T: torch.Tensor):
+        """``A Omega A^T (B, 6, 6)`` and ``A W' r (B, 6, 1)`` at ``T`` in float64, i.e. ``J^T W J``
+        and ``J^T W r`` before the change of basis ``M = L^T Ad_T`` (``J = (A^T / Z) M``)."""
+        X, inv_z, uv_c, residual, _ = self._project(problem, T)
+        B, N = inv_z.shape
+        w = problem.weights
+        if self.huber_delta is not None:
+            r2 = residual * residual
+            norm = torch.sqrt(r2[:, :N] + r2[:, N:] + 1e-12)
+            w = w * torch.clamp(self.huber_delta / norm, max=1.0).repeat(1, 2)
+        inv_z2 = inv_z.repeat(1, 2)
+        w_z = w * inv_z2  # J = a / Z: one 1/Z for g, two for H
+        omega = w_z * inv_z2
+
+        jd = self.jacobian_dtype
+        K = problem.K.to(jd)
+        fx, s, fy = K[:, 0:1, 0], K[:, 0:1, 1], K[:, 1:2, 1]
+        X = X.to(jd)
+        Xx, Xy, Xz = X[:, 0], X[:, 1], X[:, 2]
+        u_c, v_c = uv_c[:, 0].to(jd), uv_c[:, 1].to(jd)
+        # Rows a_u, a_v of the module docstring, interleaved so that the view is
+        # (B, 6, 2N) = [a_u | a_v] per row. Rows 2 and 3 are stored negated and rows 0 and 1
+        # as the constant [1 | 0], [0 | 1]; `problem.row_map` restores both on the 6x6 system.
+        if problem.has_skew:
+            row3_u, row5_u = u_c * Xy + s * Xz, s * Xx - fx * Xy
+        else:
+            row3_u, row5_u = u_c * Xy, -fx * Xy
+        A = torch.stack(
+            [  # (u, v) pairs of rows 0 to 5
+                problem.ones,
+                problem.zeros,
+                problem.zeros,
+                problem.ones,
+                u_c,
+                v_c,
+                row3_u,
+                fy * Xz + v_c * Xy,
+                fx * Xz + u_c * Xx,
+                v_c * Xx,
+                row5_u,
+                fy * Xx,
+            ],
+            dim=1,
+        ).view(B, 6, 2 * N)
+        H_a = ((A * omega.to(jd).unsqueeze(1)) @ A.transpose(1, 2)).to(torch.float64)
+        g_a = (A @ (w_z * residual).to(jd).unsqueeze(-1)).to(torch.float64)
+        return H_a, g_a
+
+    @torch.no_grad()
+    def _diagnostics(self, problem: _Problem, T, H, ok):
+        *_, residual, front = self._project(problem, T)
+        weights = problem.weights.detach()
+        w = weights * front.repeat(1, 2)
+        w_sum = w.sum(dim=1)
+        rms = torch.sqrt((w * residual * residual).sum(dim=1) / (w_sum / 2).clamp(min=1e-300))
+        rms = torch.where(w_sum > 0, rms, torch.zeros_like(rms))
+
+        N = front.shape[1]
+        w_point = (weights[:, :N] + weights[:, N:]) / 2
+        s1, s2 = w_point.sum(dim=1), (w_point * w_point).sum(dim=1)
+        effective = torch.where(s2 > 0, s1 * s1 / s2.clamp(min=1e-300), torch.zeros_like(s1))
+
+        d = torch.diagonal(H, dim1=1, dim2=2)
+        scale = torch.where(d > 0, d, torch.ones_like(d)).rsqrt()
+        eig = torch.linalg.eigvalsh(scale.unsqueeze(-1) * H * scale.unsqueeze(-2))
+        lo, hi = eig[:, 0], eig[:, -1]
+        good = ok & (d > 0).all(dim=-1) & (lo > hi * 1e-15)
+        inf = torch.full_like(lo, float("inf"))
+        condition = torch.where(good, hi / torch.where(good, lo, torch.ones_like(lo)), inf)
+        return {"rms_px": rms, "effective_points": effective, "condition": condition, "ok": ok}
+
+
+def _adjoint(T: torch.Tensor) -> torch.Tensor:
+    """``Ad_T = [[R, [t]x R], [0, R]]`` ``(B, 6, 6)`` for twists ordered ``[rho, omega]``."""
+    R, t = T[:, :3, :3], T[:, :3, 3]
+    zero = torch.zeros_like(t[:, 0])
+    t_x = torch.stack(
+        [zero, -t[:, 2], t[:, 1], t[:, 2], zero, -t[:, 0], -t[:, 1], t[:, 0], zero], dim=-1
+    ).view(-1, 3, 3)
+    top = torch.cat([R, t_x @ R], dim=2)
+    bottom = torch.cat([torch.zeros_like(R), R], dim=2)
+    return torch.cat([top, bottom], dim=1)
+
+
+@dataclass
+class _Problem:
+    """The sanitised float64 inputs of one solve, channel-first; ``u`` then ``v`` along 2N."""
+
+    points: torch.Tensor  # (B, 3, N) LiDAR points
+    targets_c: torch.Tensor  # (B, 2N) [u_1..u_N, v_1..v_N] minus (cx, cy)
+    weights: torch.Tensor  # (B, 2N), 0 for unusable points
+    K: torch.Tensor  # (B, 3, 3)
+    jacobian_dtype: torch.dtype
+    ones: torch.Tensor = field(init=False)  # (B, N) in jacobian_dtype
+    zeros: torch.Tensor = field(init=False)  # (B, N) in jacobian_dtype
+    row_map: torch.Tensor = field(init=False)  # (B, 6, 6)
+    has_skew: bool = field(init=False)
+
+    def narrow(self, start: int, length: int) -> _Problem:
+        """Frames ``start:start + length`` (views, no copies)."""
+        sub = _Problem.__new__(_Problem)
+        for name in ("points", "targets_c", "weights", "K", "ones", "zeros", "row_map"):
+            setattr(sub, name, getattr(self, name)[start : start + length])
+        sub.jacobian_dtype, sub.has_skew = self.jacobian_dtype, self.has_skew
+        return sub
+
+    def __post_init__(self) -> None:
+        B, N = self.points.shape[0], self.points.shape[2]
+        K = self.K
+        # Rows 0, 1 of the stored A are the constants [1 | 0] and [0 | 1] and rows 2, 3 are
+        # negated, so a = L A with L = [[fx, 0], [s, fy]] (+) diag(-1, -1, 1, 1); `row_map`
+        # is L^T (differentiable in K). Built on the device: no host-to-device copy per
+        # iteration.
+        self.ones = torch.ones(B, N, dtype=self.jacobian_dtype, device=K.device)
+        self.zeros = torch.zeros(B, N, dtype=self.jacobian_dtype, device=K.device)
+        one = torch.ones_like(K[:, 0, 0])
+        diagonal = torch.stack([K[:, 0, 0], K[:, 1, 1], -one, -one, one, one], dim=-1)
+        skew_at_01 = torch.zeros(6, 6, dtype=K.dtype, device=K.device)
+        skew_at_01[0, 1] = 1.0
+        self.row_map = torch.diag_embed(diagonal) + K[:, 0, 1, None, None] * skew_at_01
+        # One host sync per solve: skip the skew terms for the usual s = 0.
+        self.has_skew = bool((K[:, 0, 1] != 0).any())

@@ -1,0 +1,444 @@
+"""Gauss-Newton pose layer: exact recovery, OpenCV agreement, gradcheck, degenerate input."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from dxq_lightning.geometry import (
+    calibration_error,
+    euler_to_matrix,
+    inverse_transform,
+    make_transform,
+    project_points,
+    sample_perturbation,
+    se3_exp,
+)
+from dxq_lightning.model.gauss_newton import GaussNewtonPose, weights_from_uncertainty
+
+F64 = torch.float64
+HEIGHT, WIDTH = 375, 1242
+K_KITTI = torch.tensor([[721.0, 0.0, 609.0], [0.0, 721.0, 172.0], [0.0, 0.0, 1.0]], dtype=F64)
+R_KITTI = torch.tensor([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]], dtype=F64)
+
+
+def make_scene(batch: int, n: int, seed: int = 0, noise_px: float = 0.0):
+    """Points at 5-50 m that project inside a KITTI-like image under a KITTI-like T_gt.
+
+    Returns points (B, N, 3), clean/noisy targets under T_gt (B, N, 2), K, T_gt, T_init.
+    """
+    g = torch.Generator().manual_seed(seed)
+    offsets = (torch.rand(batch, 3, generator=g, dtype=F64) * 2 - 1) * math.radians(2.0)
+    R_gt = R_KITTI @ euler_to_matrix(offsets)
+    t_gt = (
+        torch.tensor([0.06, -0.08, -0.27], dtype=F64)
+        + (torch.rand(batch, 3, generator=g, dtype=F64) - 0.5) * 0.1
+    )
+    T_gt = make_transform(R_gt, t_gt)
+    u = torch.rand(batch, n, generator=g, dtype=F64) * (WIDTH - 1)
+    v = torch.rand(batch, n, generator=g, dtype=F64) * (HEIGHT - 1)
+    z = 5.0 + torch.rand(batch, n, generator=g, dtype=F64) * 45.0
+    cam = torch.stack([(u - 609.0) / 721.0 * z, (v - 172.0) / 721.0 * z, z], dim=-1)
+    points = (cam - t_gt[:, None]) @ R_gt  # R^T (X - t), row-vector form
+    K = K_KITTI.expand(batch, 3, 3).clone()
+    targets, _, _ = project_points(points, T_gt, K)
+    if noise_px > 0:
+        targets = targets + torch.randn(targets.shape, generator=g, dtype=F64) * noise_px
+    dT = sample_perturbation(batch, generator=g)
+    T_init = T_gt @ inverse_transform(dT)
+    return points, targets, K, T_gt, T_init
+
+
+def all_true(batch, n):
+    return torch.ones(batch, n, dtype=torch.bool)
+
+
+def max_errors(T_pred, T_gt):
+    err = calibration_error(T_pred, T_gt)
+    return err["E_r"].max().item(), err["E_t"].max().item()
+
+
+def test_recovers_perturbation_exactly():
+    points, targets, K, T_gt, T_init = make_scene(8, 300, seed=1)
+    B, N = points.shape[:2]
+    T_pred, diag = GaussNewtonPose(iterations=10)(
+        points, targets, torch.ones(B, N, dtype=F64), all_true(B, N), K, T_init
+    )
+    rot_deg, trans_cm = max_errors(T_pred, T_gt)
+    assert rot_deg < 1e-4 and trans_cm < 1e-3
+    assert diag["ok"].all()
+    assert (diag["rms_px"] < 1e-6).all()
+    torch.testing.assert_close(diag["effective_points"], torch.full((B,), float(N), dtype=F64))
+    assert torch.isfinite(diag["condition"]).all() and (diag["condition"] >= 1).all()
+    # Sanity: the perturbation itself was not small.
+    init_rot, init_trans = max_errors(T_init, T_gt)
+    assert init_rot > 1.0 and init_trans > 3.0
+
+
+def test_zero_weight_outliers_are_ignored():
+    points, targets, K, T_gt, T_init = make_scene(6, 400, seed=2)
+    B, N = points.shape[:2]
+    g = torch.Generator().manual_seed(3)
+    outlier = torch.rand(B, N, generator=g) < 0.3
+    shift = (torch.rand(B, N, 2, generator=g, dtype=F64) * 2 - 1) * 150.0
+    targets = torch.where(outlier.unsqueeze(-1), targets + shift, targets)
+    weights = (~outlier).to(F64)
+    T_pred, diag = GaussNewtonPose()(points, targets, weights, all_true(B, N), K, T_init)
+    rot_deg, trans_cm = max_errors(T_pred, T_gt)
+    assert rot_deg < 1e-4 and trans_cm < 1e-3
+    torch.testing.assert_close(diag["effective_points"], (~outlier).sum(1).to(F64))
+    # The same outliers with unit weight do hurt: the test can fail.
+    T_bad, _ = GaussNewtonPose()(points, targets, torch.ones(B, N, dtype=F64), all_true(B, N), K, T_init)
+    assert max_errors(T_bad, T_gt)[0] > 1e-2
+
+
+def test_matches_opencv_iterative_with_pixel_noise_on_the_same_inliers():
+    points, targets, K, T_gt, T_init = make_scene(4, 500, seed=4, noise_px=1.0)
+    B, N = points.shape[:2]
+    outlier = torch.rand(B, N, generator=torch.Generator().manual_seed(40)) < 0.3
+    targets = torch.where(outlier.unsqueeze(-1), targets + 60.0, targets)
+    T_pred, _ = GaussNewtonPose(iterations=10)(points, targets, (~outlier).to(F64), all_true(B, N), K, T_init)
+    for b in range(B):
+        keep = (~outlier[b]).numpy()
+        Ti = T_init[b].numpy()
+        rvec, _ = cv2.Rodrigues(Ti[:3, :3])
+        tvec = Ti[:3, 3:].copy()
+        found, rvec, tvec = cv2.solvePnP(
+            points[b].numpy()[keep],
+            targets[b].numpy()[keep],
+            K[b].numpy(),
+            None,
+            rvec,
+            tvec,
+            useExtrinsicGuess=True,
+            flags=cv2.SOLVEPNP_ITERATIVE,
+        )
+        assert found
+        T_cv = np.eye(4)
+        T_cv[:3, :3] = cv2.Rodrigues(rvec)[0]
+        T_cv[:3, 3] = tvec.ravel()
+        err = calibration_error(T_pred[b : b + 1], torch.from_numpy(T_cv)[None])
+        assert err["E_r"].item() < 0.01 and err["E_t"].item() < 0.05
+    # With noise the pose is no longer exact, so agreement above is not trivial.
+    assert max_errors(T_pred, T_gt)[0] > 1e-4
+
+
+def _reference_gauss_newton_step(points, targets, weights, K, T):
+    """One undamped GN step with the Jacobian from autograd (independent of the layer)."""
+
+    def residual(delta):
+        # Full pinhole K @ X (Kornia's project_points ignores the skew K[0, 1]).
+        Tk = T @ se3_exp(delta)
+        uvw = (points @ Tk[:, :3, :3].transpose(1, 2) + Tk[:, None, :3, 3]) @ K.transpose(1, 2)
+        return (targets - uvw[..., :2] / uvw[..., 2:]).reshape(points.shape[0], -1)
+
+    delta0 = torch.zeros(points.shape[0], 6, dtype=F64)
+    r = residual(delta0)
+    J = -torch.autograd.functional.jacobian(residual, delta0)  # (B, 2N, B, 6)
+    J = torch.stack([J[b, :, b] for b in range(points.shape[0])])  # (B, 2N, 6)
+    w = weights.unsqueeze(-1).expand(-1, -1, 2).reshape(points.shape[0], -1)
+    H = J.transpose(1, 2) @ (J * w.unsqueeze(-1))
+    g = J.transpose(1, 2) @ (w * r).unsqueeze(-1)
+    return T @ se3_exp(torch.linalg.solve(H, g).squeeze(-1))
+
+
+@pytest.mark.parametrize("skew", [0.0, 3.5])
+def test_one_step_equals_autograd_gauss_newton_step(skew):
+    """Checks the analytic Jacobian (module docstring) against autograd, skewed K included."""
+    points, targets, K, _, T_init = make_scene(3, 40, seed=5, noise_px=0.5)
+    K[:, 0, 1] = skew
+    K[:, 1, 1] = 700.0
+    weights = 0.5 + torch.rand(3, 40, generator=torch.Generator().manual_seed(6), dtype=F64)
+    layer = GaussNewtonPose(iterations=1, damping=0.0, damping_abs=1e-12)
+    T_one, _ = layer(points, targets, weights, all_true(3, 40), K, T_init)
+    torch.testing.assert_close(
+        T_one, _reference_gauss_newton_step(points, targets, weights, K, T_init), atol=1e-10, rtol=0
+    )
+
+
+def test_gradcheck_targets_and_weights():
+    points, targets, K, _, T_init = make_scene(2, 12, seed=7, noise_px=2.0)
+    weights = 0.5 + torch.rand(2, 12, 2, generator=torch.Generator().manual_seed(8), dtype=F64)
+    mask = all_true(2, 12)
+    layer = GaussNewtonPose(iterations=3)
+
+    def f(tgt, w):
+        return layer(points, tgt, w, mask, K, T_init)[0]
+
+    assert torch.autograd.gradcheck(f, (targets.requires_grad_(), weights.requires_grad_()))
+
+
+def test_gradcheck_points_intrinsics_and_per_point_weights_with_huber():
+    points, targets, K, _, T_init = make_scene(2, 10, seed=9, noise_px=2.0)
+    weights = 0.5 + torch.rand(2, 10, generator=torch.Generator().manual_seed(10), dtype=F64)
+    layer = GaussNewtonPose(iterations=2, huber_delta=1.5)
+
+    def f(p, w, k):
+        return layer(p, targets, w, all_true(2, 10), k, T_init)[0]
+
+    inputs = (points.requires_grad_(), weights.requires_grad_(), K.requires_grad_())
+    assert torch.autograd.gradcheck(f, inputs, fast_mode=True)
+
+
+def _assert_finite_outputs_and_grads(points, targets, weights, mask, K, T_init, expect_ok):
+    targets = targets.clone().requires_grad_()
+    weights = weights.clone().requires_grad_()
+    T_pred, diag = GaussNewtonPose()(points, targets, weights, mask, K, T_init)
+    assert torch.isfinite(T_pred).all()
+    assert torch.isfinite(diag["rms_px"]).all() and torch.isfinite(diag["effective_points"]).all()
+    assert diag["ok"].tolist() == expect_ok
+    T_pred.sum().backward()
+    assert torch.isfinite(targets.grad).all() and torch.isfinite(weights.grad).all()
+    return T_pred, diag, targets.grad, weights.grad
+
+
+def test_all_weights_zero_returns_init_with_zero_gradient():
+    points, targets, K, _, T_init = make_scene(2, 50, seed=11)
+    T_pred, diag, g_t, g_w = _assert_finite_outputs_and_grads(
+        points, targets, torch.zeros(2, 50, dtype=F64), all_true(2, 50), K, T_init, [False, False]
+    )
+    torch.testing.assert_close(T_pred, T_init, atol=0, rtol=0)
+    assert (g_t == 0).all() and (g_w == 0).all()
+    assert torch.isinf(diag["condition"]).all()
+    assert (diag["rms_px"] == 0).all() and (diag["effective_points"] == 0).all()
+
+
+def test_two_points_fall_back_but_other_frames_solve():
+    points, targets, K, T_gt, T_init = make_scene(2, 50, seed=12)
+    mask = all_true(2, 50)
+    mask[0, 2:] = False
+    T_pred, _, _, _ = _assert_finite_outputs_and_grads(
+        points, targets, torch.ones(2, 50, dtype=F64), mask, K, T_init, [False, True]
+    )
+    torch.testing.assert_close(T_pred[0], T_init[0], atol=0, rtol=0)
+    assert max_errors(T_pred[1:], T_gt[1:])[0] < 1e-4
+
+
+def test_coincident_points_stay_finite():
+    points, targets, K, _, T_init = make_scene(1, 10, seed=13)
+    points = points[:, :1].expand(1, 10, 3).clone()
+    targets = targets[:, :1].expand(1, 10, 2).clone() + 3.0
+    _, diag, _, _ = _assert_finite_outputs_and_grads(
+        points, targets, torch.ones(1, 10, dtype=F64), all_true(1, 10), K, T_init, [True]
+    )
+    # Rank 2 of 6: the conditioning measure says so.
+    assert diag["condition"].item() > 1e8
+
+
+def test_points_behind_camera_are_ignored():
+    points, targets, K, T_gt, T_init = make_scene(1, 60, seed=14)
+    # Mirror 20 points through the camera centre (under T_gt): behind the camera, with
+    # garbage targets that would wreck the fit if used.
+    cam = points @ T_gt[0, :3, :3].T + T_gt[0, :3, 3]
+    behind = cam.clone()
+    behind[0, :20] = -cam[0, :20]
+    points_b = (behind - T_gt[0, :3, 3]) @ T_gt[0, :3, :3]
+    targets_b = targets.clone()
+    targets_b[0, :20] = 0.0
+    T_pred, _, _, _ = _assert_finite_outputs_and_grads(
+        points_b, targets_b, torch.ones(1, 60, dtype=F64), all_true(1, 60), K, T_init, [True]
+    )
+    assert max_errors(T_pred, T_gt)[0] < 1e-4
+    # All behind: fallback.
+    all_behind = points_b[:, :20].repeat(1, 3, 1)
+    _assert_finite_outputs_and_grads(
+        all_behind, targets_b, torch.ones(1, 60, dtype=F64), all_true(1, 60), K, T_init, [False]
+    )
+
+
+def test_all_masked_with_nan_garbage_is_nan_free():
+    points, targets, K, _, T_init = make_scene(2, 20, seed=15)
+    points = torch.full_like(points, float("nan"))
+    targets = torch.full_like(targets, float("inf"))
+    weights = torch.full((2, 20), float("nan"), dtype=F64)
+    T_pred, _, g_t, g_w = _assert_finite_outputs_and_grads(
+        points, targets, weights, torch.zeros(2, 20, dtype=torch.bool), K, T_init, [False, False]
+    )
+    torch.testing.assert_close(T_pred, T_init, atol=0, rtol=0)
+    assert (g_t == 0).all() and (g_w == 0).all()
+
+
+@pytest.mark.parametrize("cpu_chunk_points", [None, 160])
+def test_batch_equals_per_frame(cpu_chunk_points):
+    """Also with the CPU chunking (160 points = 2 frames per chunk)."""
+    points, targets, K, _, T_init = make_scene(5, 80, seed=16, noise_px=1.0)
+    weights = 0.2 + torch.rand(5, 80, 2, generator=torch.Generator().manual_seed(17), dtype=F64)
+    layer = GaussNewtonPose(iterations=5, cpu_chunk_points=cpu_chunk_points)
+    T_batch, diag_batch = layer(points, targets, weights, all_true(5, 80), K, T_init)
+    for b in range(5):
+        s = slice(b, b + 1)
+        T_one, diag_one = layer(points[s], targets[s], weights[s], all_true(1, 80), K[s], T_init[s])
+        torch.testing.assert_close(T_batch[s], T_one, atol=1e-12, rtol=0)
+        for key in ("rms_px", "effective_points", "condition"):
+            torch.testing.assert_close(diag_batch[key][s], diag_one[key], atol=1e-9, rtol=1e-9)
+
+
+def test_padding_with_garbage_does_not_change_the_result():
+    points, targets, K, _, T_init = make_scene(2, 60, seed=18, noise_px=1.0)
+    layer = GaussNewtonPose(iterations=5)
+    weights = torch.ones(2, 60, dtype=F64)
+    T_ref, diag_ref = layer(points, targets, weights, all_true(2, 60), K, T_init)
+    pad = 25
+    garbage_p = torch.cat(
+        [torch.full((2, 5, 3), float("nan")), torch.full((2, 10, 3), 1e30), -torch.ones(2, 10, 3)], 1
+    )
+    garbage_t = torch.cat([torch.full((2, 5, 2), float("inf")), torch.randn(2, 20, 2) * 1e6], 1)
+    garbage_w = torch.cat([torch.full((2, 5), float("nan")), torch.full((2, 20), 1e9)], 1)
+    mask = torch.cat([all_true(2, 60), torch.zeros(2, pad, dtype=torch.bool)], 1)
+    T_pad, diag_pad = layer(
+        torch.cat([points, garbage_p.to(F64)], 1),
+        torch.cat([targets, garbage_t.to(F64)], 1),
+        torch.cat([weights, garbage_w.to(F64)], 1),
+        mask,
+        K,
+        T_init,
+    )
+    torch.testing.assert_close(T_pad, T_ref, atol=1e-12, rtol=0)
+    torch.testing.assert_close(diag_pad["rms_px"], diag_ref["rms_px"], atol=1e-9, rtol=0)
+
+
+def test_weight_scale_does_not_matter_much_and_diagnostics_match_hand_values():
+    points, targets, K, _, T_init = make_scene(2, 100, seed=19, noise_px=1.5)
+    weights = 0.1 + torch.rand(2, 100, generator=torch.Generator().manual_seed(20), dtype=F64)
+    layer = GaussNewtonPose()
+    T_pred, diag = layer(points, targets, weights, all_true(2, 100), K, T_init)
+    T_scaled, _ = layer(points, targets, weights * 1000.0, all_true(2, 100), K, T_init)
+    torch.testing.assert_close(T_scaled, T_pred, atol=1e-9, rtol=0)
+    uv, _, _ = project_points(points, T_pred, K)
+    sq = ((targets - uv) ** 2).sum(-1)
+    rms = torch.sqrt((weights * sq).sum(1) / weights.sum(1))
+    torch.testing.assert_close(diag["rms_px"], rms, atol=1e-9, rtol=1e-9)
+    torch.testing.assert_close(diag["effective_points"], weights.sum(1) ** 2 / (weights**2).sum(1))
+    # Noise of 1.5 px per component: rms of the 2-vector is about 1.5 * sqrt(2).
+    assert ((diag["rms_px"] > 1.5) & (diag["rms_px"] < 2.7)).all()
+
+
+def test_float32_inputs_autocast_and_float32_jacobian():
+    points, targets, K, T_gt, T_init = make_scene(3, 200, seed=21)
+    w = torch.ones(3, 200)
+    args = (points.float(), targets.float(), w, all_true(3, 200), K.float(), T_init.float())
+    T32, _ = GaussNewtonPose()(*args)
+    assert T32.dtype == torch.float32
+    with torch.autocast(device_type="cpu", dtype=torch.bfloat16):
+        T_auto, _ = GaussNewtonPose()(*args)
+    torch.testing.assert_close(T_auto, T32, atol=0, rtol=0)
+    assert max_errors(T32.double(), T_gt)[0] < 1e-3
+    # float32 Jacobian, float64 residuals: the same fixed point.
+    args64 = (points, targets, w.double(), all_true(3, 200), K, T_init)
+    targets64 = (targets + 0.7).requires_grad_()  # off the exact solution: a real gradient
+    args64 = (points, targets64) + args64[2:]
+    T_fast, _ = GaussNewtonPose(jacobian_dtype=torch.float32)(*args64)
+    T_ref, _ = GaussNewtonPose()(*args64)
+    rot_deg, trans_cm = max_errors(T_fast, T_ref)
+    assert rot_deg < 1e-5 and trans_cm < 1e-4
+    (g_fast,) = torch.autograd.grad(T_fast[:, :3, 3].sum(), targets64)
+    (g_ref,) = torch.autograd.grad(T_ref[:, :3, 3].sum(), targets64)
+    assert (g_fast - g_ref).norm() < 1e-4 * g_ref.norm()
+
+
+def test_truncated_backward_keeps_the_result_and_a_gradient():
+    points, targets, K, _, T_init = make_scene(2, 50, seed=22, noise_px=1.0)
+    targets = targets.requires_grad_()
+    T_full, _ = GaussNewtonPose(iterations=6)(
+        points, targets, torch.ones(2, 50, dtype=F64), all_true(2, 50), K, T_init
+    )
+    T_trunc, _ = GaussNewtonPose(iterations=6, grad_iterations=1)(
+        points, targets, torch.ones(2, 50, dtype=F64), all_true(2, 50), K, T_init
+    )
+    torch.testing.assert_close(T_trunc, T_full, atol=1e-12, rtol=0)
+    (g_full,) = torch.autograd.grad(T_full[:, :3, 3].sum(), targets)
+    (g_trunc,) = torch.autograd.grad(T_trunc[:, :3, 3].sum(), targets)
+    # Near convergence the last step carries most of the sensitivity (the rest comes from
+    # how J changes with the pose, a residual-sized term with 1 px noise).
+    assert (g_trunc - g_full).norm() < 0.05 * g_full.norm()
+    assert g_full.norm() > 0
+
+
+def test_huber_reduces_the_pull_of_unflagged_outliers():
+    points, targets, K, T_gt, T_init = make_scene(2, 300, seed=23, noise_px=0.5)
+    g = torch.Generator().manual_seed(24)
+    outlier = torch.rand(2, 300, generator=g) < 0.1
+    targets = torch.where(outlier.unsqueeze(-1), targets + 40.0, targets)
+    w = torch.ones(2, 300, dtype=F64)
+    plain, _ = GaussNewtonPose()(points, targets, w, all_true(2, 300), K, T_init)
+    robust, _ = GaussNewtonPose(iterations=20, huber_delta=2.0)(
+        points, targets, w, all_true(2, 300), K, T_init
+    )
+    assert max_errors(robust, T_gt)[0] < 0.3 * max_errors(plain, T_gt)[0]
+
+
+# --- weights_from_uncertainty ------------------------------------------------------
+
+
+def test_gated_rank_keeps_the_more_certain_half():
+    sigma = torch.tensor([[5.0, 1.0, 9.0, 3.0, 7.0, 2.0, 8.0, 4.0, 6.0, 10.0]])
+    mask = torch.ones(1, 10, dtype=torch.bool)
+    w = weights_from_uncertainty(sigma, mask, mode="gated")
+    assert w.tolist() == [[1.0, 1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 0.0]]  # sigma 1..5
+    # Masked points neither count nor get weight; the rest re-ranks (n_valid = 7).
+    mask[0, [1, 5, 9]] = False  # drop sigma 1, 2, 10
+    w = weights_from_uncertainty(sigma, mask, mode="gated")
+    assert w.tolist() == [[1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0]]  # ranks 0..2 of 7
+    # (B, N, 2): the mean of the components is what is ranked.
+    sigma2 = torch.tensor([[[1.0, 9.0], [4.0, 4.0], [3.0, 1.0], [8.0, 8.0]]])  # means 5, 4, 2, 8
+    w = weights_from_uncertainty(sigma2, torch.ones(1, 4, dtype=torch.bool), mode="gated")
+    assert w.tolist() == [[0.0, 1.0, 1.0, 0.0]]  # ranks 2, 1, 0, 3 -> /3 -> 0.67, 0.33, 0, 1
+
+
+def test_gated_minmax_and_threshold():
+    sigma = torch.tensor([[0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0]]) + 1.0
+    mask = torch.ones(1, 11, dtype=torch.bool)
+    w = weights_from_uncertainty(sigma, mask, mode="gated", normalisation="minmax")
+    assert w.tolist() == [[1.0] * 5 + [0.0] * 6]  # (s - 1) / 10 < 0.5
+    skewed = torch.tensor([[1.0, 1.1, 1.2, 1.3, 100.0]])
+    w = weights_from_uncertainty(
+        skewed, torch.ones(1, 5, dtype=torch.bool), mode="gated", normalisation="minmax"
+    )
+    assert w.tolist() == [[1.0, 1.0, 1.0, 1.0, 0.0]]  # min-max depends on the extremes
+    w = weights_from_uncertainty(skewed, torch.ones(1, 5, dtype=torch.bool), mode="gated", threshold=0.8)
+    assert w.tolist() == [[1.0, 1.0, 1.0, 1.0, 0.0]]  # ranks /4: 0, .25, .5, .75, 1
+    flat = torch.full((1, 4), 2.0)
+    w = weights_from_uncertainty(
+        flat, torch.ones(1, 4, dtype=torch.bool), mode="gated", normalisation="minmax"
+    )
+    assert w.tolist() == [[1.0] * 4]
+
+
+def test_weighted_is_inverse_variance_relative_to_geometric_mean():
+    g = torch.Generator().manual_seed(25)
+    sigma = (0.5 + torch.rand(2, 30, 2, generator=g, dtype=F64)).requires_grad_()
+    mask = torch.ones(2, 30, dtype=torch.bool)
+    mask[1, 20:] = False
+    w = weights_from_uncertainty(sigma, mask)
+    for b, n in ((0, 30), (1, 20)):
+        s = sigma[b, :n].detach()
+        ref = torch.exp(torch.log(s).mean())
+        torch.testing.assert_close(w[b, :n], (ref / s) ** 2)
+    assert (w[1, 20:] == 0).all()
+    torch.testing.assert_close(weights_from_uncertainty(sigma * 7.0, mask), w)
+    w.sum().backward()
+    assert torch.isfinite(sigma.grad).all() and (sigma.grad[0] != 0).all()
+    # Bounded: one point 1000x less certain than the rest is clamped to 1e-3.
+    s = torch.ones(1, 10, dtype=F64)
+    s[0, 0] = 1000.0
+    w = weights_from_uncertainty(s, torch.ones(1, 10, dtype=torch.bool))
+    assert w[0, 0].item() == pytest.approx(1e-3)
+
+
+def test_gated_weights_recover_the_pose_when_sigma_flags_outliers():
+    points, targets, K, T_gt, T_init = make_scene(2, 400, seed=26, noise_px=0.3)
+    g = torch.Generator().manual_seed(27)
+    outlier = torch.rand(2, 400, generator=g) < 0.3
+    targets = torch.where(outlier.unsqueeze(-1), targets + 30.0, targets)
+    sigma = torch.where(outlier, 5.0, 0.5) * (1 + 0.1 * torch.rand(2, 400, generator=g, dtype=F64))
+    mask = all_true(2, 400)
+    gated = weights_from_uncertainty(sigma, mask, mode="gated")
+    assert not (gated.bool() & outlier).any()  # the kept half holds no outlier
+    weighted = weights_from_uncertainty(sigma, mask, mode="weighted")
+    for w in (gated, weighted):
+        T_pred, _ = GaussNewtonPose()(points, targets, w, mask, K, T_init)
+        assert max_errors(T_pred, T_gt)[0] < 0.05
