@@ -62,13 +62,17 @@ class DXQDataModule(L.LightningDataModule):
         super().__init__()
         H, W = (int(v) for v in image_size)
         if H <= 0 or W <= 0 or H % 8 or W % 8:
-            raise ValueError(f"data.image_size: both sides must be positive multiples of 8, got {list(image_size)}")
+            raise ValueError(
+                f"data.image_size: both sides must be positive multiples of 8, got {list(image_size)}"
+            )
         if batch_size < 1:
             raise ValueError(f"data.batch_size: must be >= 1, got {batch_size}")
         if num_workers < 0:
             raise ValueError(f"data.num_workers: must be >= 0, got {num_workers}")
         self.configs = {
-            stage: replace(cfg, root=root) if cfg is not None and cfg.root is None and cfg.kind != "synthetic" else cfg
+            stage: replace(cfg, root=root)
+            if cfg is not None and cfg.root is None and cfg.kind != "synthetic"
+            else cfg
             for stage, cfg in {"train": train, "val": val, "test": test, "predict": predict}.items()
         }
         for stage, cfg in self.configs.items():

@@ -96,7 +96,9 @@ class ConcatFrames:
 class SubsetFrames:
     """Frames ``[start:stop:step]`` of a source."""
 
-    def __init__(self, source: Sequence[Frame], start: int = 0, stop: int | None = None, step: int = 1) -> None:
+    def __init__(
+        self, source: Sequence[Frame], start: int = 0, stop: int | None = None, step: int = 1
+    ) -> None:
         if step < 1:
             raise ValueError(f"step must be >= 1, got {step}")
         self.source = source

@@ -1,0 +1,344 @@
+"""The DXQ-Net LightningModule: thin glue around plain modules and functions.
+
+Per batch (NOTES §1): render the miscalibrated depth image and the ground-truth flow on
+the device -> network -> flow and uncertainty at the points -> pose layer -> losses or
+metrics. Every piece is testable without a Trainer; this file only wires them.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any, Literal
+
+import lightning as L
+import torch
+from torchmetrics import CatMetric
+
+from dxq_lightning.geometry import gather_pixels, project_points, render_calibration_targets
+from dxq_lightning.losses import flow_loss, geodesic_loss
+from dxq_lightning.metrics import CalibrationMetrics, UncertaintyErrorCorrelation
+from dxq_lightning.model import DXQNet, GaussNewtonPose, weights_from_uncertainty
+from dxq_lightning.model.pnp_ransac import solve_pnp_ransac
+from dxq_lightning.reports import TestReport
+
+logger = logging.getLogger(__name__)
+
+
+class DXQNetModule(L.LightningModule):
+    """DXQ-Net: probabilistic calibration flow + differentiable Gauss-Newton pose layer.
+
+    The paper's ablation (Table 3) is three settings of this module:
+
+    - ``base`` (CFNet): ``pose_loss=False, uncertainty="none", pose_solver="epnp_ransac"``;
+    - ``+ differentiable loss``: ``pose_loss=True, uncertainty="none"``;
+    - ``+ quality aware`` (full DXQ-Net, the default): ``pose_loss=True, uncertainty="laplace"``.
+
+    Args:
+        size: network size, ``"paper"`` or ``"small"`` (CPU training and tests).
+        iterations: GRU iterations N (paper: 12).
+        corr: ``"all_pairs"`` correlation volume or ``"on_demand"`` lookup (same numbers, less memory).
+        radius: correlation lookup radius.
+        size_config: overrides of the network's channel sizes.
+        uncertainty: flow-loss uncertainty term: ``"laplace"`` (NLL ``|e|/sigma + log sigma``),
+            ``"paper"`` (the paper's literal ``Q|e| + 1/Q`` with ``Q = 1/sigma``) or ``"none"``.
+        pose_loss: add the geodesic loss through the differentiable pose layer.
+        pose_solver: evaluation solver, ``"gauss_newton"`` (gated) or ``"epnp_ransac"`` (CFNet).
+        flow_weight: lambda_f.
+        pose_weight: lambda_g (the geodesic loss is in metres + radians).
+        gamma: flow-loss decay over iterations (paper: 0.8).
+        gn_iterations: Gauss-Newton iterations.
+        gate_threshold: inference gate on the normalised uncertainty (paper: 0.5).
+        gate_normalisation: ``"rank"`` (default) or ``"minmax"``, see
+            :func:`~dxq_lightning.model.weights_from_uncertainty`.
+        ransac_reprojection_px: EPnP-RANSAC inlier threshold in pixels.
+        lr: peak learning rate of AdamW + OneCycle (paper: 3e-5).
+        weight_decay: AdamW weight decay (paper: 4e-4).
+        pct_start: OneCycle warm-up fraction.
+        panel_every_n_steps: log an image panel every N training steps (0 disables).
+        init_from: checkpoint whose weights initialise the network before ``fit``
+            (fine-tuning with a fresh optimizer and schedule).
+    """
+
+    def __init__(
+        self,
+        size: str = "paper",
+        iterations: int = 12,
+        corr: Literal["all_pairs", "on_demand"] = "all_pairs",
+        radius: int = 4,
+        size_config: dict[str, Any] | None = None,
+        uncertainty: Literal["laplace", "paper", "none"] = "laplace",
+        pose_loss: bool = True,
+        pose_solver: Literal["gauss_newton", "epnp_ransac"] = "gauss_newton",
+        flow_weight: float = 1.0,
+        pose_weight: float = 10.0,
+        gamma: float = 0.8,
+        gn_iterations: int = 10,
+        gate_threshold: float = 0.5,
+        gate_normalisation: Literal["rank", "minmax"] = "rank",
+        ransac_reprojection_px: float = 3.0,
+        lr: float = 3e-5,
+        weight_decay: float = 4e-4,
+        pct_start: float = 0.05,
+        panel_every_n_steps: int = 500,
+        init_from: str | None = None,
+    ) -> None:
+        super().__init__()
+        self.save_hyperparameters()
+        self.net = DXQNet(size=size, iterations=iterations, corr=corr, radius=radius, size_config=size_config)
+        self.pose_layer = GaussNewtonPose(iterations=gn_iterations)
+        for stage in ("val", "test"):
+            setattr(self, f"{stage}_calibrated", CalibrationMetrics())
+            setattr(self, f"{stage}_initial", CalibrationMetrics())
+            setattr(self, f"{stage}_uncertainty", UncertaintyErrorCorrelation())
+        self.test_index = CatMetric()
+        self.test_diagnostics = CatMetric()
+        self.test_report: TestReport | None = None
+
+    # -- fine-tuning -------------------------------------------------------------------------
+    def setup(self, stage: str) -> None:
+        # Runs before Lightning restores a --ckpt_path, so resuming still wins over init_from.
+        if stage == "fit" and self.hparams.init_from:
+            load_network_weights(self, self.hparams.init_from)
+
+    # -- the shared forward pass -------------------------------------------------------------
+    def on_after_batch_transfer(self, batch: dict[str, Any], dataloader_idx: int) -> dict[str, Any]:
+        """Render depth image and ground-truth flow on the device, batched."""
+        H, W = batch["image"].shape[-2:]
+        batch["targets"] = render_calibration_targets(
+            batch["points"].float(),
+            batch["K"].float(),
+            batch["T_gt"].float(),
+            batch["T_init"].float(),
+            H,
+            W,
+            point_mask=batch["point_mask"],
+        )
+        return batch
+
+    def forward(self, image: torch.Tensor, depth: torch.Tensor, iterations: int | None = None):
+        """Network only: ``(flows, sigmas)``, lists of N ``(B, 2, H, W)`` tensors."""
+        return self.net(image, depth, iterations)
+
+    def _correspondences(self, batch, flow: torch.Tensor, sigma: torch.Tensor):
+        """Per-point corrected pixels ``p_hat = p~ + F_N`` and uncertainty at the visible points."""
+        t = batch["targets"]
+        flow_pts = gather_pixels(flow, t.pixel)  # (B, N, 2)
+        sigma_pts = gather_pixels(sigma, t.pixel)
+        return t.uv_init + flow_pts, sigma_pts, t.visible
+
+    def solve_pose(self, batch, flow, sigma, mode: str):
+        """Pose from the last flow: weighted GN (training), gated GN or EPnP-RANSAC (evaluation)."""
+        hp = self.hparams
+        targets, sigma_pts, visible = self._correspondences(batch, flow, sigma)
+        K, T_init, points = batch["K"], batch["T_init"], batch["points"]
+        if mode != "weighted" and hp.pose_solver == "epnp_ransac":
+            T_pred, info = solve_pnp_ransac(
+                points, targets, visible, K, T_init, reprojection_error=hp.ransac_reprojection_px
+            )
+            diagnostics = {
+                "rms_px": torch.full_like(info["inliers"], float("nan"), dtype=torch.float64),
+                "effective_points": info["inliers"].double(),
+                "ok": info["ok"],
+            }
+            return T_pred, diagnostics, sigma_pts, visible
+        if hp.uncertainty == "none":
+            weights = visible.to(targets.dtype)
+        else:
+            weights = weights_from_uncertainty(
+                sigma_pts,
+                visible,
+                mode=mode,
+                threshold=hp.gate_threshold,
+                normalisation=hp.gate_normalisation,
+            )
+        T_pred, diagnostics = self.pose_layer(points, targets, weights, visible, K, T_init)
+        return T_pred, diagnostics, sigma_pts, visible
+
+    # -- training ----------------------------------------------------------------------------
+    def training_step(self, batch, batch_idx):
+        hp = self.hparams
+        t = batch["targets"]
+        flows, sigmas = self.net(batch["image"], t.depth)
+        loss_f, parts = flow_loss(
+            flows,
+            None if hp.uncertainty == "none" else sigmas,
+            t.flow,
+            t.mask,
+            gamma=hp.gamma,
+            uncertainty=hp.uncertainty,
+        )
+        loss = hp.flow_weight * loss_f
+        logs = {"train_flow_loss": loss_f.detach()}
+        logs["train_epe"] = parts["flow_epe"]
+        if hp.pose_loss:
+            T_pred, _, _, _ = self.solve_pose(batch, flows[-1], sigmas[-1], mode="weighted")
+            with torch.autocast(device_type=self.device.type, enabled=False):
+                loss_g = geodesic_loss(T_pred.double(), batch["T_gt"].double()).float()
+            loss = loss + hp.pose_weight * loss_g
+            logs["train_geodesic_loss"] = loss_g.detach()
+        logs["train_loss"] = loss.detach()
+        self.log_dict(logs, prog_bar=True, batch_size=batch["image"].shape[0])
+        if hp.panel_every_n_steps and self.global_step % hp.panel_every_n_steps == 0:
+            self._log_panel(batch, flows[-1], sigmas[-1])
+        return loss
+
+    def configure_optimizers(self):
+        hp = self.hparams
+        optimizer = torch.optim.AdamW(self.parameters(), lr=hp.lr, weight_decay=hp.weight_decay)
+        total = max(int(self.trainer.estimated_stepping_batches), 1)
+        scheduler = torch.optim.lr_scheduler.OneCycleLR(
+            optimizer,
+            max_lr=hp.lr,
+            total_steps=total + 1,
+            pct_start=hp.pct_start,
+            cycle_momentum=False,
+            anneal_strategy="linear",
+        )
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}
+
+    # -- evaluation --------------------------------------------------------------------------
+    def _evaluate(self, batch, stage: str):
+        t = batch["targets"]
+        flows, sigmas = self.net(batch["image"], t.depth)
+        T_pred, diagnostics, sigma_pts, visible = self.solve_pose(batch, flows[-1], sigmas[-1], mode="gated")
+        getattr(self, f"{stage}_calibrated").update(T_pred.double(), batch["T_gt"].double())
+        getattr(self, f"{stage}_initial").update(batch["T_init"].double(), batch["T_gt"].double())
+        flow_err = (gather_pixels(flows[-1], t.pixel) - gather_pixels(t.flow, t.pixel)).norm(dim=-1)
+        getattr(self, f"{stage}_uncertainty").update(sigma_pts.mean(-1)[visible], flow_err[visible])
+        return T_pred, diagnostics, flows, sigmas
+
+    def validation_step(self, batch, batch_idx):
+        self._evaluate(batch, "val")
+
+    def on_validation_epoch_end(self):
+        self._log_stage("val")
+
+    def test_step(self, batch, batch_idx):
+        _, diagnostics, _, _ = self._evaluate(batch, "test")
+        self.test_index.update(batch["index"].double())
+        self.test_diagnostics.update(
+            torch.stack(
+                [
+                    diagnostics["rms_px"].double(),
+                    diagnostics["effective_points"].double(),
+                    diagnostics["ok"].double(),
+                ],
+                dim=-1,
+            )
+        )
+
+    def on_test_epoch_end(self):
+        per_frame = {"initial": self.test_initial.per_frame(), "calibrated": self.test_calibrated.per_frame()}
+        results = self._log_stage("test")
+        index = self.test_index.compute().long().view(-1)
+        self.test_report = TestReport(
+            initial_stats=results["initial"],
+            calibrated_stats=results["calibrated"],
+            initial=per_frame["initial"],
+            calibrated=per_frame["calibrated"],
+            uncertainty_fit=results["uncertainty"],
+            index=index,
+            frame_ids=self._test_frame_ids(index),
+            diagnostics=self.test_diagnostics.compute().view(-1, 3),
+        )
+        if self.trainer.is_global_zero:
+            out_dir = Path(self.trainer.log_dir or self.trainer.default_root_dir)
+            paths = self.test_report.write(out_dir)
+            logger.info("test results written to %s", ", ".join(str(p) for p in paths))
+        self.test_index.reset()
+        self.test_diagnostics.reset()
+
+    def _test_frame_ids(self, index: torch.Tensor) -> list[str] | None:
+        datamodule = getattr(self.trainer, "datamodule", None)
+        if datamodule is None or not hasattr(datamodule, "dataset"):
+            return None
+        ids = getattr(datamodule.dataset("test").source, "frame_ids", None)
+        return [ids[i] for i in index.tolist()] if ids is not None else None
+
+    def _log_stage(self, stage: str) -> dict[str, Any]:
+        calibrated = getattr(self, f"{stage}_calibrated")
+        initial = getattr(self, f"{stage}_initial")
+        uncertainty = getattr(self, f"{stage}_uncertainty")
+        results = {"calibrated": calibrated.compute(), "initial": initial.compute()}
+        results["uncertainty"] = {k: v for k, v in uncertainty.compute().items()}
+        logs = {f"{stage}_{k}": v for k, v in results["calibrated"].items()}
+        logs.update({f"{stage}_initial_{k}": v for k, v in results["initial"].items()})
+        logs.update(
+            {
+                f"{stage}_uncertainty_{k}": torch.as_tensor(v, dtype=torch.float32)
+                for k, v in results["uncertainty"].items()
+            }
+        )
+        # compute() already gathered the states of every rank.
+        self.log_dict({k: v.float() for k, v in logs.items()}, sync_dist=False)
+        calibrated.reset()
+        initial.reset()
+        uncertainty.reset()
+        return results
+
+    # -- prediction --------------------------------------------------------------------------
+    def predict_step(self, batch, batch_idx):
+        t = batch["targets"]
+        flows, sigmas = self.net(batch["image"], t.depth)
+        T_pred, diagnostics, sigma_pts, visible = self.solve_pose(batch, flows[-1], sigmas[-1], mode="gated")
+        kept = (
+            weights_from_uncertainty(
+                sigma_pts,
+                visible,
+                mode="gated",
+                threshold=self.hparams.gate_threshold,
+                normalisation=self.hparams.gate_normalisation,
+            )
+            > 0
+        )
+        mean_sigma = (sigma_pts.mean(-1) * kept).sum(1) / kept.sum(1).clamp(min=1)
+        return {
+            "frame_id": batch["frame_id"],
+            "index": batch["index"],
+            "T_init": batch["T_init"],
+            "T_pred": T_pred,
+            "T_gt": batch["T_gt"],
+            "mean_sigma_kept": mean_sigma,
+            "rms_px": diagnostics["rms_px"],
+            "kept_points": kept.sum(1),
+            "ok": diagnostics["ok"],
+        }
+
+    # -- pictures ----------------------------------------------------------------------------
+    def _log_panel(self, batch, flow: torch.Tensor, sigma: torch.Tensor) -> None:
+        experiment = getattr(self.logger, "experiment", None)
+        if not self.trainer.is_global_zero or not hasattr(experiment, "add_image"):
+            return  # CSV logger: scalars only
+        from dxq_lightning.reports import calibration_panel
+
+        with torch.no_grad():
+            T_pred, _, sigma_pts, visible = self.solve_pose(
+                batch, flow.detach(), sigma.detach(), mode="gated"
+            )
+            uv_pred, _, _ = project_points(
+                batch["points"][:1].float(), T_pred[:1].float(), batch["K"][:1].float()
+            )
+        panel = calibration_panel(batch, 0, uv_pred[0], sigma_pts[0].mean(-1), visible[0])
+        experiment.add_image("calibration_panel", panel, self.global_step, dataformats="HWC")
+
+
+def load_network_weights(module: DXQNetModule, checkpoint: str | Path) -> None:
+    """Copy the network weights of a DXQ-Net checkpoint into ``module`` (no optimizer state).
+
+    Raises:
+        ValueError: the file is missing, is not a DXQ-Net checkpoint, or its network has
+            other shapes (a different ``size``/``size_config``).
+    """
+    from dxq_lightning.checkpoints import read_network_state
+
+    state = read_network_state(checkpoint)
+    try:
+        module.net.load_state_dict(state, strict=True)
+    except RuntimeError as err:
+        first = str(err).splitlines()[1:2] or [str(err)]
+        raise ValueError(
+            f"{checkpoint}: network weights do not fit this model ({first[0].strip()}); "
+            "was it trained with another model.size / model.size_config?"
+        ) from None
+    logger.info("initialised the network from %s", checkpoint)

@@ -1,0 +1,130 @@
+"""Test reports (paper-format tables, per-frame CSV, uncertainty fit) and image panels."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from dxq_lightning.geometry import ERROR_KEYS
+from dxq_lightning.metrics import format_table
+from dxq_lightning.visualize import label, overlay_points, stack_panels
+
+DIAGNOSTIC_COLUMNS = ("rms_px", "effective_points", "ok")
+
+
+@dataclass
+class TestReport:
+    """What ``dxq test`` shows and writes.
+
+    Attributes:
+        initial_stats, calibrated_stats: mean/median/std of every error column
+            (``{"E_t_mean": ..., ...}``) for the miscalibrated and the calibrated extrinsics.
+        initial, calibrated: per-frame errors keyed by :data:`~dxq_lightning.geometry.ERROR_KEYS`.
+        uncertainty_fit: the uncertainty-vs-flow-error fit (slope, r2, p_value, spearman, ...).
+        index: ``(M,)`` dataset index of every frame, in the order of the per-frame values.
+        frame_ids: frame id of every frame (or None).
+        diagnostics: ``(M, 3)`` pose-layer diagnostics, columns :data:`DIAGNOSTIC_COLUMNS`.
+    """
+
+    initial_stats: dict[str, torch.Tensor]
+    calibrated_stats: dict[str, torch.Tensor]
+    initial: dict[str, torch.Tensor]
+    calibrated: dict[str, torch.Tensor]
+    uncertainty_fit: dict[str, Any]
+    index: torch.Tensor
+    frame_ids: list[str] | None
+    diagnostics: torch.Tensor
+
+    def render(self) -> str:
+        """The paper's Table 1 for the initial and the calibrated extrinsics, plus the fit."""
+        table = format_table({"initial": self.initial_stats, "calibrated": self.calibrated_stats})
+        fit = self.uncertainty_fit
+        fit_line = (
+            f"uncertainty vs flow error: slope {_num(fit.get('slope'))}, R^2 {_num(fit.get('r2'))} "
+            f"(binned {_num(fit.get('r2_binned'))}), p {_num(fit.get('p_value'), '.2e')}, "
+            f"Spearman {_num(fit.get('spearman'))}, n = {int(_num_value(fit.get('n')) or 0)} points"
+        )
+        return f"{table}\n\n{fit_line}\nframes: {len(self.index)}"
+
+    def write(self, out_dir: str | Path) -> list[Path]:
+        """Write ``test_results.md``, ``test_frames.csv`` and ``uncertainty_fit.json`` to ``out_dir``."""
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        results = out / "test_results.md"
+        results.write_text("# Test results\n\n" + self.render() + "\n")
+        frames = out / "test_frames.csv"
+        with frames.open("w", newline="") as f:
+            writer = csv.writer(f)
+            header = ["index", "frame_id"]
+            header += [f"initial_{k}" for k in ERROR_KEYS] + [f"calibrated_{k}" for k in ERROR_KEYS]
+            writer.writerow(header + list(DIAGNOSTIC_COLUMNS))
+            for row in range(len(self.index)):
+                i = int(self.index[row])
+                fid = self.frame_ids[row] if self.frame_ids is not None else ""
+                values = [float(self.initial[k][row]) for k in ERROR_KEYS]
+                values += [float(self.calibrated[k][row]) for k in ERROR_KEYS]
+                values += [float(v) for v in self.diagnostics[row]]
+                writer.writerow([i, fid] + [f"{v:.6g}" for v in values])
+        fit = out / "uncertainty_fit.json"
+        fit.write_text(
+            json.dumps({k: _num_value(v) for k, v in self.uncertainty_fit.items()}, indent=2) + "\n"
+        )
+        return [results, frames, fit]
+
+
+def _num_value(v: Any) -> float | None:
+    if v is None:
+        return None
+    if isinstance(v, torch.Tensor):
+        v = v.item() if v.numel() == 1 else v.tolist()
+    return v if not isinstance(v, float) or math.isfinite(v) else None
+
+
+def _num(v: Any, fmt: str = ".3f") -> str:
+    value = _num_value(v)
+    return "n/a" if value is None or isinstance(value, list) else format(value, fmt)
+
+
+def calibration_panel(
+    batch: dict[str, Any], b: int, uv_pred: torch.Tensor, sigma_pts: torch.Tensor, visible: torch.Tensor
+) -> np.ndarray:
+    """Four rows: miscalibrated, predicted and ground-truth projections, and the uncertainty.
+
+    Args:
+        batch: a batch after ``on_after_batch_transfer`` (holds ``targets``).
+        b: which sample of the batch.
+        uv_pred: ``(N, 2)`` pixels of the points under the predicted extrinsic.
+        sigma_pts: ``(N,)`` per-point uncertainty (sigma in pixels).
+        visible: ``(N,)`` bool, points that own a pixel in the miscalibrated depth image.
+
+    Returns:
+        ``(4 H, W, 3)`` uint8 RGB.
+    """
+    t = batch["targets"]
+    image = (batch["image"][b].permute(1, 2, 0).detach().cpu().float().numpy() * 255).astype(np.uint8)
+    mask = batch["point_mask"][b].cpu().numpy()
+    points = batch["points"][b].detach().cpu().double()
+    T_gt = batch["T_gt"][b].detach().cpu().double()
+    # Colour by the true inverse depth in every row, so the rows differ only in position.
+    inv_depth = (1.0 / (points @ T_gt[:3, :3].T + T_gt[:3, 3])[:, 2].clamp(min=0.1)).numpy()
+    vis = visible.cpu().numpy()
+    vmin, vmax = float(np.percentile(inv_depth[mask], 2)), float(np.percentile(inv_depth[mask], 98))
+
+    def draw(uv: torch.Tensor, values: np.ndarray, keep: np.ndarray, text: str, **kw) -> np.ndarray:
+        uv_np = uv.detach().cpu().double().numpy()[keep]
+        return label(overlay_points(image, uv_np, values[keep], **kw), text)
+
+    rows = [
+        draw(t.uv_init[b], inv_depth, mask, "miscalibrated (T_init)", vmin=vmin, vmax=vmax),
+        draw(uv_pred, inv_depth, mask, "predicted (T_pred)", vmin=vmin, vmax=vmax),
+        draw(t.uv_gt[b], inv_depth, mask, "ground truth (T_gt)", vmin=vmin, vmax=vmax),
+        draw(t.uv_init[b], sigma_pts.detach().cpu().double().numpy(), vis, "uncertainty sigma (red = high)"),
+    ]
+    return stack_panels(rows)
