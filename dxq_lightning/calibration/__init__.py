@@ -1,0 +1,57 @@
+"""Calibrating a rig with a trained model: per-frame estimates, their robust aggregate, I/O, report.
+
+``estimate`` (model + gated pose layer per frame) -> ``aggregate`` (quality-weighted robust
+mean on SE(3)) -> ``extrinsic_io`` (read the start, write the result) and ``report``
+(HTML with overlays, uncertainty maps and quality charts). ``dxq calibrate``
+(:mod:`dxq_lightning.calibrate`) wires them.
+"""
+
+from dxq_lightning.calibration.aggregate import (
+    RobustMean,
+    frame_distances,
+    quality_weights,
+    robust_se3_mean,
+    robust_threshold,
+)
+from dxq_lightning.calibration.estimate import (
+    FrameEstimate,
+    estimate_frames,
+    frame_file,
+    frame_views,
+    load_model,
+    prepare_sample,
+    run_batch,
+    smallest_input,
+    training_image_size,
+)
+from dxq_lightning.calibration.extrinsic_io import (
+    kitti_tr_line,
+    read_extrinsic,
+    translation_and_rpy,
+    write_extrinsic_yaml,
+    write_kitti_tr,
+)
+from dxq_lightning.calibration.report import write_report
+
+__all__ = [
+    "FrameEstimate",
+    "RobustMean",
+    "estimate_frames",
+    "frame_distances",
+    "frame_file",
+    "frame_views",
+    "kitti_tr_line",
+    "load_model",
+    "prepare_sample",
+    "quality_weights",
+    "read_extrinsic",
+    "robust_se3_mean",
+    "robust_threshold",
+    "run_batch",
+    "smallest_input",
+    "training_image_size",
+    "translation_and_rpy",
+    "write_extrinsic_yaml",
+    "write_kitti_tr",
+    "write_report",
+]

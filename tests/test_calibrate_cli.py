@@ -1,0 +1,407 @@
+"""``dxq calibrate`` end to end, its extrinsic files, and every bad-input path.
+
+The checkpoint is an *untrained* ``DXQNetModule(size="small", iterations=2)`` saved in
+Lightning's checkpoint format: these tests check the plumbing (frames in, the robust
+aggregate, files out, clear errors), not calibration accuracy, which needs a trained model.
+"""
+
+import csv
+import math
+
+import cv2
+import lightning
+import numpy as np
+import pytest
+import torch
+import yaml
+from scipy.spatial.transform import Rotation
+
+from dxq_lightning.calibrate import build_parser, calibrate_main, detect_kind, source_config
+from dxq_lightning.calibration import kitti_tr_line, read_extrinsic, translation_and_rpy, write_extrinsic_yaml
+from dxq_lightning.cli import main as dxq_main
+from dxq_lightning.data.errors import DataError
+from dxq_lightning.data.kitti import KittiObject, KittiOdometry, KittiRaw
+from dxq_lightning.geometry import perturbation_from_parameters
+from dxq_lightning.module import DXQNetModule
+
+H, W = 80, 256
+K = np.array([[180.0, 0, 127.5], [0, 180.0, 39.5], [0, 0, 1]])
+T_TRUE = np.array([[0, -1, 0, 0.02], [0, 0, -1, -0.08], [1, 0, 0, -0.27], [0, 0, 0, 1.0]])
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    torch.manual_seed(0)
+    module = DXQNetModule(size="small", iterations=2)
+    path = tmp_path_factory.mktemp("ckpt") / "untrained.ckpt"
+    torch.save(
+        {
+            "state_dict": module.state_dict(),
+            "hyper_parameters": dict(module.hparams),
+            "pytorch-lightning_version": lightning.__version__,
+        },
+        path,
+    )
+    return path
+
+
+def write_rig(root, n=4, behind=()):
+    """A rig folder: points on surfaces 4-30 m in front of the camera, smooth random images."""
+    (root / "images").mkdir(parents=True)
+    (root / "points").mkdir()
+    calib = {"image_width": W, "image_height": H, "K": K.tolist(), "T_cam_lidar": T_TRUE.tolist()}
+    (root / "calib.yaml").write_text(yaml.safe_dump(calib))
+    for i in range(n):
+        rng = np.random.default_rng(i)
+        m = 3000
+        uv1 = np.stack([rng.uniform(0, W - 1, m), rng.uniform(0, H - 1, m), np.ones(m)], 1)
+        depth = rng.uniform(4, 30, m)
+        cam = (np.linalg.inv(K) @ uv1.T).T * depth[:, None]
+        if i in behind:
+            cam[:, 2] *= -1
+        lidar = (cam - T_TRUE[:3, 3]) @ T_TRUE[:3, :3]  # inverse of x_cam = R x + t
+        pts = np.concatenate([lidar, rng.uniform(0, 1, (m, 1))], 1).astype(np.float32)
+        pts.tofile(root / "points" / f"{i:06d}.bin")
+        image = cv2.resize(rng.integers(0, 255, (H // 8, W // 8, 3), dtype=np.uint8), (W, H))
+        cv2.imwrite(str(root / "images" / f"{i:06d}.png"), image)
+    return root
+
+
+def read_rows(path):
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def frame_T(row):
+    T = np.eye(4)
+    T[:3] = np.array([float(row[f"T_{r}{c}"]) for r in range(3) for c in range(4)]).reshape(3, 4)
+    return T
+
+
+def se3_log_scipy(T):
+    """``[rho, omega]``, independent of the Kornia log the aggregator uses."""
+    omega = Rotation.from_matrix(T[:3, :3]).as_rotvec()
+    a = np.linalg.norm(omega)
+    Wx = np.array([[0, -omega[2], omega[1]], [omega[2], 0, -omega[0]], [-omega[1], omega[0], 0]])
+    V = (
+        np.eye(3) + 0.5 * Wx
+        if a < 1e-9
+        else np.eye(3) + (1 - math.cos(a)) / a**2 * Wx + (a - math.sin(a)) / a**3 * Wx @ Wx
+    )
+    return np.concatenate([np.linalg.solve(V, T[:3, 3]), omega])
+
+
+def check_outputs(out, n_rows, has_truth):
+    """Every output exists and parses; returns (extrinsic.yaml dict, frames.csv rows)."""
+    doc = yaml.safe_load((out / "extrinsic.yaml").read_text())
+    T = np.array(doc["T_cam_lidar"])
+    assert T.shape == (4, 4)
+    np.testing.assert_allclose(T[:3, :3].T @ T[:3, :3], np.eye(3), atol=1e-9)
+    assert np.linalg.det(T[:3, :3]) == pytest.approx(1.0) and T[3].tolist() == [0, 0, 0, 1]
+    t, rpy = translation_and_rpy(T)
+    np.testing.assert_allclose(doc["translation_m"], t)
+    np.testing.assert_allclose(doc["rotation_rpy_deg"], rpy)
+    np.testing.assert_array_equal(read_extrinsic(out / "extrinsic.yaml"), T)
+    tr = (out / "extrinsic_kitti.txt").read_text().strip()
+    assert tr.startswith("Tr: ") and len(tr.split()) == 13
+    np.testing.assert_allclose(read_extrinsic(out / "extrinsic_kitti.txt"), T, atol=1e-11)
+    rows = read_rows(out / "frames.csv")
+    assert len(rows) == n_rows
+    for col in (
+        "round",
+        "frame_id",
+        "status",
+        "tx_m",
+        "roll_deg",
+        "T_23",
+        "mean_sigma_px",
+        "rms_px",
+        "kept_points",
+        "weight",
+    ):
+        assert col in rows[0]
+    assert all(("E_t" in r and "E_r" in r and "start_E_t" in r) == has_truth for r in rows)
+    html = (out / "report.html").read_text()
+    images = [p.split("'")[0] for p in html.split("src='")[1:]]
+    assert "figures/quality.png" in images and any(p.startswith("figures/overlay_") for p in images)
+    assert ("figures/error_vs_quality.png" in images) == has_truth
+    for p in images:
+        assert (out / p).is_file() and (out / p).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    return doc, rows
+
+
+# -- end to end ------------------------------------------------------------------------------
+@pytest.mark.real_data
+def test_real_kitti_raw_with_a_known_perturbation(checkpoint, data_root, tmp_path, capsys):
+    perturb = [0.05, -0.03, 0.02, 1.0, -2.0, 1.5]
+    out = tmp_path / "out"
+    argv = ["--ckpt", str(checkpoint), "--data", str(data_root / "kitti_raw"), "--kind", "kitti_raw",
+            "--date", "2011_09_26", "--drive", "unknown", "--perturb", *map(str, perturb), "--out", str(out),
+            "--image-size", "64", "208", "--max-points", "3000", "--batch-size", "10", "--overlays", "1",
+            "--no-progress", "--threads", "1"]  # fmt: skip
+    assert calibrate_main(argv) == 0
+    doc, rows = check_outputs(out, n_rows=20, has_truth=True)
+    assert len({r["frame_id"] for r in rows}) == 20 and all(
+        r["status"] in ("inlier", "rejected") for r in rows
+    )
+    # The starting error is the perturbation: T_start = T_gt inv(dT) -> inv(T_start) T_gt = dT
+    # (to ~1e-7: KITTI's 7-digit rotation is not exactly orthonormal).
+    dT = perturbation_from_parameters(torch.tensor([perturb], dtype=torch.float64))[0].numpy()
+    expected_E_t = 100 * np.linalg.norm(perturb[:3])
+    for r in rows:
+        assert float(r["start_E_t"]) == pytest.approx(expected_E_t, rel=1e-6)
+        assert float(r["start_E_r"]) == pytest.approx(np.linalg.norm(perturb[3:]), rel=1e-6)
+    assert doc["errors"]["initial"]["E_t"] == pytest.approx(expected_E_t, rel=1e-6)
+    # The final error is the aggregate's distance from the dataset's own calibration.
+    T_gt = KittiRaw(data_root / "kitti_raw", "2011_09_26", "unknown")[0].T_cam_lidar
+    T = np.array(doc["T_cam_lidar"])
+    assert doc["errors"]["final"]["E_t"] == pytest.approx(
+        100 * np.linalg.norm((np.linalg.inv(T) @ T_gt)[:3, 3]), rel=1e-6
+    )
+    start = np.array(doc["initial"]["T_cam_lidar"])
+    np.testing.assert_allclose(start, T_gt @ np.linalg.inv(dT), atol=1e-12)
+    printed = capsys.readouterr().out
+    assert "of 20 frames used" in printed and f"E_t {expected_E_t:.2f} ->" in printed
+
+
+@pytest.mark.real_data
+def test_kitti_layouts_are_detected(data_root):
+    assert detect_kind(data_root / "kitti_raw") == "kitti_raw"
+    assert detect_kind(data_root / "kitti_object") == "kitti_object"
+    assert detect_kind(data_root / "kitti360") == "kitti360"
+    assert detect_kind(data_root / "kitti_odometry_from_raw") == "kitti_odometry"
+    args = build_parser().parse_args(["--ckpt", "x", "--data", "x", "--out", "x"])
+    cfg = source_config(args, data_root / "kitti_raw", "kitti_raw")
+    assert (cfg.date, cfg.sequences) == ("2011_09_26", ["unknown"])  # the only date and drive
+    assert source_config(args, data_root / "kitti360", "kitti360").sequences == [
+        "2013_05_28_drive_unknown_sync"
+    ]
+    assert source_config(args, data_root / "kitti_odometry_from_raw", "kitti_odometry").sequences == ["99"]
+
+
+def test_default_image_size_frame_selection_and_progress_bar(checkpoint, tmp_path, capsys):
+    rig = write_rig(tmp_path / "rig", n=4)
+    argv = ["--data", str(rig), "--frames", "2", "--min-points", "200", "--overlays", "1", "--threads", "1"]
+    # No training size known: the frame size rounded down to multiples of 8 (80 x 256).
+    assert calibrate_main(["--ckpt", str(checkpoint), "--out", str(tmp_path / "a"), *argv]) == 0
+    assert "round 1/1" in capsys.readouterr().err  # the progress bar
+    doc = yaml.safe_load((tmp_path / "a" / "extrinsic.yaml").read_text())
+    assert doc["image_size"] == [80, 256]
+    assert [r["index"] for r in read_rows(tmp_path / "a" / "frames.csv")] == ["0", "3"]  # spread evenly
+    # A LightningCLI run folder: the training size from its config.yaml.
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "checkpoints" / "last.ckpt").write_bytes(checkpoint.read_bytes())
+    (run / "config.yaml").write_text(yaml.safe_dump({"data": {"image_size": [64, 192]}}))
+    assert (
+        calibrate_main(
+            ["--ckpt", str(run / "checkpoints" / "last.ckpt"), "--out", str(tmp_path / "b"), *argv]
+        )
+        == 0
+    )
+    assert yaml.safe_load((tmp_path / "b" / "extrinsic.yaml").read_text())["image_size"] == [64, 192]
+
+
+def test_rig_folder_two_rounds_and_the_aggregate_is_the_weighted_inlier_mean(checkpoint, tmp_path):
+    rig = write_rig(tmp_path / "rig")
+    dT = perturbation_from_parameters(
+        torch.tensor([[0.04, 0.02, -0.03, 1.0, 0.5, -1.5]], dtype=torch.float64)
+    )[0].numpy()
+    write_extrinsic_yaml(tmp_path / "initial.yaml", T_TRUE @ np.linalg.inv(dT))
+    (tmp_path / "truth.json").write_text(str(T_TRUE.tolist()))
+    out = tmp_path / "out"
+    argv = ["--ckpt", str(checkpoint), "--data", str(rig), "--initial", str(tmp_path / "initial.yaml"),
+            "--ground-truth", str(tmp_path / "truth.json"), "--out", str(out), "--iterations", "2",
+            "--image-size", "64", "256", "--min-points", "200", "--overlays", "2", "--no-progress", "--threads", "1"]  # fmt: skip
+    assert calibrate_main(argv) == 0
+    doc, rows = check_outputs(out, n_rows=8, has_truth=True)
+    assert [r["round"] for r in rows] == ["1"] * 4 + ["2"] * 4
+    assert len(doc["rounds"]) == 2
+    # Round 2 starts every frame from round 1's aggregate.
+    round1 = np.array(doc["rounds"][0]["T_cam_lidar"])
+    t1, rpy1 = translation_and_rpy(round1)
+    for r in rows[4:]:
+        np.testing.assert_allclose(
+            [float(r[c]) for c in ("start_tx_m", "start_ty_m", "start_tz_m")], t1, atol=1e-12
+        )
+        np.testing.assert_allclose(
+            [float(r[c]) for c in ("start_roll_deg", "start_pitch_deg", "start_yaw_deg")], rpy1, atol=1e-9
+        )
+    # The final extrinsic is the weighted Karcher mean of round 2's inliers (independent log map).
+    T = np.array(doc["T_cam_lidar"])
+    inliers = [r for r in rows[4:] if r["status"] == "inlier"]
+    assert inliers
+    tangent = sum(float(r["weight"]) * se3_log_scipy(np.linalg.inv(T) @ frame_T(r)) for r in inliers)
+    assert np.abs(tangent).max() < 1e-9
+    # Quality weights are kept / (sigma^2 + rms^2), normalised over the frames used.
+    raw = np.array(
+        [
+            float(r["kept_points"]) / (float(r["mean_sigma_px"]) ** 2 + float(r["rms_px"]) ** 2)
+            for r in rows[4:]
+        ]
+    )
+    np.testing.assert_allclose([float(r["weight"]) for r in rows[4:]], raw / raw.sum(), rtol=1e-9)
+
+
+def test_a_frame_with_no_points_in_view_is_reported_and_skipped(checkpoint, tmp_path, capsys):
+    rig = write_rig(tmp_path / "rig", n=4, behind=(2,))
+    out = tmp_path / "out"
+    argv = ["--ckpt", str(checkpoint), "--data", str(rig), "--out", str(out), "--image-size", "64", "256",
+            "--min-points", "200", "--overlays", "1", "--no-progress", "--threads", "1"]  # fmt: skip
+    assert calibrate_main(argv) == 0
+    err = capsys.readouterr().err
+    assert str(rig / "points" / "000002.bin") in err and "no points in view" in err
+    _, rows = check_outputs(out, n_rows=4, has_truth=False)  # own rig without --ground-truth
+    status = {r["frame_id"]: r["status"] for r in rows}
+    assert status["000002"] == "skipped"
+    assert all(status[f] in ("inlier", "rejected") for f in ("000000", "000001", "000003"))
+    assert "000002.bin" in next(r for r in rows if r["frame_id"] == "000002")["message"]
+
+
+# -- bad input: exit code 2, one line naming the file or option ---------------------------------
+def run_bad(argv, capsys, entry=calibrate_main):
+    code = entry(argv)
+    err = capsys.readouterr().err
+    assert code == 2
+    lines = [line for line in err.splitlines() if line.startswith("dxq calibrate: error: ")]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert all(line.startswith("dxq calibrate: ") for line in err.splitlines() if line.strip()), err
+    return lines[0]
+
+
+def base_argv(checkpoint, data, out, *extra):
+    return ["--ckpt", str(checkpoint), "--data", str(data), "--out", str(out), "--image-size", "64", "256",
+            "--min-points", "200", "--no-progress", "--threads", "1", *extra]  # fmt: skip
+
+
+def test_not_a_checkpoint(tmp_path, capsys):
+    rig = write_rig(tmp_path / "rig", n=1)
+    fake = tmp_path / "model.ckpt"
+    torch.save({"state_dict": {"encoder.weight": torch.zeros(1)}}, fake)
+    line = run_bad(["calibrate", *base_argv(fake, rig, tmp_path / "out")], capsys, entry=dxq_main)
+    assert str(fake) in line and "not a DXQ-Net checkpoint" in line
+    text = tmp_path / "notes.ckpt"
+    text.write_text("hello")
+    assert str(text) in run_bad(base_argv(text, rig, tmp_path / "out"), capsys)
+
+
+def test_mismatched_folder(checkpoint, tmp_path, capsys):
+    rig = write_rig(tmp_path / "rig", n=3)
+    (rig / "points" / "000001.bin").unlink()
+    line = run_bad(base_argv(checkpoint, rig, tmp_path / "out"), capsys)
+    assert str(rig) in line and "3 images and 2 point clouds" in line and "000001" in line
+
+
+def test_unknown_point_format(checkpoint, tmp_path, capsys):
+    rig = write_rig(tmp_path / "rig", n=2)
+    (rig / "points" / "000001.bin").rename(rig / "points" / "000001.las")
+    line = run_bad(base_argv(checkpoint, rig, tmp_path / "out"), capsys)
+    assert str(rig / "points" / "000001.las") in line and "unsupported point cloud format" in line
+
+
+def test_calib_yaml_missing_a_key(checkpoint, tmp_path, capsys):
+    rig = write_rig(tmp_path / "rig", n=2)
+    calib = yaml.safe_load((rig / "calib.yaml").read_text())
+    del calib["K"]
+    (rig / "calib.yaml").write_text(yaml.safe_dump(calib))
+    line = run_bad(base_argv(checkpoint, rig, tmp_path / "out"), capsys)
+    assert str(rig / "calib.yaml") in line and "missing key 'K'" in line
+
+
+def test_image_size_the_model_cannot_take(checkpoint, tmp_path, capsys):
+    rig = write_rig(tmp_path / "rig", n=2)
+    argv = base_argv(checkpoint, rig, tmp_path / "out")
+    argv[argv.index("--image-size") + 1 : argv.index("--image-size") + 3] = ["100", "300"]
+    line = run_bad(argv, capsys)
+    assert "--image-size 100 300" in line and "multiples of 8" in line
+    argv[argv.index("--image-size") + 1 : argv.index("--image-size") + 3] = ["32", "256"]
+    assert "at least 64" in run_bad(argv, capsys)
+
+
+def test_missing_initial_and_unknown_layout(checkpoint, tmp_path, capsys):
+    rig = write_rig(tmp_path / "rig", n=2)
+    missing = tmp_path / "nope.yaml"
+    assert str(missing) in run_bad(
+        base_argv(checkpoint, rig, tmp_path / "out", "--initial", str(missing)), capsys
+    )
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    line = run_bad(base_argv(checkpoint, empty, tmp_path / "out"), capsys)
+    assert str(empty) in line and "--kind" in line
+
+
+def test_bad_counts_and_devices(checkpoint, tmp_path, capsys):
+    rig = write_rig(tmp_path / "rig", n=1)
+    assert "--iterations 0: must be >= 1" in run_bad(
+        base_argv(checkpoint, rig, tmp_path / "out", "--iterations", "0"), capsys
+    )
+    if not torch.cuda.is_available():
+        assert "--device cuda" in run_bad(
+            base_argv(checkpoint, rig, tmp_path / "out", "--device", "cuda"), capsys
+        )
+    assert calibrate_main(["--help"]) == 0
+    assert "--perturb" in capsys.readouterr().out
+
+
+def test_every_frame_unusable_is_an_error(checkpoint, tmp_path, capsys):
+    rig = write_rig(tmp_path / "rig", n=2, behind=(0, 1))
+    line = run_bad(base_argv(checkpoint, rig, tmp_path / "out"), capsys)
+    assert "no frame could be calibrated" in line and "000000.bin" in line
+
+
+# -- extrinsic files -------------------------------------------------------------------------
+def test_extrinsic_yaml_json_and_tr_round_trip(tmp_path):
+    T = perturbation_from_parameters(
+        torch.tensor([[0.1, -0.2, 0.3, 10.0, -20.0, 30.0]], dtype=torch.float64)
+    )[0].numpy()
+    t, rpy = translation_and_rpy(T)
+    np.testing.assert_allclose(t, [0.1, -0.2, 0.3], atol=1e-15)
+    np.testing.assert_allclose(rpy, [10.0, -20.0, 30.0], atol=1e-12)
+    write_extrinsic_yaml(tmp_path / "e.yaml", T, {"note": "x"})
+    np.testing.assert_array_equal(read_extrinsic(tmp_path / "e.yaml"), T)
+    (tmp_path / "flat.json").write_text(str(T.reshape(-1).tolist()))
+    np.testing.assert_allclose(read_extrinsic(tmp_path / "flat.json"), T, atol=1e-15)
+    (tmp_path / "rows.yml").write_text(yaml.safe_dump({"T_cam_lidar": T[:3].tolist()}))
+    np.testing.assert_allclose(read_extrinsic(tmp_path / "rows.yml"), T, atol=1e-15)
+    (tmp_path / "tr.txt").write_text(kitti_tr_line(T) + "\n")
+    np.testing.assert_allclose(read_extrinsic(tmp_path / "tr.txt"), T, atol=1e-12)
+
+
+@pytest.mark.real_data
+@pytest.mark.filterwarnings("ignore:.*unmatched stem")
+def test_kitti_calibration_files_match_the_readers(data_root):
+    """read_extrinsic with a camera gives exactly the T_cam_lidar of the project's KITTI readers."""
+    raw = data_root / "kitti_raw" / "2011_09_26"
+    T_raw = KittiRaw(data_root / "kitti_raw", "2011_09_26", "unknown", camera="image_02")[0].T_cam_lidar
+    np.testing.assert_allclose(
+        read_extrinsic(raw / "calib_velo_to_cam.txt", camera="image_02"), T_raw, atol=1e-6
+    )
+    obj = KittiObject(data_root / "kitti_object", "training")
+    stem = obj.frame_ids[1].split("/")[1]
+    T_obj = obj[1].T_cam_lidar
+    calib = data_root / "kitti_object" / "training" / "calib" / f"{stem}.txt"
+    np.testing.assert_allclose(read_extrinsic(calib, camera="image_2"), T_obj, atol=1e-6)
+    odo = data_root / "kitti_odometry_from_raw"
+    T_odo = KittiOdometry(odo, ["99"])[0].T_cam_lidar
+    np.testing.assert_allclose(
+        read_extrinsic(odo / "sequences" / "99" / "calib.txt", camera="image_2"), T_odo, atol=1e-6
+    )
+    # Without a camera: the reference camera 0 (no stereo offset), 6 cm from image_2 in x.
+    T0 = read_extrinsic(calib)
+    assert 0.04 < abs(T0[0, 3] - T_obj[0, 3]) < 0.08
+
+
+def test_bad_extrinsic_files_name_the_file(tmp_path):
+    cases = {
+        "scaled.yaml": yaml.safe_dump((np.diag([1.0, 1.0, 2.0, 1.0])).tolist()),
+        "short.json": "[1, 2, 3]",
+        "broken.yaml": "T_cam_lidar: [[1, 2\n",
+        "other.yaml": yaml.safe_dump({"K": [1, 2, 3]}),
+        "calib.txt": "P2: 1 2 3\n",
+        "prose.txt": "this is not a calibration file\n",
+    }
+    for name, text in cases.items():
+        (tmp_path / name).write_text(text)
+        with pytest.raises(DataError) as err:
+            read_extrinsic(tmp_path / name)
+        assert str(err.value).startswith(str(tmp_path / name)), name
