@@ -40,14 +40,22 @@ def _lightning_cli_class():
                 default=False,
                 help="after fit, run test with the best checkpoint and print the paper-format table",
             )
+            # The best model on the validation rotation error ...
             parser.add_lightning_class_args(ModelCheckpoint, "checkpoint")
+            # ... and last.ckpt after every epoch, for resuming. (Lightning 2.6's save_last only
+            # refreshes last.ckpt when a new best was saved, which loses the latest epochs.)
+            parser.add_lightning_class_args(ModelCheckpoint, "last_checkpoint")
             parser.set_defaults(
                 {
                     "checkpoint.monitor": "val_E_r_mean",
                     "checkpoint.mode": "min",
-                    "checkpoint.save_last": True,
-                    "checkpoint.filename": "epoch{epoch:03d}-step{step:06d}-Er{val_E_r_mean:.4f}",
+                    "checkpoint.save_top_k": 1,
+                    "checkpoint.filename": "best-epoch{epoch:03d}-step{step:06d}-Er{val_E_r_mean:.4f}",
                     "checkpoint.auto_insert_metric_name": False,
+                    "last_checkpoint.monitor": None,
+                    "last_checkpoint.save_top_k": 1,
+                    "last_checkpoint.filename": "last",
+                    "last_checkpoint.enable_version_counter": False,
                 }
             )
             parser.add_lightning_class_args(LearningRateMonitor, "lr_monitor")
@@ -72,9 +80,10 @@ def _lightning_cli_class():
             self._print_report()
 
         def _print_report(self) -> None:
+            # After test the DDP process group is gone: no collectives (trainer.log_dir) here.
             report = getattr(self.model, "test_report", None)
+            out_dir = getattr(self.model, "test_report_dir", None)
             if report is not None and self.trainer.is_global_zero:
-                out_dir = Path(self.trainer.log_dir or self.trainer.default_root_dir)
                 print(
                     f"\n{report.render()}\n\nwritten to {out_dir}/ (test_results.md, test_frames.csv, uncertainty_fit.json)"
                 )

@@ -78,7 +78,15 @@ class CalibrationMetrics(Metric):
             getattr(self, key).append(errors[key])
 
     def per_frame(self) -> dict[str, torch.Tensor]:
-        """The stored per-frame values ``{key: (F,)}`` in update order (e.g. for a CSV)."""
+        """The per-frame values ``{key: (F,)}`` of every process, in update order (e.g. for a CSV).
+
+        Under DDP the states of all ranks are gathered (rank 0's frames first), as ``compute``
+        does; call it on every rank.
+        """
+        with self.sync_context(dist_sync_fn=self.dist_sync_fn, should_sync=self._to_sync):
+            return self._local_per_frame()
+
+    def _local_per_frame(self) -> dict[str, torch.Tensor]:
         out = {}
         for key in ERROR_KEYS:
             state = getattr(self, key)
@@ -91,7 +99,7 @@ class CalibrationMetrics(Metric):
     def compute(self) -> dict[str, torch.Tensor]:
         """``{f"{key}_{stat}": scalar tensor}`` (see the class docstring)."""
         out = {}
-        for key, values in self.per_frame().items():
+        for key, values in self._local_per_frame().items():  # compute() has synced the states already
             empty = values.numel() == 0
             nan = values.new_full((), float("nan"))
             out[f"{key}_mean"] = nan if empty else values.mean()

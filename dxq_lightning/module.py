@@ -8,10 +8,12 @@ metrics. Every piece is testable without a Trainer; this file only wires them.
 from __future__ import annotations
 
 import logging
+import random
 from pathlib import Path
 from typing import Any, Literal
 
 import lightning as L
+import numpy as np
 import torch
 from torchmetrics import CatMetric
 
@@ -23,6 +25,16 @@ from dxq_lightning.model.pnp_ransac import solve_pnp_ransac
 from dxq_lightning.reports import TestReport
 
 logger = logging.getLogger(__name__)
+
+HEADLINE_SUFFIXES = (
+    "E_t_mean",
+    "E_t_median",
+    "E_r_mean",
+    "E_r_median",
+    "uncertainty_r2",
+    "uncertainty_spearman",
+)
+"""The metrics Lightning prints after ``dxq test`` (everything is in the written report)."""
 
 
 class DXQNetModule(L.LightningModule):
@@ -94,12 +106,23 @@ class DXQNetModule(L.LightningModule):
         self.test_index = CatMetric()
         self.test_diagnostics = CatMetric()
         self.test_report: TestReport | None = None
+        self.test_report_dir: Path | None = None
 
     # -- fine-tuning -------------------------------------------------------------------------
     def setup(self, stage: str) -> None:
         # Runs before Lightning restores a --ckpt_path, so resuming still wins over init_from.
         if stage == "fit" and self.hparams.init_from:
             load_network_weights(self, self.hparams.init_from)
+
+    # -- exact resume ------------------------------------------------------------------------
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        # Training perturbations and the shuffling order come from the global RNGs; saving
+        # them makes "k steps + resume + m steps" identical to "k + m steps" (at epoch ends).
+        checkpoint["dxq_rng_states"] = collect_rng_states()
+
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        if "dxq_rng_states" in checkpoint:
+            restore_rng_states(checkpoint["dxq_rng_states"])
 
     # -- the shared forward pass -------------------------------------------------------------
     def on_after_batch_transfer(self, batch: dict[str, Any], dataloader_idx: int) -> dict[str, Any]:
@@ -242,8 +265,9 @@ class DXQNetModule(L.LightningModule):
             frame_ids=self._test_frame_ids(index),
             diagnostics=self.test_diagnostics.compute().view(-1, 3),
         )
+        out_dir = Path(self.trainer.log_dir or self.trainer.default_root_dir)  # a collective under DDP
+        self.test_report_dir = out_dir
         if self.trainer.is_global_zero:
-            out_dir = Path(self.trainer.log_dir or self.trainer.default_root_dir)
             paths = self.test_report.write(out_dir)
             logger.info("test results written to %s", ", ".join(str(p) for p in paths))
         self.test_index.reset()
@@ -270,6 +294,8 @@ class DXQNetModule(L.LightningModule):
                 for k, v in results["uncertainty"].items()
             }
         )
+        if stage == "test":  # the full table is printed and written by the TestReport
+            logs = {k: v for k, v in logs.items() if k.endswith(HEADLINE_SUFFIXES)}
         # compute() already gathered the states of every rank.
         self.log_dict({k: v.float() for k, v in logs.items()}, sync_dist=False)
         calibrated.reset()
@@ -321,6 +347,30 @@ class DXQNetModule(L.LightningModule):
             )
         panel = calibration_panel(batch, 0, uv_pred[0], sigma_pts[0].mean(-1), visible[0])
         experiment.add_image("calibration_panel", panel, self.global_step, dataformats="HWC")
+
+
+def collect_rng_states() -> dict[str, Any]:
+    """States of Python's, NumPy's and torch's (CPU and CUDA) global random generators."""
+    # Plain types and tensors only, so that checkpoints still load with weights_only=True.
+    kind, keys, pos, has_gauss, cached = np.random.get_state()
+    states: dict[str, Any] = {
+        "python": random.getstate(),
+        "numpy": (kind, torch.from_numpy(keys.astype(np.int64)), int(pos), int(has_gauss), float(cached)),
+        "torch": torch.get_rng_state(),
+    }
+    if torch.cuda.is_available():
+        states["torch_cuda"] = torch.cuda.get_rng_state_all()
+    return states
+
+
+def restore_rng_states(states: dict[str, Any]) -> None:
+    """Inverse of :func:`collect_rng_states`."""
+    random.setstate(states["python"])
+    kind, keys, pos, has_gauss, cached = states["numpy"]
+    np.random.set_state((kind, keys.numpy().astype(np.uint32), pos, has_gauss, cached))
+    torch.set_rng_state(states["torch"])
+    if "torch_cuda" in states and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(states["torch_cuda"])
 
 
 def load_network_weights(module: DXQNetModule, checkpoint: str | Path) -> None:

@@ -33,3 +33,25 @@ def data_root() -> Path:
             pytest.fail(message)
         pytest.skip(message)
     return root
+
+
+@pytest.fixture(scope="session")
+def tiny_trained_run(tmp_path_factory):
+    """A tiny config and the checkpoint of a few training steps on synthetic scenes.
+
+    Shared by the tests that need *a* DXQ-Net checkpoint (DDP test, calibrate, notebook);
+    the weights are barely trained, so those tests check plumbing, not accuracy.
+    """
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from cli_helpers import synthetic_data, tiny_config, write_config
+
+    from dxq_lightning.cli import main
+
+    root = tmp_path_factory.mktemp("tiny_run")
+    data = synthetic_data(num_train=4, num_eval=4)
+    cfg = write_config(root / "tiny.yaml", tiny_config(root / "run", data))
+    assert main(["fit", "--config", str(cfg)]) == 0
+    ckpt = next((root / "run").rglob("last.ckpt"))
+    return cfg, ckpt

@@ -1,0 +1,137 @@
+"""`dxq fit` / `dxq test` / `dxq predict` end to end, and config errors that name the key."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+
+import pytest
+import yaml
+from cli_helpers import synthetic_data, tiny_config, write_config
+
+from dxq_lightning.cli import main
+from dxq_lightning.metrics import TABLE_KEYS
+
+
+def _run(argv, capsys):
+    code = main(argv)
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def _single_run_dir(root):
+    dirs = sorted((root / "lightning_logs").glob("version_*"))
+    assert len(dirs) >= 1
+    return dirs[-1]
+
+
+def test_fit_test_predict_on_synthetic_scenes(tmp_path, capsys):
+    cfg = write_config(tmp_path / "tiny.yaml", tiny_config(tmp_path / "run", synthetic_data()))
+    code, out, _ = _run(["fit", "--config", str(cfg)], capsys)
+    assert code == 0
+    ckpts = list((tmp_path / "run").rglob("*.ckpt"))
+    names = {p.name for p in ckpts}
+    assert "last.ckpt" in names and any(n.startswith("best-epoch") for n in names)  # best-on-val + last
+
+    last = next(p for p in ckpts if p.name == "last.ckpt")
+    code, out, _ = _run(["test", "--config", str(cfg), "--ckpt_path", str(last)], capsys)
+    assert code == 0
+    # The paper-format table, initial and calibrated, every column
+    assert "| initial | Mean |" in out and "| calibrated | Mean |" in out
+    for key in TABLE_KEYS:
+        assert key in out
+    run_dir = _single_run_dir(tmp_path / "run")
+    rows = list(csv.DictReader((run_dir / "test_results.md").parent.joinpath("test_frames.csv").open()))
+    assert len(rows) == 2 and rows[0]["frame_id"].startswith("synthetic/s3/")
+    initial = [float(r["initial_E_r"]) for r in rows]
+    assert all(0 < e <= 5 * 3**0.5 for e in initial)  # +-5 deg per axis
+    fit = json.loads((run_dir / "uncertainty_fit.json").read_text())
+    assert {"slope", "r2", "p_value", "spearman", "n"} <= fit.keys()
+
+    code, _, _ = _run(
+        [
+            "predict",
+            "--config",
+            str(cfg),
+            "--ckpt_path",
+            str(last),
+            "--data.predict",
+            json.dumps(synthetic_data()["test"]),
+        ],
+        capsys,
+    )
+    assert code == 0
+    predictions = list(csv.DictReader(_single_run_dir(tmp_path / "run").joinpath("predictions.csv").open()))
+    assert (
+        len(predictions) == 2 and {"T_pred_00", "mean_sigma_kept", "calibrated_E_r"} <= predictions[0].keys()
+    )
+
+
+@pytest.mark.real_data
+def test_fit_and_test_on_real_frames(tmp_path, capsys, data_root):
+    data = {
+        "train": {
+            "kind": "kitti_raw",
+            "root": str(data_root / "kitti_raw"),
+            "date": "2011_09_26",
+            "sequences": ["unknown"],
+            "stop": 4,
+        },
+        "val": {
+            "kind": "kitti_odometry",
+            "root": str(data_root / "kitti_odometry_from_raw"),
+            "sequences": ["99"],
+            "stop": 2,
+        },
+        "test": {
+            "kind": "kitti360",
+            "root": str(data_root / "kitti360"),
+            "sequences": ["2013_05_28_drive_unknown_sync"],
+            "stop": 2,
+        },
+    }
+    cfg = write_config(tmp_path / "real.yaml", tiny_config(tmp_path / "run", data))
+    code, out, _ = _run(["fit", "--config", str(cfg), "--test_after_fit", "true"], capsys)
+    assert code == 0
+    assert "| calibrated | Mean |" in out and "| Median |" in out
+    rows = list(csv.DictReader(_single_run_dir(tmp_path / "run").joinpath("test_frames.csv").open()))
+    assert [r["frame_id"] for r in rows] == [
+        "2013_05_28_drive_unknown_sync/0000003000",
+        "2013_05_28_drive_unknown_sync/0000003001",
+    ]
+
+
+def test_print_config_shows_the_paper_defaults(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["fit", "--config", "configs/kitti_odometry.yaml", "--data.root", ".", "--print_config"])
+    assert exit_info.value.code == 0
+    config = yaml.safe_load(capsys.readouterr().out)
+    assert config["model"]["lr"] == 3.0e-5 and config["model"]["weight_decay"] == 4.0e-4
+    assert config["trainer"]["devices"] == 4 and config["data"]["batch_size"] == 8
+    assert config["data"]["train"]["sequences"][0] == "01" and config["data"]["test"]["sequences"] == ["00"]
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        (["--model.no_such_option", "1"], "no_such_option"),
+        (["--model.iterations", "many"], "model.iterations"),
+        (["--data.image_size", "[100, 208]"], "data.image_size"),
+        (["--data.train.root", "/no/such/kitti", "--data.train.kind", "kitti_object"], "/no/such/kitti"),
+        (["--data.train.kind", "velodyne_magic"], "data.train.kind"),
+    ],
+)
+def test_bad_configs_fail_fast_naming_the_key(tmp_path, override, message):
+    """Run as a user would (a fresh process): a one-line error, exit code 2, no traceback."""
+    cfg = write_config(tmp_path / "tiny.yaml", tiny_config(tmp_path / "run", synthetic_data()))
+    proc = subprocess.run(
+        [sys.executable, "-m", "dxq_lightning.cli", "fit", "--config", str(cfg), *override],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 2
+    assert message in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "run").exists()  # nothing started
