@@ -1,0 +1,49 @@
+"""The network and the pose layer: plain ``nn.Module``s, testable without a Trainer.
+
+``extractor`` (encoders) -> ``corr`` (correlation pyramid) -> ``update`` (GRU and heads)
+-> ``upsample`` (convex upsampling) -> ``dxqnet`` (the composition); ``gauss_newton`` and
+``pnp_ransac`` turn the flow into a pose.
+"""
+
+from dxq_lightning.model.corr import (
+    CORR_MODES,
+    AllPairsCorrelation,
+    OnDemandCorrelation,
+    build_correlation,
+)
+from dxq_lightning.model.dxqnet import (
+    DEPTH_SCALE,
+    LOG_SIGMA_MAX,
+    SIZES,
+    DXQNet,
+    NetworkSize,
+    count_parameters,
+    resolve_size,
+)
+from dxq_lightning.model.extractor import FEATURE_STRIDE, Encoder
+from dxq_lightning.model.update import UpdateBlock
+from dxq_lightning.model.upsample import convex_upsample
+
+__all__ = [
+    "CORR_MODES",
+    "DEPTH_SCALE",
+    "FEATURE_STRIDE",
+    "LOG_SIGMA_MAX",
+    "SIZES",
+    "AllPairsCorrelation",
+    "DXQNet",
+    "Encoder",
+    "GaussNewtonPose",
+    "NetworkSize",
+    "OnDemandCorrelation",
+    "UpdateBlock",
+    "build_correlation",
+    "convex_upsample",
+    "count_parameters",
+    "resolve_size",
+    "solve_pnp_ransac",
+    "weights_from_uncertainty",
+]
+
+from dxq_lightning.model.gauss_newton import GaussNewtonPose, weights_from_uncertainty
+from dxq_lightning.model.pnp_ransac import solve_pnp_ransac

@@ -1,0 +1,293 @@
+"""DXQ-Net's probabilistic calibration-flow network (RAFT-derived), composed.
+
+Data flow (NOTES §1): the sparse inverse-depth image rendered with ``T_init`` and the
+RGB image go through separate encoders to 1/8 resolution; a correlation pyramid
+relates every depth pixel to the RGB pixels; a 3x3 ConvGRU refines, for each depth
+pixel, the calibration flow (where its point should land in the RGB image) and a
+log-scale uncertainty, N times; both are convex-upsampled to full resolution.
+
+Inputs are normalised inside the network: ``image * 2 - 1`` (RGB in [0, 1] to [-1, 1])
+and ``depth * DEPTH_SCALE`` (inverse depth in 1/m times 10, i.e. ``10 m / Z``: 1.0 at
+10 m, 0.125 at 80 m, 5 at 2 m; 0 stays "no point").
+
+Uncertainty contract: ``sigma = exp(clamp(log_sigma, -LOG_SIGMA_MAX, LOG_SIGMA_MAX))``,
+a per-pixel, per-component (u, v) scale in full-resolution pixels, always finite and
+positive; larger is less certain. The GRU starts at ``log_sigma = 0`` (sigma = 1 px).
+
+The context encoder sees the depth image and the RGB image concatenated (4 channels,
+``context_input="depth_rgb"``): the flow lives on the depth image's pixels, so the depth
+image plays RAFT's image1; adding the pixel-aligned RGB image gives the GRU and the
+upsampling mask the image edges that the sparse depth lacks. ``"depth"`` feeds depth only.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any
+
+import torch
+from torch import nn
+
+from dxq_lightning.model.corr import CORR_MODES, build_correlation
+from dxq_lightning.model.extractor import FEATURE_STRIDE, NORMS, Encoder
+from dxq_lightning.model.update import UpdateBlock
+from dxq_lightning.model.upsample import convex_upsample
+
+log = logging.getLogger(__name__)
+
+#: Bound of the log-scale uncertainty: sigma in [e^-6, e^6] px = [0.0025, 403] px.
+LOG_SIGMA_MAX = 6.0
+#: Inverse depth (1/m) is multiplied by this so that typical values are O(1).
+DEPTH_SCALE = 10.0
+CONTEXT_INPUTS = ("depth_rgb", "depth")
+
+
+@dataclass(frozen=True)
+class NetworkSize:
+    """Channel counts (and normalisations) of one network size.
+
+    Attributes:
+        encoder_dims: ``(stem, stage1, stage2, stage3)`` widths of every encoder.
+        feature_dim: correlation feature channels of the RGB and depth encoders.
+        hidden_dim: GRU state width (context encoder's tanh part).
+        context_dim: GRU context input width (context encoder's ReLU part).
+        motion_corr_dims: motion encoder's correlation branch (1x1, 3x3).
+        motion_state_dims: motion encoder's (flow, log-sigma) branch (7x7, 3x3).
+        motion_dim: motion encoder output width.
+        head_dim: hidden width of the flow and uncertainty heads.
+        mask_dim: hidden width of the upsampling-mask head.
+        feature_norm: normalisation of the RGB and depth encoders (RAFT: instance).
+        context_norm: normalisation of the context encoder (RAFT: batch).
+    """
+
+    encoder_dims: tuple[int, int, int, int] = (64, 64, 96, 128)
+    feature_dim: int = 128
+    hidden_dim: int = 128
+    context_dim: int = 128
+    motion_corr_dims: tuple[int, int] = (256, 192)
+    motion_state_dims: tuple[int, int] = (128, 64)
+    motion_dim: int = 128
+    head_dim: int = 256
+    mask_dim: int = 256
+    feature_norm: str = "instance"
+    context_norm: str = "batch"
+
+    def __post_init__(self) -> None:
+        for name in ("encoder_dims", "motion_corr_dims", "motion_state_dims"):
+            value = tuple(int(v) for v in getattr(self, name))
+            if any(v < 1 for v in value):
+                raise ValueError(f"NetworkSize.{name} must be positive, got {value}")
+            object.__setattr__(self, name, value)  # lists from YAML become tuples
+        if len(self.encoder_dims) != 4:
+            raise ValueError(f"NetworkSize.encoder_dims needs 4 widths, got {self.encoder_dims}")
+        for name in ("feature_dim", "hidden_dim", "context_dim", "head_dim", "mask_dim"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"NetworkSize.{name} must be positive, got {getattr(self, name)}")
+        if self.motion_dim <= 4:
+            raise ValueError(f"NetworkSize.motion_dim must exceed 4, got {self.motion_dim}")
+        for name in ("feature_norm", "context_norm"):
+            if getattr(self, name) not in NORMS:
+                raise ValueError(f"NetworkSize.{name} must be one of {NORMS}, got {getattr(self, name)!r}")
+
+
+#: The two named sizes. "paper": RAFT-like (128-d features, hidden 128, context 128).
+#: "small": a CPU-trainable variant (64-d features, hidden 64, context 32).
+SIZES: dict[str, NetworkSize] = {
+    "paper": NetworkSize(),
+    "small": NetworkSize(
+        encoder_dims=(32, 32, 48, 64),
+        feature_dim=64,
+        hidden_dim=64,
+        context_dim=32,
+        motion_corr_dims=(96, 64),
+        motion_state_dims=(32, 16),
+        motion_dim=64,
+        head_dim=128,
+        mask_dim=128,
+    ),
+}
+
+
+def resolve_size(
+    size: str | NetworkSize = "paper", overrides: Mapping[str, Any] | None = None
+) -> NetworkSize:
+    """A named size (or a given one) with some fields overridden.
+
+    Raises ``ValueError`` for an unknown size name or an unknown field.
+    """
+    if isinstance(size, str):
+        if size not in SIZES:
+            raise ValueError(f"size must be one of {sorted(SIZES)}, got {size!r}")
+        size = SIZES[size]
+    overrides = dict(overrides or {})
+    unknown = set(overrides) - {f.name for f in fields(NetworkSize)}
+    if unknown:
+        raise ValueError(f"size_config has unknown fields {sorted(unknown)}; known: {sorted(asdict(size))}")
+    return replace(size, **overrides)
+
+
+def count_parameters(module: nn.Module, trainable_only: bool = True) -> int:
+    """Number of (trainable) parameters of ``module``."""
+    return sum(p.numel() for p in module.parameters() if p.requires_grad or not trainable_only)
+
+
+def check_inputs(image: torch.Tensor, depth: torch.Tensor) -> None:
+    """Raise ``ValueError`` unless image is (B, 3, H, W), depth (B, 1, H, W), H and W divisible by 8."""
+    for name, tensor, channels in (("image", image, 3), ("depth", depth, 1)):
+        if not isinstance(tensor, torch.Tensor):
+            raise TypeError(f"DXQNet {name} must be a torch.Tensor, got {type(tensor).__name__}")
+        if tensor.dim() != 4 or tensor.shape[1] != channels:
+            raise ValueError(f"DXQNet {name} must be (B, {channels}, H, W), got {tuple(tensor.shape)}")
+        if not tensor.is_floating_point():
+            raise ValueError(f"DXQNet {name} must be a floating-point tensor, got {tensor.dtype}")
+    if image.shape[0] != depth.shape[0] or image.shape[-2:] != depth.shape[-2:]:
+        raise ValueError(
+            f"DXQNet image {tuple(image.shape)} and depth {tuple(depth.shape)} must share B, H and W"
+        )
+    height, width = image.shape[-2:]
+    if height % FEATURE_STRIDE or width % FEATURE_STRIDE:
+        raise ValueError(
+            f"DXQNet input height and width must be divisible by {FEATURE_STRIDE}, got "
+            f"{height}x{width} (crop or pad, e.g. to {height // FEATURE_STRIDE * FEATURE_STRIDE}x"
+            f"{width // FEATURE_STRIDE * FEATURE_STRIDE})"
+        )
+
+
+def coordinate_grid(batch: int, height: int, width: int, device: torch.device) -> torch.Tensor:
+    """Pixel coordinates ``(x, y)``: (B, 2, H, W) float32."""
+    ys, xs = torch.meshgrid(
+        torch.arange(height, device=device, dtype=torch.float32),
+        torch.arange(width, device=device, dtype=torch.float32),
+        indexing="ij",
+    )
+    return torch.stack((xs, ys)).unsqueeze(0).expand(batch, -1, -1, -1)
+
+
+class DXQNet(nn.Module):
+    """RAFT-derived network predicting calibration flow and its uncertainty.
+
+    Args:
+        size: ``"paper"`` | ``"small"`` (see :data:`SIZES`) or a :class:`NetworkSize`.
+        iterations: default number of GRU iterations N (the paper: 12).
+        corr: ``"all_pairs"`` (RAFT's volume) | ``"on_demand"`` (same numbers, O(HW) memory).
+        radius: correlation lookup radius r.
+        levels: correlation pyramid levels.
+        size_config: overrides of :class:`NetworkSize` fields, e.g. ``{"hidden_dim": 96}``.
+        context_input: ``"depth_rgb"`` | ``"depth"``, what the context encoder sees.
+        corr_chunk_size: query pixels per chunk of the on-demand lookup.
+    """
+
+    SIZES = SIZES
+
+    def __init__(
+        self,
+        size: str | NetworkSize = "paper",
+        iterations: int = 12,
+        corr: str = "all_pairs",
+        radius: int = 4,
+        levels: int = 4,
+        size_config: Mapping[str, Any] | None = None,
+        context_input: str = "depth_rgb",
+        corr_chunk_size: int = 8192,
+    ) -> None:
+        super().__init__()
+        if corr not in CORR_MODES:
+            raise ValueError(f"corr must be one of {CORR_MODES}, got {corr!r}")
+        if context_input not in CONTEXT_INPUTS:
+            raise ValueError(f"context_input must be one of {CONTEXT_INPUTS}, got {context_input!r}")
+        if int(iterations) < 1 or int(radius) < 0 or int(levels) < 1 or int(corr_chunk_size) < 1:
+            raise ValueError(
+                "need iterations >= 1, radius >= 0, levels >= 1, corr_chunk_size >= 1; got "
+                f"{iterations}, {radius}, {levels}, {corr_chunk_size}"
+            )
+        self.config = resolve_size(size, size_config)
+        self.iterations, self.corr, self.radius, self.levels = int(iterations), corr, int(radius), int(levels)
+        self.context_input, self.corr_chunk_size = context_input, int(corr_chunk_size)
+        cfg = self.config
+        self.rgb_encoder = Encoder(3, cfg.feature_dim, cfg.encoder_dims, cfg.feature_norm)
+        self.depth_encoder = Encoder(1, cfg.feature_dim, cfg.encoder_dims, cfg.feature_norm)
+        context_channels = 4 if context_input == "depth_rgb" else 1
+        self.context_encoder = Encoder(
+            context_channels, cfg.hidden_dim + cfg.context_dim, cfg.encoder_dims, cfg.context_norm
+        )
+        self.update_block = UpdateBlock(
+            corr_channels=self.levels * (2 * self.radius + 1) ** 2,
+            hidden_dim=cfg.hidden_dim,
+            context_dim=cfg.context_dim,
+            motion_corr_dims=cfg.motion_corr_dims,
+            motion_state_dims=cfg.motion_state_dims,
+            motion_dim=cfg.motion_dim,
+            head_dim=cfg.head_dim,
+            mask_dim=cfg.mask_dim,
+            upsample_factor=FEATURE_STRIDE,
+        )
+
+    @staticmethod
+    def normalize_inputs(image: torch.Tensor, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """image (B, 3, H, W) in [0, 1] -> [-1, 1]; depth (B, 1, H, W) in 1/m -> times DEPTH_SCALE."""
+        return image * 2.0 - 1.0, depth * DEPTH_SCALE
+
+    def forward(
+        self, image: torch.Tensor, depth: torch.Tensor, iterations: int | None = None
+    ) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """Predict the calibration flow and its uncertainty, once per GRU iteration.
+
+        Args:
+            image: (B, 3, H, W) RGB in [0, 1]; H and W divisible by 8.
+            depth: (B, 1, H, W) sparse inverse depth in 1/m, 0 where there is no point.
+            iterations: GRU iterations N (default: the constructor's).
+
+        Returns:
+            ``(flows, sigmas)``: two lists of N tensors (B, 2, H, W) -- flow in pixels
+            (u, v) from each depth pixel to its RGB match, and sigma > 0 in pixels.
+        """
+        check_inputs(image, depth)
+        steps = self.iterations if iterations is None else int(iterations)
+        if steps < 1:
+            raise ValueError(f"iterations must be >= 1, got {iterations}")
+        smallest = FEATURE_STRIDE * 2 ** (self.levels - 1)
+        if min(image.shape[-2:]) < smallest:
+            raise ValueError(
+                f"DXQNet with levels={self.levels} needs inputs of at least {smallest}x{smallest}, "
+                f"got {image.shape[-2]}x{image.shape[-1]}"
+            )
+        image, depth = self.normalize_inputs(image, depth)
+
+        corr_fn = build_correlation(
+            self.corr,
+            self.depth_encoder(depth),
+            self.rgb_encoder(image),
+            self.levels,
+            self.radius,
+            self.corr_chunk_size,
+        )
+        context_in = torch.cat((depth, image), dim=1) if self.context_input == "depth_rgb" else depth
+        split = [self.config.hidden_dim, self.config.context_dim]
+        hidden, context = torch.split(self.context_encoder(context_in), split, dim=1)
+        hidden, context = torch.tanh(hidden), torch.relu(context)
+
+        batch, _, height, width = hidden.shape
+        coords0 = coordinate_grid(batch, height, width, hidden.device)
+        # The state accumulates over iterations: never in half precision (bf16 would round
+        # coordinates of ~150 px to whole pixels).
+        state_dtype = torch.promote_types(hidden.dtype, torch.float32)
+        flow = torch.zeros(batch, 2, height, width, device=hidden.device, dtype=state_dtype)
+        log_sigma = torch.zeros_like(flow)
+        flows: list[torch.Tensor] = []
+        sigmas: list[torch.Tensor] = []
+        for _ in range(steps):
+            # RAFT: each step is supervised on its own; gradients never flow through
+            # the state of earlier steps except via the GRU's hidden state.
+            flow, log_sigma = flow.detach(), log_sigma.detach().clamp(-LOG_SIGMA_MAX, LOG_SIGMA_MAX)
+            corr = corr_fn(coords0 + flow)
+            hidden, delta_flow, delta_log_sigma, mask = self.update_block(
+                hidden, context, corr.to(hidden.dtype), flow, log_sigma
+            )
+            flow = flow + delta_flow.to(state_dtype)
+            log_sigma = log_sigma + delta_log_sigma.to(state_dtype)
+            flows.append(convex_upsample(FEATURE_STRIDE * flow, mask.to(state_dtype), FEATURE_STRIDE))
+            log_sigma_up = convex_upsample(log_sigma, mask.to(state_dtype), FEATURE_STRIDE)
+            sigmas.append(torch.exp(log_sigma_up.clamp(-LOG_SIGMA_MAX, LOG_SIGMA_MAX)))
+        return flows, sigmas
