@@ -230,6 +230,11 @@ class UncertaintyErrorCorrelation(Metric):
         super().reset()
         self._calls = 0
 
+    def samples(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The kept ``(uncertainty, error)`` pairs of every process, float64 (e.g. for a scatter plot)."""
+        with self.sync_context(dist_sync_fn=self.dist_sync_fn, should_sync=self._to_sync):
+            return self._values()
+
     def _values(self) -> tuple[torch.Tensor, torch.Tensor]:
         if isinstance(self.uncertainty, list) and not self.uncertainty:
             empty = torch.zeros(0, dtype=torch.float64, device=self.device)

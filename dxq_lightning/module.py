@@ -103,8 +103,8 @@ class DXQNetModule(L.LightningModule):
             setattr(self, f"{stage}_calibrated", CalibrationMetrics())
             setattr(self, f"{stage}_initial", CalibrationMetrics())
             setattr(self, f"{stage}_uncertainty", UncertaintyErrorCorrelation())
-        self.test_index = CatMetric()
-        self.test_diagnostics = CatMetric()
+        self.test_index = CatMetric(nan_strategy="disable")
+        self.test_diagnostics = CatMetric(nan_strategy="disable")  # EPnP has no rms: NaN kept
         self.test_report: TestReport | None = None
         self.test_report_dir: Path | None = None
 
@@ -253,6 +253,7 @@ class DXQNetModule(L.LightningModule):
 
     def on_test_epoch_end(self):
         per_frame = {"initial": self.test_initial.per_frame(), "calibrated": self.test_calibrated.per_frame()}
+        uncertainty_samples = self.test_uncertainty.samples()
         results = self._log_stage("test")
         index = self.test_index.compute().long().view(-1)
         self.test_report = TestReport(
@@ -264,6 +265,7 @@ class DXQNetModule(L.LightningModule):
             index=index,
             frame_ids=self._test_frame_ids(index),
             diagnostics=self.test_diagnostics.compute().view(-1, 3),
+            uncertainty_samples=uncertainty_samples,
         )
         out_dir = Path(self.trainer.log_dir or self.trainer.default_root_dir)  # a collective under DDP
         self.test_report_dir = out_dir

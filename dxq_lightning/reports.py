@@ -31,6 +31,7 @@ class TestReport:
         index: ``(M,)`` dataset index of every frame, in the order of the per-frame values.
         frame_ids: frame id of every frame (or None).
         diagnostics: ``(M, 3)`` pose-layer diagnostics, columns :data:`DIAGNOSTIC_COLUMNS`.
+        uncertainty_samples: the ``(uncertainty, flow error)`` point pairs behind the fit.
     """
 
     initial_stats: dict[str, torch.Tensor]
@@ -41,6 +42,7 @@ class TestReport:
     index: torch.Tensor
     frame_ids: list[str] | None
     diagnostics: torch.Tensor
+    uncertainty_samples: tuple[torch.Tensor, torch.Tensor] | None = None
 
     def render(self) -> str:
         """The paper's Table 1 for the initial and the calibrated extrinsics, plus the fit."""

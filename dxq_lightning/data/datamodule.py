@@ -10,7 +10,7 @@ import lightning as L
 from torch.utils.data import DataLoader
 
 from dxq_lightning.data.dataset import CalibrationDataset, collate_calibration
-from dxq_lightning.data.sources import SourceConfig, build_source, check_source_config
+from dxq_lightning.data.sources import SourceConfig, build_sources, check_source_config
 
 logger = logging.getLogger(__name__)
 
@@ -27,7 +27,8 @@ class DXQDataModule(L.LightningDataModule):
     perturbations drawn from ``(test_seed, index)`` or read from ``test_perturbations_csv``.
 
     Args:
-        train, val, test, predict: the frame source of each stage (``None``: stage unavailable).
+        train, val, test, predict: the frame source of each stage, or a list of sources that are
+            read as one (e.g. KITTI odometry and KITTI-360); ``None``: stage unavailable.
         root: dataset root used by every source that does not set its own ``root``
             (so ``--data.root /datasets/kitti`` points a whole config at your copy).
         image_size: network input ``[H, W]``, both divisible by 8.
@@ -44,10 +45,10 @@ class DXQDataModule(L.LightningDataModule):
 
     def __init__(
         self,
-        train: SourceConfig | None = None,
-        val: SourceConfig | None = None,
-        test: SourceConfig | None = None,
-        predict: SourceConfig | None = None,
+        train: SourceConfig | list[SourceConfig] | None = None,
+        val: SourceConfig | list[SourceConfig] | None = None,
+        test: SourceConfig | list[SourceConfig] | None = None,
+        predict: SourceConfig | list[SourceConfig] | None = None,
         root: str | None = None,
         image_size: tuple[int, int] = (256, 832),
         max_translation: float = 0.10,
@@ -69,15 +70,16 @@ class DXQDataModule(L.LightningDataModule):
             raise ValueError(f"data.batch_size: must be >= 1, got {batch_size}")
         if num_workers < 0:
             raise ValueError(f"data.num_workers: must be >= 0, got {num_workers}")
-        self.configs = {
-            stage: replace(cfg, root=root)
-            if cfg is not None and cfg.root is None and cfg.kind != "synthetic"
-            else cfg
-            for stage, cfg in {"train": train, "val": val, "test": test, "predict": predict}.items()
-        }
-        for stage, cfg in self.configs.items():
-            if cfg is not None:
-                check_source_config(cfg, f"data.{stage}")
+        self.configs: dict[str, list[SourceConfig] | None] = {}
+        for stage, block in {"train": train, "val": val, "test": test, "predict": predict}.items():
+            if block is None:
+                self.configs[stage] = None
+                continue
+            blocks = [block] if isinstance(block, SourceConfig) else list(block)
+            blocks = [replace(c, root=root) if c.root is None and c.kind != "synthetic" else c for c in blocks]
+            for i, cfg in enumerate(blocks):
+                check_source_config(cfg, f"data.{stage}" if len(blocks) == 1 else f"data.{stage}[{i}]")
+            self.configs[stage] = blocks
         if test_perturbations_csv is not None and not Path(test_perturbations_csv).is_file():
             raise ValueError(f"data.test_perturbations_csv: file does not exist: {test_perturbations_csv}")
         self.image_size = (H, W)
@@ -93,9 +95,10 @@ class DXQDataModule(L.LightningDataModule):
 
     def prepare_data(self) -> None:
         # Synthetic caches are written here, once, on the main process.
-        for cfg in self.configs.values():
-            if cfg is not None and cfg.kind == "synthetic" and cfg.root is not None:
-                build_source(cfg)
+        for blocks in self.configs.values():
+            for cfg in blocks or []:
+                if cfg.kind == "synthetic" and cfg.root is not None:
+                    build_sources(cfg)
 
     def setup(self, stage: str | None = None) -> None:
         wanted = {
@@ -109,7 +112,7 @@ class DXQDataModule(L.LightningDataModule):
                 self.datasets[name] = self._make_dataset(name)
 
     def _make_dataset(self, name: str) -> CalibrationDataset:
-        source = build_source(self.configs[name])
+        source = build_sources(self.configs[name])
         perturb = name != "predict" or self.predict_perturbed
         return CalibrationDataset(
             source,

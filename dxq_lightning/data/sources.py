@@ -52,6 +52,8 @@ class SourceConfig:
         render_size: ``synthetic`` rendered image ``[H, W]`` (default: KITTI's 375 x 1242).
         scan: ``synthetic`` LiDAR coverage, ``full`` (360 degrees) or ``fov`` (camera view only, faster).
         start, stop, step: keep frames ``[start:stop:step]`` of the source (a Python slice).
+        repeat: list every frame this many times (ids ``<id>#<k>``), so that a small test set
+            is evaluated under several fixed perturbations.
     """
 
     kind: SourceKind
@@ -68,6 +70,7 @@ class SourceConfig:
     start: int = 0
     stop: int | None = None
     step: int = 1
+    repeat: int = 1
 
 
 class ConcatFrames:
@@ -113,6 +116,26 @@ class SubsetFrames:
         return self.source[self.indices[index]]
 
 
+class RepeatFrames:
+    """Every frame of a source ``times`` times in a row, with ids ``<frame_id>#<k>``."""
+
+    def __init__(self, source: Sequence[Frame], times: int) -> None:
+        if times < 1:
+            raise ValueError(f"repeat must be >= 1, got {times}")
+        self.source, self.times = source, times
+        self.frame_ids = [f"{fid}#{k}" for fid in _frame_ids(source) for k in range(times)]
+
+    def __len__(self) -> int:
+        return len(self.source) * self.times
+
+    def __getitem__(self, index: int) -> Frame:
+        if not 0 <= index < len(self):
+            raise IndexError(f"frame index {index} out of range for {len(self)} frames")
+        frame = self.source[index // self.times]
+        frame.frame_id = self.frame_ids[index]
+        return frame
+
+
 def _frame_ids(source: Sequence[Frame]) -> list[str]:
     ids = getattr(source, "frame_ids", None)
     return list(ids) if ids is not None else [source[i].frame_id for i in range(len(source))]
@@ -136,6 +159,8 @@ def check_source_config(cfg: SourceConfig, name: str) -> None:
         raise ValueError(f"{name}: kind 'kitti_raw' needs 'date' and 'sequences' (the drive numbers)")
     if cfg.kind == "synthetic" and cfg.num_frames < 1:
         raise ValueError(f"{name}.num_frames: must be >= 1, got {cfg.num_frames}")
+    if cfg.repeat < 1:
+        raise ValueError(f"{name}.repeat: must be >= 1, got {cfg.repeat}")
     if cfg.render_size is not None and len(cfg.render_size) != 2:
         raise ValueError(f"{name}.render_size: expected [H, W], got {cfg.render_size}")
 
@@ -163,7 +188,17 @@ def build_source(cfg: SourceConfig) -> Sequence[Frame]:
         raise ValueError(f"unknown source kind {cfg.kind!r}")
     if cfg.start or cfg.stop is not None or cfg.step != 1:
         source = SubsetFrames(source, cfg.start, cfg.stop, cfg.step)
+    if cfg.repeat != 1:
+        source = RepeatFrames(source, cfg.repeat)
     return source
+
+
+def build_sources(cfgs: SourceConfig | Sequence[SourceConfig]) -> Sequence[Frame]:
+    """One source from a config block or a list of them (concatenated, ids kept)."""
+    if isinstance(cfgs, SourceConfig):
+        return build_source(cfgs)
+    sources = [build_source(c) for c in cfgs]
+    return sources[0] if len(sources) == 1 else ConcatFrames(sources)
 
 
 def _synthetic_source(cfg: SourceConfig) -> Sequence[Frame]:
