@@ -72,9 +72,18 @@ QUICK = Settings((64, 208), (64, 240), 2, 2, 4e-4, 4, 2, 1, 2000)
 
 
 def test_sets(data: Path, s: Settings, quick: bool) -> dict[str, list[SourceConfig]]:
-    raw = {"kind": "kitti_raw", "root": str(data / "kitti_raw"), "date": "2011_09_26", "sequences": ["unknown"]}
+    raw = {
+        "kind": "kitti_raw",
+        "root": str(data / "kitti_raw"),
+        "date": "2011_09_26",
+        "sequences": ["unknown"],
+    }
     obj = {"kind": "kitti_object", "root": str(data / "kitti_object")}
-    k360 = {"kind": "kitti360", "root": str(data / "kitti360"), "sequences": ["2013_05_28_drive_unknown_sync"]}
+    k360 = {
+        "kind": "kitti360",
+        "root": str(data / "kitti360"),
+        "sequences": ["2013_05_28_drive_unknown_sync"],
+    }
     synthetic = {"kind": "synthetic", "render_size": list(s.image_size), "scan": "fov"}
     n = 1 if quick else None
     return {
@@ -103,7 +112,13 @@ def train_sources(data: Path, s: Settings, cache: Path, real_train: bool) -> lis
     ]
     if real_train:
         sources.append(
-            SourceConfig(kind="kitti_raw", root=str(data / "kitti_raw"), date="2011_09_26", sequences=["unknown"], stop=10)
+            SourceConfig(
+                kind="kitti_raw",
+                root=str(data / "kitti_raw"),
+                date="2011_09_26",
+                sequences=["unknown"],
+                stop=10,
+            )
         )
     return sources
 
@@ -123,7 +138,9 @@ def make_trainer(max_steps: int, quick: bool) -> L.Trainer:
     )
 
 
-def make_module(variant: str, s: Settings, init_from: str | None = None, lr: float | None = None) -> DXQNetModule:
+def make_module(
+    variant: str, s: Settings, init_from: str | None = None, lr: float | None = None
+) -> DXQNetModule:
     return DXQNetModule(
         size="small",
         iterations=s.iterations,
@@ -137,8 +154,9 @@ def make_module(variant: str, s: Settings, init_from: str | None = None, lr: flo
 def seconds_per_step(s: Settings, train: list[SourceConfig], steps: int = 4) -> float:
     """Time a few training steps of the full variant (the slowest) after one warm-up step."""
     L.seed_everything(0, verbose=False)
-    dm = DXQDataModule(train=train, image_size=s.image_size, batch_size=s.batch_size, num_workers=0,
-                       max_points=s.max_points)
+    dm = DXQDataModule(
+        train=train, image_size=s.image_size, batch_size=s.batch_size, num_workers=0, max_points=s.max_points
+    )
     dm.prepare_data()
     make_trainer(1, quick=True).fit(make_module("full", s), datamodule=dm)
     t0 = time.perf_counter()
@@ -146,21 +164,46 @@ def seconds_per_step(s: Settings, train: list[SourceConfig], steps: int = 4) -> 
     return (time.perf_counter() - t0) / steps
 
 
-def fit(module: DXQNetModule, train: list[SourceConfig], s: Settings, steps: int, seed: int, quick: bool,
-        image_size: tuple[int, int] | None = None) -> DXQNetModule:
+def fit(
+    module: DXQNetModule,
+    train: list[SourceConfig],
+    s: Settings,
+    steps: int,
+    seed: int,
+    quick: bool,
+    image_size: tuple[int, int] | None = None,
+) -> DXQNetModule:
     L.seed_everything(seed, verbose=False)
-    dm = DXQDataModule(train=train, image_size=image_size or s.image_size, batch_size=s.batch_size,
-                       num_workers=0, max_points=s.max_points)
+    dm = DXQDataModule(
+        train=train,
+        image_size=image_size or s.image_size,
+        batch_size=s.batch_size,
+        num_workers=0,
+        max_points=s.max_points,
+    )
     make_trainer(steps, quick).fit(module, datamodule=dm)
     return module
 
 
-def evaluate(module: DXQNetModule, sources: list[SourceConfig], size: tuple[int, int], s: Settings,
-             out: Path) -> dict:
-    dm = DXQDataModule(test=sources, image_size=size, batch_size=s.batch_size, num_workers=0,
-                       max_points=s.max_points, test_seed=7)
-    trainer = L.Trainer(accelerator="cpu", devices=1, logger=False, enable_progress_bar=False,
-                        enable_model_summary=False, default_root_dir=str(out / "test_runs"))
+def evaluate(
+    module: DXQNetModule, sources: list[SourceConfig], size: tuple[int, int], s: Settings, out: Path
+) -> dict:
+    dm = DXQDataModule(
+        test=sources,
+        image_size=size,
+        batch_size=s.batch_size,
+        num_workers=0,
+        max_points=s.max_points,
+        test_seed=7,
+    )
+    trainer = L.Trainer(
+        accelerator="cpu",
+        devices=1,
+        logger=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        default_root_dir=str(out / "test_runs"),
+    )
     trainer.test(module, datamodule=dm, verbose=False)
     report = module.test_report
     u, e = report.uncertainty_samples
@@ -198,20 +241,25 @@ def markdown(results: dict, meta: dict) -> str:
             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
         ]
         t, r = stats(first["initial"]["E_t"]), stats(first["initial"]["E_r"])
-        lines.append(f"| initial | {t[0]:.2f} | {t[1]:.2f} | {t[2]:.2f} | {r[0]:.3f} | {r[1]:.3f} | {r[2]:.3f} | | | |")
+        lines.append(
+            f"| initial | {t[0]:.2f} | {t[1]:.2f} | {t[2]:.2f} | {r[0]:.3f} | {r[1]:.3f} | {r[2]:.3f} | | | |"
+        )
         for variant, res in per_variant.items():
             t, r = stats(res["calibrated"]["E_t"]), stats(res["calibrated"]["E_r"])
             f = res["fit"]
             fit_cells = (
                 f"{f['r2']:.3f} ({f['r2_binned']:.3f}) | {f['spearman']:.3f} | {f['p_value']:.1e}"
-                if res.get("has_uncertainty") else "— | — | —"
+                if res.get("has_uncertainty")
+                else "— | — | —"
             )
             lines.append(
                 f"| {res['label']} | {t[0]:.2f} | {t[1]:.2f} | {t[2]:.2f} | {r[0]:.3f} | {r[1]:.3f} | {r[2]:.3f} | {fit_cells} |"
             )
         lines.append("")
-    lines.append("E_t in cm, E_r in degrees (the paper's definitions). R², Spearman and p: the "
-                 "uncertainty-vs-flow-error fit on the test points (only meaningful for the model with uncertainty).")
+    lines.append(
+        "E_t in cm, E_r in degrees (the paper's definitions). R², Spearman and p: the "
+        "uncertainty-vs-flow-error fit on the test points (only meaningful for the model with uncertainty)."
+    )
     return "\n".join(lines)
 
 
@@ -227,10 +275,14 @@ def plots(results: dict, out: Path) -> list[Path]:
         for row, key in enumerate(("E_r", "E_t")):
             ax = axes[row, col]
             first = next(iter(per_variant.values()))
-            curves = [("initial", first["initial"][key])] + [(r["label"], r["calibrated"][key]) for r in per_variant.values()]
+            curves = [("initial", first["initial"][key])] + [
+                (r["label"], r["calibrated"][key]) for r in per_variant.values()
+            ]
             for label, values in curves:
                 v = np.sort(np.asarray(values))
-                ax.step(np.r_[v[0], v], np.r_[0.0, np.arange(1, len(v) + 1) / len(v)], where="post", label=label)
+                ax.step(
+                    np.r_[v[0], v], np.r_[0.0, np.arange(1, len(v) + 1) / len(v)], where="post", label=label
+                )
             ax.set_xlabel(f"{key} ({'deg' if key == 'E_r' else 'cm'})")
             ax.set_ylabel("fraction of test samples")
             ax.set_title(name, fontsize=9)
@@ -268,15 +320,28 @@ def plots(results: dict, out: Path) -> list[Path]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--budget-minutes", type=float, default=40.0, help="training time per variant")
-    parser.add_argument("--quick", action="store_true", help="tiny sizes and a few steps: every path, minutes")
+    parser.add_argument(
+        "--quick", action="store_true", help="tiny sizes and a few steps: every path, minutes"
+    )
     parser.add_argument("--data", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "data")
     parser.add_argument("--out", type=Path, default=Path("runs/ablation_cpu"))
-    parser.add_argument("--real-train", action="store_true", help="add KITTI raw frames 0-9 to the training set")
-    parser.add_argument("--steps", type=int, default=None, help="training steps per variant (default: from the budget)")
-    parser.add_argument("--finetune-fraction", type=float, nargs=2, default=(0.05, 0.2),
-                        help="fine-tune steps on KITTI-360 as fractions of the training steps (short, long)")
+    parser.add_argument(
+        "--real-train", action="store_true", help="add KITTI raw frames 0-9 to the training set"
+    )
+    parser.add_argument(
+        "--steps", type=int, default=None, help="training steps per variant (default: from the budget)"
+    )
+    parser.add_argument(
+        "--finetune-fraction",
+        type=float,
+        nargs=2,
+        default=(0.05, 0.2),
+        help="fine-tune steps on KITTI-360 as fractions of the training steps (short, long)",
+    )
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
@@ -289,7 +354,11 @@ def main() -> None:
     spp = seconds_per_step(s, train)
     steps = args.steps or (3 if args.quick else max(10, int(args.budget_minutes * 60 / spp)))
     tests = test_sets(args.data, s, args.quick)
-    k360 = {"kind": "kitti360", "root": str(args.data / "kitti360"), "sequences": ["2013_05_28_drive_unknown_sync"]}
+    k360 = {
+        "kind": "kitti360",
+        "root": str(args.data / "kitti360"),
+        "sequences": ["2013_05_28_drive_unknown_sync"],
+    }
     finetune_train = [SourceConfig(**k360, stop=2 if args.quick else 8)]
 
     results: dict[str, dict[str, dict]] = {name: {} for name in tests}
@@ -299,22 +368,33 @@ def main() -> None:
         for name, sources in tests.items():
             size = s.kitti360_size if "360" in name else s.image_size
             res = evaluate(module, sources, size, s, args.out)
-            res.update(label=VARIANT_LABELS[variant], has_uncertainty=VARIANTS[variant]["uncertainty"] != "none")
+            res.update(
+                label=VARIANT_LABELS[variant], has_uncertainty=VARIANTS[variant]["uncertainty"] != "none"
+            )
             results[name][variant] = res
         if variant == "full":
             ckpt = args.out / "full.ckpt"
             torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams)}, ckpt)
             for tag, fraction in zip(("short", "long"), args.finetune_fraction):
                 ft_steps = max(2, int(steps * fraction))
-                tuned = fit(make_module("full", s, init_from=str(ckpt)), finetune_train, s, ft_steps,
-                            args.seed, args.quick, image_size=s.kitti360_size)
+                tuned = fit(
+                    make_module("full", s, init_from=str(ckpt)),
+                    finetune_train,
+                    s,
+                    ft_steps,
+                    args.seed,
+                    args.quick,
+                    image_size=s.kitti360_size,
+                )
                 res = evaluate(tuned, tests["Exp.3 KITTI-360"], s.kitti360_size, s, args.out)
                 res.update(label=f"+ fine-tune {ft_steps} steps ({tag})", has_uncertainty=True)
                 results["Exp.3 KITTI-360 after fine-tuning"][f"full_{tag}"] = res
 
     meta = {
-        "command": "python benchmarks/ablation_cpu.py " + ("--quick" if args.quick else f"--budget-minutes {args.budget_minutes:g}")
-        + (" --real-train" if args.real_train else "") + (f" --steps {args.steps}" if args.steps else ""),
+        "command": "python benchmarks/ablation_cpu.py "
+        + ("--quick" if args.quick else f"--budget-minutes {args.budget_minutes:g}")
+        + (" --real-train" if args.real_train else "")
+        + (f" --steps {args.steps}" if args.steps else ""),
         "machine": f"{platform.machine()} CPU, {torch.get_num_threads()} torch threads, torch {torch.__version__}",
         "date": date.today().isoformat(),
         "steps": steps,
@@ -330,10 +410,15 @@ def main() -> None:
     }
     report = markdown(results, meta)
     (args.out / "ablation.md").write_text(report + "\n")
-    (args.out / "ablation.json").write_text(json.dumps({"meta": meta, "results": results}, default=_json) + "\n")
+    (args.out / "ablation.json").write_text(
+        json.dumps({"meta": meta, "results": results}, default=_json) + "\n"
+    )
     figures = plots(results, args.out)
     print(report)
-    print("\nwritten: " + ", ".join(str(p) for p in [args.out / "ablation.md", args.out / "ablation.json", *figures]))
+    print(
+        "\nwritten: "
+        + ", ".join(str(p) for p in [args.out / "ablation.md", args.out / "ablation.json", *figures])
+    )
 
 
 def _json(value):

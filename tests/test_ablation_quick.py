@@ -17,15 +17,37 @@ SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "ablation_cpu.py"
 def test_quick_ablation_writes_tables_and_plots(tmp_path, data_root):
     out = tmp_path / "ablation"
     proc = subprocess.run(
-        [sys.executable, str(SCRIPT), "--quick", "--data", str(data_root), "--out", str(out), "--threads", "1"],
-        capture_output=True, text=True, timeout=900,
+        [
+            sys.executable,
+            str(SCRIPT),
+            "--quick",
+            "--data",
+            str(data_root),
+            "--out",
+            str(out),
+            "--threads",
+            "1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=900,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     report = (out / "ablation.md").read_text()
-    for name in ("Exp.0 synthetic", "Exp.2 KITTI (scene change)", "Exp.1 right camera", "Exp.3 KITTI-360",
-                 "after fine-tuning"):
+    for name in (
+        "Exp.0 synthetic",
+        "Exp.2 KITTI (scene change)",
+        "Exp.1 right camera",
+        "Exp.3 KITTI-360",
+        "after fine-tuning",
+    ):
         assert f"### {name}" in report
-    for label in ("base (flow loss, EPnP-RANSAC)", "+ differentiable loss", "+ quality aware (DXQ-Net)", "fine-tune"):
+    for label in (
+        "base (flow loss, EPnP-RANSAC)",
+        "+ differentiable loss",
+        "+ quality aware (DXQ-Net)",
+        "fine-tune",
+    ):
         assert label in report
     data = json.loads((out / "ablation.json").read_text())
     results = data["results"]

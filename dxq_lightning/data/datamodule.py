@@ -76,7 +76,9 @@ class DXQDataModule(L.LightningDataModule):
                 self.configs[stage] = None
                 continue
             blocks = [block] if isinstance(block, SourceConfig) else list(block)
-            blocks = [replace(c, root=root) if c.root is None and c.kind != "synthetic" else c for c in blocks]
+            blocks = [
+                replace(c, root=root) if c.root is None and c.kind != "synthetic" else c for c in blocks
+            ]
             for i, cfg in enumerate(blocks):
                 check_source_config(cfg, f"data.{stage}" if len(blocks) == 1 else f"data.{stage}[{i}]")
             self.configs[stage] = blocks

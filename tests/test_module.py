@@ -1,0 +1,127 @@
+"""DXQNetModule wiring, without a Trainer where possible."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from dxq_lightning.data.dataset import CalibrationDataset, collate_calibration
+from dxq_lightning.data.synthetic import SyntheticScenes
+from dxq_lightning.geometry import calibration_error
+from dxq_lightning.losses import geodesic_loss
+from dxq_lightning.module import DXQNetModule, load_network_weights
+
+
+@pytest.fixture(scope="module")
+def batch():
+    frames = SyntheticScenes(2, seed=5, image_size=(64, 208), scan="fov")
+    ds = CalibrationDataset(frames, image_size=(64, 208), split="test", seed=1, max_points=3000)
+    return collate_calibration([ds[0], ds[1]])
+
+
+def _prepared(module, batch):
+    return module.on_after_batch_transfer(dict(batch), 0)
+
+
+def test_ground_truth_flow_recovers_the_true_extrinsic(batch):
+    """Oracle: feeding F_gt through the same gather + pose path must give T_gt (wiring check)."""
+    torch.manual_seed(0)
+    m = DXQNetModule(size="small", iterations=2)
+    b = _prepared(m, batch)
+    t = b["targets"]
+    sigma = torch.ones_like(t.flow)
+    for mode in ("weighted", "gated"):
+        T_pred, diagnostics, _, visible = m.solve_pose(b, t.flow, sigma, mode=mode)
+        err = calibration_error(T_pred.double(), b["T_gt"].double())
+        assert diagnostics["ok"].all() and visible.sum() > 500
+        assert err["E_r"].max() < 1e-3 and err["E_t"].max() < 1e-2
+    init = calibration_error(b["T_init"].double(), b["T_gt"].double())
+    assert init["E_r"].min() > 0.1  # there was a real perturbation to undo
+
+
+def test_geodesic_loss_trains_the_network_through_the_pose_layer(batch):
+    torch.manual_seed(0)
+    m = DXQNetModule(size="small", iterations=2)
+    b = _prepared(m, batch)
+    flows, sigmas = m.net(b["image"], b["targets"].depth)
+    T_pred, _, _, _ = m.solve_pose(b, flows[-1], sigmas[-1], mode="weighted")
+    loss = geodesic_loss(T_pred.double(), b["T_gt"].double())
+    loss.backward()
+    for name in ("rgb_encoder", "depth_encoder", "context_encoder", "update_block"):
+        grads = [p.grad for p in getattr(m.net, name).parameters() if p.grad is not None]
+        assert grads and sum(float(g.abs().sum()) for g in grads) > 0, name
+        assert all(torch.isfinite(g).all() for g in grads)
+
+
+def test_gating_follows_the_uncertainty_option(batch):
+    torch.manual_seed(0)
+    b = _prepared(DXQNetModule(size="small", iterations=2), batch)
+    t = b["targets"]
+    g = torch.Generator().manual_seed(3)
+    sigma = torch.rand(t.flow.shape, generator=g) + 0.1
+    for uncertainty, expected_fraction in (("laplace", 0.5), ("none", 1.0)):
+        m = DXQNetModule(size="small", iterations=2, uncertainty=uncertainty)
+        _, diagnostics, _, visible = m.solve_pose(b, t.flow, sigma, mode="gated")
+        kept = diagnostics["effective_points"] / visible.sum(1)
+        assert torch.allclose(kept.float(), torch.full_like(kept.float(), expected_fraction), atol=0.01)
+
+
+@pytest.mark.parametrize(
+    "variant",
+    [
+        {"pose_loss": False, "uncertainty": "none", "pose_solver": "epnp_ransac"},
+        {"pose_loss": True, "uncertainty": "none"},
+        {"pose_loss": True, "uncertainty": "paper"},
+        {"pose_loss": True, "uncertainty": "laplace"},
+    ],
+)
+def test_every_ablation_setting_trains_and_evaluates(tmp_path, variant):
+    import lightning as L
+
+    from dxq_lightning.data.datamodule import DXQDataModule
+    from dxq_lightning.data.sources import SourceConfig
+
+    src = SourceConfig(kind="synthetic", num_frames=2, seed=1, render_size=[64, 208])
+    dm = DXQDataModule(
+        train=src, val=src, test=src, image_size=(64, 208), batch_size=2, num_workers=0, max_points=2000
+    )
+    m = DXQNetModule(size="small", iterations=2, panel_every_n_steps=0, lr=1e-3, **variant)
+    before = [p.detach().clone() for p in m.net.parameters()]
+    trainer = L.Trainer(
+        accelerator="cpu",
+        max_steps=1,
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        num_sanity_val_steps=0,
+        default_root_dir=str(tmp_path),
+    )
+    trainer.fit(m, datamodule=dm)
+    assert any(not torch.equal(a, p) for a, p in zip(before, m.net.parameters()))
+    assert torch.isfinite(trainer.callback_metrics["train_loss"])
+    assert ("train_geodesic_loss" in trainer.callback_metrics) == variant["pose_loss"]
+    trainer.test(m, datamodule=dm, verbose=False)
+    report = m.test_report
+    assert report is not None and torch.isfinite(report.calibrated["E_r"]).all()
+    assert (tmp_path / "test_frames.csv").is_file()
+
+
+def test_init_from_copies_only_matching_network_weights(tmp_path):
+    torch.manual_seed(0)
+    source = DXQNetModule(size="small", iterations=2)
+    ckpt = tmp_path / "source.ckpt"
+    torch.save({"state_dict": source.state_dict(), "hyper_parameters": dict(source.hparams)}, ckpt)
+    target = DXQNetModule(size="small", iterations=2, init_from=str(ckpt))
+    assert not torch.equal(target.net.rgb_encoder.head.weight, source.net.rgb_encoder.head.weight)
+    target.setup("fit")
+    for a, b in zip(source.net.state_dict().values(), target.net.state_dict().values()):
+        assert torch.equal(a, b)
+    with pytest.raises(ValueError, match=r"source\.ckpt: network weights do not fit this model"):
+        load_network_weights(DXQNetModule(size="paper", iterations=2), ckpt)
+    (tmp_path / "junk.ckpt").write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match=r"junk\.ckpt: not a readable PyTorch checkpoint"):
+        load_network_weights(target, tmp_path / "junk.ckpt")
+    torch.save({"state_dict": {"encoder.weight": torch.zeros(1)}}, tmp_path / "other.ckpt")
+    with pytest.raises(ValueError, match=r"other\.ckpt: not a DXQ-Net checkpoint"):
+        load_network_weights(target, tmp_path / "other.ckpt")
