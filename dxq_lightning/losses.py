@@ -28,6 +28,7 @@ def flow_loss(
     uncertainty: str = "laplace",
     max_flow: float | None = None,
     min_sigma: float = 1e-3,
+    nll_beta: float = 0.0,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """Sequence flow loss ``L_f = sum_i gamma^(N-i) l_i`` over the N GRU iterations.
 
@@ -54,6 +55,12 @@ def flow_loss(
         uncertainty: ``"laplace"``, ``"paper"`` or ``"none"``.
         max_flow: optional exclusion threshold in pixels.
         min_sigma: lower clamp of ``sigma``.
+        nll_beta: weight every pixel's uncertainty loss by ``sigma.detach() ** nll_beta``
+            ("beta-NLL", Seitzer et al., ICLR 2022). The NLL divides the flow's gradient by
+            ``sigma``, so a network can lower the loss by growing ``sigma`` instead of fixing
+            the flow, which slows learning badly from scratch. With ``nll_beta = 1`` the flow
+            gets exactly the L1 gradient while ``sigma`` is still fitted to ``|e|`` (``laplace``)
+            or ``sqrt(|e|)`` (``paper``): the minimisers are unchanged. 0 (default) is the plain loss.
 
     Returns:
         ``(loss, parts)``: the scalar loss and detached diagnostics of the last iteration:
@@ -93,6 +100,8 @@ def flow_loss(
             sigma = sigma.clamp(min=min_sigma)
             penalty = torch.log(sigma) if uncertainty == "laplace" else sigma
             per_pixel = abs_err / sigma + penalty
+            if nll_beta:
+                per_pixel = per_pixel * sigma.detach() ** nll_beta
         else:
             per_pixel = abs_err
         per_pixel = torch.where(valid, per_pixel, torch.zeros_like(per_pixel))

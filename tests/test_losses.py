@@ -175,3 +175,22 @@ def test_dxq_loss_combines_terms():
     assert all("/" not in key for key in parts)
     flow_only, parts = module(flows, None, flow_gt, mask)
     assert flow_only.item() == pytest.approx(2.0 * l_f) and "geodesic_loss" not in parts
+
+
+def test_beta_nll_gives_the_flow_the_l1_gradient_and_keeps_the_minimiser():
+    """nll_beta=1: d loss / d flow = sign(e) / n (as plain L1); d loss / d sigma = 0 still at sigma = |e|."""
+    gt = torch.tensor([[[[3.0, -2.0]], [[0.5, 1.0]]]])  # (1, 2, 1, 2)
+    mask = torch.ones(1, 1, 1, 2, dtype=torch.bool)
+    flow = torch.zeros_like(gt, requires_grad=True)
+    sigma = torch.full_like(gt, 4.0, requires_grad=True)
+    loss, _ = flow_loss([flow], [sigma], gt, mask, uncertainty="laplace", nll_beta=1.0)
+    loss.backward()
+    torch.testing.assert_close(flow.grad, -torch.sign(gt) / 2)  # 2 valid pixels
+    plain_flow = torch.zeros_like(gt, requires_grad=True)
+    plain, _ = flow_loss([plain_flow], None, gt, mask, uncertainty="none")
+    plain.backward()
+    torch.testing.assert_close(flow.grad, plain_flow.grad)
+    at_optimum = gt.abs().clone().requires_grad_(True)
+    loss, _ = flow_loss([torch.zeros_like(gt)], [at_optimum], gt, mask, uncertainty="laplace", nll_beta=1.0)
+    loss.backward()
+    torch.testing.assert_close(at_optimum.grad, torch.zeros_like(gt))
