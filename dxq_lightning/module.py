@@ -52,6 +52,8 @@ class DXQNetModule(L.LightningModule):
         corr: ``"all_pairs"`` correlation volume or ``"on_demand"`` lookup (same numbers, less memory).
         radius: correlation lookup radius.
         size_config: overrides of the network's channel sizes.
+        encoder_init: ``"mirrored"`` starts the depth encoder as a copy of the RGB encoder
+            (separate weights, shared starting point); see :class:`~dxq_lightning.model.DXQNet`.
         uncertainty: flow-loss uncertainty term: ``"laplace"`` (NLL ``|e|/sigma + log sigma``),
             ``"paper"`` (the paper's literal ``Q|e| + 1/Q`` with ``Q = 1/sigma``) or ``"none"``.
         pose_loss: add the geodesic loss through the differentiable pose layer.
@@ -79,6 +81,7 @@ class DXQNetModule(L.LightningModule):
         corr: Literal["all_pairs", "on_demand"] = "all_pairs",
         radius: int = 4,
         size_config: dict[str, Any] | None = None,
+        encoder_init: Literal["independent", "mirrored"] = "independent",
         uncertainty: Literal["laplace", "paper", "none"] = "laplace",
         pose_loss: bool = True,
         pose_solver: Literal["gauss_newton", "epnp_ransac"] = "gauss_newton",
@@ -97,7 +100,14 @@ class DXQNetModule(L.LightningModule):
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
-        self.net = DXQNet(size=size, iterations=iterations, corr=corr, radius=radius, size_config=size_config)
+        self.net = DXQNet(
+            size=size,
+            iterations=iterations,
+            corr=corr,
+            radius=radius,
+            size_config=size_config,
+            encoder_init=encoder_init,
+        )
         self.pose_layer = GaussNewtonPose(iterations=gn_iterations)
         for stage in ("val", "test"):
             setattr(self, f"{stage}_calibrated", CalibrationMetrics())

@@ -165,6 +165,14 @@ def coordinate_grid(batch: int, height: int, width: int, device: torch.device) -
     return torch.stack((xs, ys)).unsqueeze(0).expand(batch, -1, -1, -1)
 
 
+def mirror_encoder(source: Encoder, target: Encoder) -> None:
+    """Copy ``source``'s weights into ``target``; the first convolution is summed over input channels."""
+    state = source.state_dict()
+    stem = "stem.0.weight"
+    state[stem] = state[stem].sum(dim=1, keepdim=True).expand(-1, target.in_channels, -1, -1) / target.in_channels
+    target.load_state_dict(state)
+
+
 class DXQNet(nn.Module):
     """RAFT-derived network predicting calibration flow and its uncertainty.
 
@@ -177,6 +185,11 @@ class DXQNet(nn.Module):
         size_config: overrides of :class:`NetworkSize` fields, e.g. ``{"hidden_dim": 96}``.
         context_input: ``"depth_rgb"`` | ``"depth"``, what the context encoder sees.
         corr_chunk_size: query pixels per chunk of the on-demand lookup.
+        encoder_init: ``"independent"`` (two separately initialised encoders) or ``"mirrored"``:
+            the depth encoder starts as a copy of the RGB encoder (its first convolution sums
+            the RGB filters over the colour channels). The weights stay separate, as in the
+            paper; only their starting point is shared, so that the correlation of the two
+            feature maps is informative from the first step, as in RAFT's single shared encoder.
     """
 
     SIZES = SIZES
@@ -191,6 +204,7 @@ class DXQNet(nn.Module):
         size_config: Mapping[str, Any] | None = None,
         context_input: str = "depth_rgb",
         corr_chunk_size: int = 8192,
+        encoder_init: str = "independent",
     ) -> None:
         super().__init__()
         if corr not in CORR_MODES:
@@ -208,6 +222,10 @@ class DXQNet(nn.Module):
         cfg = self.config
         self.rgb_encoder = Encoder(3, cfg.feature_dim, cfg.encoder_dims, cfg.feature_norm)
         self.depth_encoder = Encoder(1, cfg.feature_dim, cfg.encoder_dims, cfg.feature_norm)
+        if encoder_init == "mirrored":
+            mirror_encoder(self.rgb_encoder, self.depth_encoder)
+        elif encoder_init != "independent":
+            raise ValueError(f"encoder_init must be 'independent' or 'mirrored', got {encoder_init!r}")
         context_channels = 4 if context_input == "depth_rgb" else 1
         self.context_encoder = Encoder(
             context_channels, cfg.hidden_dim + cfg.context_dim, cfg.encoder_dims, cfg.context_norm
