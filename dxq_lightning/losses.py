@@ -9,12 +9,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from dxq_lightning.geometry import inverse_transform, se3_log
 from dxq_lightning.geometry._checks import check_shape
 
-__all__ = ["UNCERTAINTY_MODES", "DXQLoss", "flow_loss", "geodesic_loss"]
+__all__ = ["UNCERTAINTY_MODES", "DXQLoss", "feature_matching_loss", "flow_loss", "geodesic_loss"]
 
 UNCERTAINTY_MODES = ("laplace", "paper", "none")
 
@@ -120,6 +121,76 @@ def flow_loss(
             "valid_pixels": count,
         }
     return total, parts
+
+
+def feature_matching_loss(
+    f_depth: torch.Tensor,
+    f_rgb: torch.Tensor,
+    flow_gt: torch.Tensor,
+    mask: torch.Tensor,
+    max_queries: int = 1024,
+    generator: torch.Generator | None = None,
+) -> torch.Tensor:
+    """Cross-entropy of the level-0 correlation at the ground-truth match (an auxiliary loss).
+
+    Not in the paper. For every feature cell of the depth image that holds ground truth, the
+    scaled dot products ``<f_depth, f_rgb> / sqrt(C)`` with all RGB cells (the correlation
+    volume the GRU looks up) are read as logits of where the cell's points are in the image,
+    and trained with a soft target: the bilinear weights of the cell index plus its mean
+    ground-truth flow / stride. This teaches the two encoders to produce matching features
+    directly, which the flow loss alone does only slowly from random weights (CPU-scale
+    training); paper configs leave it off (``feature_loss_weight: 0``).
+
+    Args:
+        f_depth: depth features ``(B, C, h, w)``.
+        f_rgb: RGB features ``(B, C, h, w)``.
+        flow_gt: full-resolution ground-truth flow ``(B, 2, H, W)`` with ``H = s h``, ``W = s w``.
+        mask: ``(B, 1, H, W)`` bool, pixels with ground truth.
+        max_queries: at most this many depth cells per sample (random subset, for memory).
+        generator: optional generator for that subset.
+
+    Returns:
+        Scalar loss (0 if no cell has ground truth).
+    """
+    check_shape("f_depth", f_depth, "B", "C", "h", "w")
+    B, C, h, w = f_depth.shape
+    check_shape("f_rgb", f_rgb, B, C, h, w)
+    stride = flow_gt.shape[-1] // w
+    check_shape("flow_gt", flow_gt, B, 2, h * stride, w * stride)
+    m = mask.to(flow_gt.dtype)
+    count = F.avg_pool2d(m, stride) * stride**2  # (B, 1, h, w)
+    cell_flow = F.avg_pool2d(torch.where(mask, flow_gt, torch.zeros_like(flow_gt)), stride) * stride**2
+    cell_flow = cell_flow / count.clamp(min=1) / stride  # in feature cells
+    ys, xs = torch.meshgrid(
+        torch.arange(h, device=f_depth.device, dtype=flow_gt.dtype),
+        torch.arange(w, device=f_depth.device, dtype=flow_gt.dtype),
+        indexing="ij",
+    )
+    tx, ty = xs + cell_flow[:, 0], ys + cell_flow[:, 1]  # (B, h, w) target cell coordinates
+    x0, y0 = torch.floor(tx), torch.floor(ty)
+    valid = (count[:, 0] > 0) & (x0 >= 0) & (y0 >= 0) & (x0 + 1 <= w - 1) & (y0 + 1 <= h - 1)
+
+    total = f_depth.new_zeros(())
+    used = 0
+    for b in range(B):
+        queries = torch.nonzero(valid[b].flatten()).squeeze(1)
+        if queries.numel() == 0:
+            continue
+        if queries.numel() > max_queries:
+            pick = torch.randperm(queries.numel(), generator=generator)[:max_queries]
+            queries = queries[pick.to(queries.device)]
+        fd = f_depth[b].flatten(1)[:, queries].T.float()  # (M, C)
+        logits = fd @ f_rgb[b].flatten(1).float() / C**0.5  # (M, h w)
+        log_p = torch.log_softmax(logits, dim=1)
+        qx0, qy0 = x0[b].flatten()[queries], y0[b].flatten()[queries]
+        ax, ay = tx[b].flatten()[queries] - qx0, ty[b].flatten()[queries] - qy0
+        loss_b = f_depth.new_zeros(queries.shape[0])
+        for dx, dy, weight in ((0, 0, (1 - ax) * (1 - ay)), (1, 0, ax * (1 - ay)), (0, 1, (1 - ax) * ay), (1, 1, ax * ay)):
+            index = ((qy0 + dy) * w + (qx0 + dx)).long()
+            loss_b = loss_b - weight * log_p.gather(1, index[:, None])[:, 0]
+        total = total + loss_b.sum()
+        used += queries.numel()
+    return total / max(used, 1)
 
 
 def geodesic_loss(

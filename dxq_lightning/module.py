@@ -18,7 +18,7 @@ import torch
 from torchmetrics import CatMetric
 
 from dxq_lightning.geometry import gather_pixels, project_points, render_calibration_targets
-from dxq_lightning.losses import flow_loss, geodesic_loss
+from dxq_lightning.losses import feature_matching_loss, flow_loss, geodesic_loss
 from dxq_lightning.metrics import CalibrationMetrics, UncertaintyErrorCorrelation
 from dxq_lightning.model import DXQNet, GaussNewtonPose, weights_from_uncertainty
 from dxq_lightning.model.pnp_ransac import solve_pnp_ransac
@@ -61,6 +61,10 @@ class DXQNetModule(L.LightningModule):
         flow_weight: lambda_f.
         pose_weight: lambda_g (the geodesic loss is in metres + radians).
         gamma: flow-loss decay over iterations (paper: 0.8).
+        nll_beta: beta-NLL weighting of the uncertainty loss (0: the plain NLL; 1: the flow gets
+            the plain L1 gradient), see :func:`~dxq_lightning.losses.flow_loss`.
+        feature_loss_weight: weight of the auxiliary correlation cross-entropy
+            (:func:`~dxq_lightning.losses.feature_matching_loss`, not in the paper; 0 disables).
         gn_iterations: Gauss-Newton iterations.
         gate_threshold: inference gate on the normalised uncertainty (paper: 0.5).
         gate_normalisation: ``"rank"`` (default) or ``"minmax"``, see
@@ -88,6 +92,8 @@ class DXQNetModule(L.LightningModule):
         flow_weight: float = 1.0,
         pose_weight: float = 10.0,
         gamma: float = 0.8,
+        nll_beta: float = 0.0,
+        feature_loss_weight: float = 0.0,
         gn_iterations: int = 10,
         gate_threshold: float = 0.5,
         gate_normalisation: Literal["rank", "minmax"] = "rank",
@@ -192,7 +198,7 @@ class DXQNetModule(L.LightningModule):
     def training_step(self, batch, batch_idx):
         hp = self.hparams
         t = batch["targets"]
-        flows, sigmas = self.net(batch["image"], t.depth)
+        flows, sigmas, (f_depth, f_rgb) = self.net(batch["image"], t.depth, return_features=True)
         loss_f, parts = flow_loss(
             flows,
             None if hp.uncertainty == "none" else sigmas,
@@ -200,9 +206,14 @@ class DXQNetModule(L.LightningModule):
             t.mask,
             gamma=hp.gamma,
             uncertainty=hp.uncertainty,
+            nll_beta=hp.nll_beta,
         )
         loss = hp.flow_weight * loss_f
         logs = {"train_flow_loss": loss_f.detach()}
+        if hp.feature_loss_weight:
+            loss_m = feature_matching_loss(f_depth, f_rgb, t.flow, t.mask)
+            loss = loss + hp.feature_loss_weight * loss_m
+            logs["train_feature_loss"] = loss_m.detach()
         logs["train_epe"] = parts["flow_epe"]
         if hp.pose_loss:
             T_pred, _, _, _ = self.solve_pose(batch, flows[-1], sigmas[-1], mode="weighted")

@@ -194,3 +194,33 @@ def test_beta_nll_gives_the_flow_the_l1_gradient_and_keeps_the_minimiser():
     loss, _ = flow_loss([torch.zeros_like(gt)], [at_optimum], gt, mask, uncertainty="laplace", nll_beta=1.0)
     loss.backward()
     torch.testing.assert_close(at_optimum.grad, torch.zeros_like(gt))
+
+
+def test_feature_matching_loss_matches_a_hand_computed_cross_entropy():
+    from dxq_lightning.losses import feature_matching_loss
+
+    torch.manual_seed(0)
+    B, C, h, w, s = 1, 4, 3, 4, 2
+    f_depth, f_rgb = torch.randn(B, C, h, w), torch.randn(B, C, h, w)
+    flow = torch.zeros(B, 2, h * s, w * s)
+    mask = torch.zeros(B, 1, h * s, w * s, dtype=torch.bool)
+    # one cell (row 1, col 1) holds two points with flows (1.0, 0.5) and (2.0, 0.5) px -> mean (1.5, 0.5) px
+    mask[0, 0, 2, 2] = mask[0, 0, 3, 3] = True
+    flow[0, :, 2, 2] = torch.tensor([1.0, 0.5])
+    flow[0, :, 3, 3] = torch.tensor([2.0, 0.5])
+    loss = feature_matching_loss(f_depth, f_rgb, flow, mask)
+    # target in cells: (x, y) = (1 + 0.75, 1 + 0.25): bilinear weights over (1,1), (2,1), (1,2), (2,2)
+    logits = f_depth[0, :, 1, 1] @ f_rgb[0].flatten(1) / C**0.5
+    log_p = torch.log_softmax(logits, 0)
+    expected = -(0.25 * 0.75 * log_p[1 * w + 1] + 0.75 * 0.75 * log_p[1 * w + 2]
+                 + 0.25 * 0.25 * log_p[2 * w + 1] + 0.75 * 0.25 * log_p[2 * w + 2])
+    torch.testing.assert_close(loss, expected)
+    # perfectly matching features make it small; no ground truth gives 0, not NaN
+    sharp = torch.zeros(B, 12, h, w)
+    sharp_rgb = torch.zeros(B, 12, h, w)
+    for i in range(h * w):
+        sharp_rgb[0, i, i // w, i % w] = 40.0
+    sharp[0, 1 * w + 2, 1, 1] = 40.0
+    flow[0, :, 2, 2] = flow[0, :, 3, 3] = torch.tensor([2.0, 0.0])
+    assert feature_matching_loss(sharp, sharp_rgb, flow, mask) < 1e-3
+    assert feature_matching_loss(f_depth, f_rgb, flow, torch.zeros_like(mask)) == 0

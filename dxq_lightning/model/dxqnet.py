@@ -248,18 +248,25 @@ class DXQNet(nn.Module):
         return image * 2.0 - 1.0, depth * DEPTH_SCALE
 
     def forward(
-        self, image: torch.Tensor, depth: torch.Tensor, iterations: int | None = None
-    ) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        self,
+        image: torch.Tensor,
+        depth: torch.Tensor,
+        iterations: int | None = None,
+        return_features: bool = False,
+    ):
         """Predict the calibration flow and its uncertainty, once per GRU iteration.
 
         Args:
             image: (B, 3, H, W) RGB in [0, 1]; H and W divisible by 8.
             depth: (B, 1, H, W) sparse inverse depth in 1/m, 0 where there is no point.
             iterations: GRU iterations N (default: the constructor's).
+            return_features: also return the correlation features ``(f_depth, f_rgb)``,
+                each (B, C, H/8, W/8) (for a feature-matching loss).
 
         Returns:
             ``(flows, sigmas)``: two lists of N tensors (B, 2, H, W) -- flow in pixels
-            (u, v) from each depth pixel to its RGB match, and sigma > 0 in pixels.
+            (u, v) from each depth pixel to its RGB match, and sigma > 0 in pixels;
+            ``(flows, sigmas, (f_depth, f_rgb))`` with ``return_features``.
         """
         check_inputs(image, depth)
         steps = self.iterations if iterations is None else int(iterations)
@@ -273,10 +280,11 @@ class DXQNet(nn.Module):
             )
         image, depth = self.normalize_inputs(image, depth)
 
+        f_depth, f_rgb = self.depth_encoder(depth), self.rgb_encoder(image)
         corr_fn = build_correlation(
             self.corr,
-            self.depth_encoder(depth),
-            self.rgb_encoder(image),
+            f_depth,
+            f_rgb,
             self.levels,
             self.radius,
             self.corr_chunk_size,
@@ -308,4 +316,6 @@ class DXQNet(nn.Module):
             flows.append(convex_upsample(FEATURE_STRIDE * flow, mask.to(state_dtype), FEATURE_STRIDE))
             log_sigma_up = convex_upsample(log_sigma, mask.to(state_dtype), FEATURE_STRIDE)
             sigmas.append(torch.exp(log_sigma_up.clamp(-LOG_SIGMA_MAX, LOG_SIGMA_MAX)))
+        if return_features:
+            return flows, sigmas, (f_depth, f_rgb)
         return flows, sigmas
