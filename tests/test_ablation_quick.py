@@ -39,7 +39,7 @@ def test_quick_ablation_writes_tables_and_plots(tmp_path, data_root):
         "Exp.2 KITTI (scene change)",
         "Exp.1 right camera",
         "Exp.3 KITTI-360",
-        "after fine-tuning",
+        "Exp.3 KITTI-360 after fine-tuning",
     ):
         assert f"### {name}" in report
     for label in (
