@@ -225,11 +225,13 @@ def stats(values: list[float]) -> tuple[float, float, float]:
 def markdown(results: dict, meta: dict) -> str:
     lines = [
         f"Command: `{meta['command']}`  ",
-        f"Machine: {meta['machine']}. Date: {meta['date']}. Training: {meta['steps']} steps per variant "
-        f"({meta['seconds_per_step']:.2f} s/step for the full model measured before the run, budget "
-        f"{meta['budget_minutes']} min), batch {meta['batch_size']}, {meta['image_size'][0]}x{meta['image_size'][1]}, "
-        f"{meta['iterations']} GRU iterations, lr {meta['lr']}, {meta['train_frames']} synthetic training frames"
-        f"{' + KITTI raw frames 0-9' if meta['real_train'] else ''}. Wall time {meta['wall_minutes']:.0f} min.",
+        (
+            f"Machine: {meta['machine']}. Date: {meta['date']}. Training: {meta['steps']} steps per variant "
+            f"({meta['seconds_per_step']:.2f} s/step for the full model measured before the run, budget "
+            f"{meta['budget_minutes']} min), batch {meta['batch_size']}, {meta['image_size'][0]}x{meta['image_size'][1]}, "
+            f"{meta['iterations']} GRU iterations, lr {meta['lr']}, {meta['train_frames']} synthetic training frames"
+            f"{' + KITTI raw frames 0-9' if meta['real_train'] else ''}. Wall time {meta['wall_minutes']:.0f} min."
+        ),
         "",
     ]
     for name, per_variant in results.items():
@@ -244,7 +246,7 @@ def markdown(results: dict, meta: dict) -> str:
         lines.append(
             f"| initial | {t[0]:.2f} | {t[1]:.2f} | {t[2]:.2f} | {r[0]:.3f} | {r[1]:.3f} | {r[2]:.3f} | | | |"
         )
-        for variant, res in per_variant.items():
+        for res in per_variant.values():
             t, r = stats(res["calibrated"]["E_t"]), stats(res["calibrated"]["E_r"])
             f = res["fit"]
             fit_cells = (

@@ -70,7 +70,7 @@ def main() -> None:
     times = []
     for _ in range(args.repeats):
         t0 = time.perf_counter()
-        depth, flow, mask = vectorised(points, K, T_gt, T_init, H, W)
+        _depth, _flow, mask = vectorised(points, K, T_gt, T_init, H, W)
         times.append(time.perf_counter() - t0)
     vec_ms = statistics.median(times) * 1e3
 

@@ -185,7 +185,12 @@ def feature_matching_loss(
         qx0, qy0 = x0[b].flatten()[queries], y0[b].flatten()[queries]
         ax, ay = tx[b].flatten()[queries] - qx0, ty[b].flatten()[queries] - qy0
         loss_b = f_depth.new_zeros(queries.shape[0])
-        for dx, dy, weight in ((0, 0, (1 - ax) * (1 - ay)), (1, 0, ax * (1 - ay)), (0, 1, (1 - ax) * ay), (1, 1, ax * ay)):
+        for dx, dy, weight in (
+            (0, 0, (1 - ax) * (1 - ay)),
+            (1, 0, ax * (1 - ay)),
+            (0, 1, (1 - ax) * ay),
+            (1, 1, ax * ay),
+        ):
             index = ((qy0 + dy) * w + (qx0 + dx)).long()
             loss_b = loss_b - weight * log_p.gather(1, index[:, None])[:, 0]
         total = total + loss_b.sum()

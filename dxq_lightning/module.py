@@ -66,6 +66,12 @@ class DXQNetModule(L.LightningModule):
         feature_loss_weight: weight of the auxiliary correlation cross-entropy
             (:func:`~dxq_lightning.losses.feature_matching_loss`, not in the paper; 0 disables).
         gn_iterations: Gauss-Newton iterations.
+        pose_prior_strength: Gaussian prior on the correction of ``T_init`` in the pose layer
+            (MAP instead of least squares; not in the paper, 0 disables), see
+            :class:`~dxq_lightning.model.GaussNewtonPose`. Useful while the flow is still
+            too noisy to observe the translation (short CPU training).
+        pose_prior_sigmas: the prior's ``(sigma_t, sigma_r)`` in metres and radians (default:
+            the standard deviation of uniform +-10 cm / +-5 deg perturbations).
         gate_threshold: inference gate on the normalised uncertainty (paper: 0.5).
         gate_normalisation: ``"rank"`` (default) or ``"minmax"``, see
             :func:`~dxq_lightning.model.weights_from_uncertainty`.
@@ -95,6 +101,8 @@ class DXQNetModule(L.LightningModule):
         nll_beta: float = 0.0,
         feature_loss_weight: float = 0.0,
         gn_iterations: int = 10,
+        pose_prior_strength: float = 0.0,
+        pose_prior_sigmas: tuple[float, float] = (0.0577, 0.0504),
         gate_threshold: float = 0.5,
         gate_normalisation: Literal["rank", "minmax"] = "rank",
         ransac_reprojection_px: float = 3.0,
@@ -114,7 +122,11 @@ class DXQNetModule(L.LightningModule):
             size_config=size_config,
             encoder_init=encoder_init,
         )
-        self.pose_layer = GaussNewtonPose(iterations=gn_iterations)
+        self.pose_layer = GaussNewtonPose(
+            iterations=gn_iterations,
+            prior_strength=pose_prior_strength,
+            prior_sigmas=tuple(pose_prior_sigmas),
+        )
         for stage in ("val", "test"):
             setattr(self, f"{stage}_calibrated", CalibrationMetrics())
             setattr(self, f"{stage}_initial", CalibrationMetrics())

@@ -28,6 +28,7 @@ def test_quick_ablation_writes_tables_and_plots(tmp_path, data_root):
             "--threads",
             "1",
         ],
+        check=False,
         capture_output=True,
         text=True,
         timeout=900,
@@ -55,7 +56,7 @@ def test_quick_ablation_writes_tables_and_plots(tmp_path, data_root):
     full = results["Exp.0 synthetic"]["full"]
     # the table's numbers are the per-frame errors the run measured
     initial_mean = sum(full["initial"]["E_r"]) / len(full["initial"]["E_r"])
-    assert f"| initial | " in report and f"{initial_mean:.3f}" in report
+    assert "| initial | " in report and f"{initial_mean:.3f}" in report
     assert 0 < initial_mean < 5 * 3**0.5
     for png in ("ablation_error_cdf.png", "ablation_uncertainty_scatter.png"):
         assert (out / png).stat().st_size > 10_000

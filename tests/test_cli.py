@@ -128,6 +128,7 @@ def test_bad_configs_fail_fast_naming_the_key(tmp_path, override, message):
     cfg = write_config(tmp_path / "tiny.yaml", tiny_config(tmp_path / "run", synthetic_data()))
     proc = subprocess.run(
         [sys.executable, "-m", "dxq_lightning.cli", "fit", "--config", str(cfg), *override],
+        check=False,
         capture_output=True,
         text=True,
         timeout=120,
@@ -135,3 +136,48 @@ def test_bad_configs_fail_fast_naming_the_key(tmp_path, override, message):
     assert proc.returncode == 2
     assert message in proc.stderr and "Traceback" not in proc.stderr
     assert not (tmp_path / "run").exists()  # nothing started
+
+
+def test_the_main_job_config_runs_shrunk(tmp_path, capsys):
+    """configs/synthetic_cpu.yaml as shipped, only made tiny: every key it sets is valid, the
+    training scenes are cached, the pose prior is on, and fit ends with the test table."""
+    tiny = "[64, 208]"
+    code, out, _ = _run(
+        [
+            "fit",
+            "--config",
+            "configs/synthetic_cpu.yaml",
+            "--trainer.max_epochs",
+            "1",
+            "--trainer.default_root_dir",
+            str(tmp_path / "run"),
+            "--trainer.enable_progress_bar",
+            "false",
+            "--model.iterations",
+            "2",
+            "--data.train.num_frames",
+            "4",
+            "--data.train.render_size",
+            tiny,
+            "--data.train.root",
+            str(tmp_path / "cache"),
+            "--data.val.num_frames",
+            "2",
+            "--data.val.render_size",
+            tiny,
+            "--data.test.num_frames",
+            "2",
+            "--data.test.render_size",
+            tiny,
+            "--data.image_size",
+            tiny,
+            "--data.batch_size",
+            "2",
+        ],
+        capsys,
+    )
+    assert code == 0
+    assert "| calibrated | Mean |" in out
+    assert (tmp_path / "cache" / "COMPLETE").is_file()
+    hparams = yaml.safe_load(_single_run_dir(tmp_path / "run").joinpath("hparams.yaml").read_text())
+    assert hparams["pose_prior_strength"] > 0 and hparams["nll_beta"] == 1.0

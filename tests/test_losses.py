@@ -212,8 +212,12 @@ def test_feature_matching_loss_matches_a_hand_computed_cross_entropy():
     # target in cells: (x, y) = (1 + 0.75, 1 + 0.25): bilinear weights over (1,1), (2,1), (1,2), (2,2)
     logits = f_depth[0, :, 1, 1] @ f_rgb[0].flatten(1) / C**0.5
     log_p = torch.log_softmax(logits, 0)
-    expected = -(0.25 * 0.75 * log_p[1 * w + 1] + 0.75 * 0.75 * log_p[1 * w + 2]
-                 + 0.25 * 0.25 * log_p[2 * w + 1] + 0.75 * 0.25 * log_p[2 * w + 2])
+    expected = -(
+        0.25 * 0.75 * log_p[1 * w + 1]
+        + 0.75 * 0.75 * log_p[1 * w + 2]
+        + 0.25 * 0.25 * log_p[2 * w + 1]
+        + 0.75 * 0.25 * log_p[2 * w + 2]
+    )
     torch.testing.assert_close(loss, expected)
     # perfectly matching features make it small; no ground truth gives 0, not NaN
     sharp = torch.zeros(B, 12, h, w)

@@ -381,7 +381,9 @@ def test_mirrored_encoder_init_gives_equal_features_for_equal_inputs():
     net = DXQNet("small", iterations=1, encoder_init="mirrored")
     grey = torch.rand(1, 1, 64, 128)
     # equal up to float32 rounding of the summed first-layer filters
-    torch.testing.assert_close(net.depth_encoder(grey), net.rgb_encoder(grey.expand(-1, 3, -1, -1)), atol=1e-4, rtol=1e-3)
+    torch.testing.assert_close(
+        net.depth_encoder(grey), net.rgb_encoder(grey.expand(-1, 3, -1, -1)), atol=1e-4, rtol=1e-3
+    )
     other = DXQNet("small", iterations=1)
     assert (other.depth_encoder(grey) - other.rgb_encoder(grey.expand(-1, 3, -1, -1))).abs().max() > 0.1
     assert net.depth_encoder.head.weight.data_ptr() != net.rgb_encoder.head.weight.data_ptr()

@@ -43,7 +43,7 @@ def test_resume_gives_the_same_weights_as_one_run(tmp_path):
     halfway = next((tmp_path / "b").rglob("last.ckpt"))
     assert torch.load(halfway, weights_only=False)["epoch"] == 0  # really stopped after epoch 1 of 2
     assert main(["fit", "--config", str(broken), "--ckpt_path", str(halfway)]) == 0
-    resumed = sorted((tmp_path / "b").rglob("last.ckpt"), key=os.path.getmtime)[-1]
+    resumed = max((tmp_path / "b").rglob("last.ckpt"), key=os.path.getmtime)
     assert resumed != halfway
 
     a, b = _weights(final), _weights(resumed)
@@ -55,7 +55,7 @@ def test_resume_gives_the_same_weights_as_one_run(tmp_path):
 
 
 def _frames_csv(root):
-    path = sorted(root.rglob("test_frames.csv"), key=os.path.getmtime)[-1]
+    path = max(root.rglob("test_frames.csv"), key=os.path.getmtime)
     return sorted(csv.DictReader(path.open()), key=lambda r: int(r["index"]))
 
 
@@ -77,6 +77,7 @@ def test_ddp_test_metrics_equal_one_process(tmp_path, tiny_trained_run):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     single = subprocess.run(
         common + ["--trainer.default_root_dir", str(tmp_path / "one")],
+        check=False,
         capture_output=True,
         text=True,
         timeout=600,
@@ -95,6 +96,7 @@ def test_ddp_test_metrics_equal_one_process(tmp_path, tiny_trained_run):
             "--trainer.accelerator",
             "cpu",
         ],
+        check=False,
         capture_output=True,
         text=True,
         timeout=600,

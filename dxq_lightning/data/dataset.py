@@ -226,8 +226,12 @@ class CalibrationDataset(torch.utils.data.Dataset):
                     f"fewer than {self.min_points} LiDAR points land inside the image with the "
                     "ground-truth calibration; remove the frame from the test set or check its calibration",
                 )
-            logger.warning("training frame %s has fewer than %d points in view", frame.frame_id, self.min_points)
-        raise DataError(str(getattr(self.source, "root", "source")), "no frame is readable with enough points in view")
+            logger.warning(
+                "training frame %s has fewer than %d points in view", frame.frame_id, self.min_points
+            )
+        raise DataError(
+            str(getattr(self.source, "root", "source")), "no frame is readable with enough points in view"
+        )
 
     def _make_sample(self, frame: Frame, index: int) -> dict[str, Any] | None:
         image, K = resize_to_cover(frame.image, frame.K, self.image_size)

@@ -169,7 +169,9 @@ def mirror_encoder(source: Encoder, target: Encoder) -> None:
     """Copy ``source``'s weights into ``target``; the first convolution is summed over input channels."""
     state = source.state_dict()
     stem = "stem.0.weight"
-    state[stem] = state[stem].sum(dim=1, keepdim=True).expand(-1, target.in_channels, -1, -1) / target.in_channels
+    state[stem] = (
+        state[stem].sum(dim=1, keepdim=True).expand(-1, target.in_channels, -1, -1) / target.in_channels
+    )
     target.load_state_dict(state)
 
 

@@ -39,7 +39,18 @@ and the damped normal equations ::
 
     (H + damping * diag(H) + damping_abs * I) delta = J^T W r,     H = J^T W J  (6 x 6)
 
-are accumulated with one batched matrix product over both image axes (``a`` is kept as a
+With a pose prior (``prior_strength > 0``, off by default) the problem becomes a MAP
+estimate with a zero-mean Gaussian prior on the correction ``xi = log(dT)``::
+
+    1/2 sum_ic w_ic r_ic^2  +  1/2 xi^T Lambda xi,
+    Lambda = prior_strength * (sum_i w_i) * diag(1/sigma_t^2 (x3), 1/sigma_r^2 (x3))
+
+(``w_i`` the mean of a point's component weights, so the prior keeps its relative strength
+whatever the number of points and the scale of the weights). Linearising
+``log(dT exp(delta)) ~ xi + delta`` (the SE(3) Jacobian taken as the identity, exact to first
+order in ``|xi|``), each step solves ``(H + Lambda) delta = J^T W r - Lambda xi``.
+
+The normal equations are accumulated with one batched matrix product over both image axes (``a`` is kept as a
 ``(B, 6, 2N)`` tensor, the ``1/Z`` factors go into the per-point weights) and solved in
 float64 with ``torch.linalg.solve``. Residuals are in pixels. The iteration count is fixed
 and the loop is unrolled, so autograd differentiates through every step (no convergence
@@ -54,7 +65,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
-from dxq_lightning.geometry import se3_exp
+from dxq_lightning.geometry import inverse_transform, se3_exp, se3_log
 from dxq_lightning.geometry._checks import check_shape
 from dxq_lightning.geometry.projection import MIN_DEPTH
 
@@ -190,6 +201,14 @@ class GaussNewtonPose(nn.Module):
             and should help far more on GPUs with slow float64. Since the residuals stay
             float64, a float32 Jacobian only changes the step, not the fixed point
             ``J^T W r = 0`` (the benchmark's errors agree to 3 digits).
+        prior_strength: weight of the Gaussian prior on the correction ``log(T_init^-1 T)``
+            (module docstring), in px^2 per unit point weight for a one-sigma correction;
+            0 (default, the paper) disables it. The prior pulls poorly observed directions
+            (typically the translation, when the flow is noisy) back to ``T_init`` instead of
+            letting flow errors leak into them.
+        prior_sigmas: ``(sigma_t, sigma_r)`` in metres and radians, the prior's standard
+            deviations per axis. The default is the standard deviation of the paper's
+            uniform +-10 cm / +-5 deg perturbations (``a / sqrt(3)``).
         cpu_chunk_points: on the CPU, the per-point work of each iteration runs in chunks of
             frames with about this many points in all (at least one frame) so that the
             per-point arrays stay in cache (~1.5x faster at 32 x 5000 points); frames are
@@ -208,6 +227,8 @@ class GaussNewtonPose(nn.Module):
         grad_iterations: int | None = None,
         jacobian_dtype: torch.dtype = torch.float64,
         cpu_chunk_points: int | None = 40_000,
+        prior_strength: float = 0.0,
+        prior_sigmas: tuple[float, float] = (0.10 / 3**0.5, 0.0872665 / 3**0.5),
     ) -> None:
         super().__init__()
         if iterations < 1:
@@ -235,13 +256,22 @@ class GaussNewtonPose(nn.Module):
         if cpu_chunk_points is not None and cpu_chunk_points < 1:
             raise ValueError(f"cpu_chunk_points must be >= 1 or None, got {cpu_chunk_points}")
         self.cpu_chunk_points = cpu_chunk_points
+        if not prior_strength >= 0:  # also rejects NaN
+            raise ValueError(f"prior_strength must be >= 0, got {prior_strength}")
+        if len(prior_sigmas) != 2 or not all(s > 0 for s in prior_sigmas):
+            raise ValueError(
+                f"prior_sigmas must be two positive numbers (metres, radians), got {prior_sigmas}"
+            )
+        self.prior_strength = float(prior_strength)
+        self.prior_sigmas = (float(prior_sigmas[0]), float(prior_sigmas[1]))
 
     def extra_repr(self) -> str:
         return (
             f"iterations={self.iterations}, damping={self.damping}, damping_abs={self.damping_abs}, "
             f"min_points={self.min_points}, huber_delta={self.huber_delta}, "
             f"grad_iterations={self.grad_iterations}, jacobian_dtype={self.jacobian_dtype}, "
-            f"cpu_chunk_points={self.cpu_chunk_points}"
+            f"cpu_chunk_points={self.cpu_chunk_points}, prior_strength={self.prior_strength}, "
+            f"prior_sigmas={self.prior_sigmas}"
         )
 
     def forward(
@@ -337,6 +367,13 @@ class GaussNewtonPose(nn.Module):
         chunks = [(slice(i, i + chunk), problem.narrow(i, chunk)) for i in range(0, B, chunk)]
 
         eye = torch.eye(6, dtype=f64, device=points.device)
+        prior = None
+        if self.prior_strength > 0:
+            sigma_t, sigma_r = self.prior_sigmas
+            precision = torch.tensor([sigma_t**-2] * 3 + [sigma_r**-2] * 3, dtype=f64, device=points.device)
+            weight_sum = ((weights[:, :N] + weights[:, N:]) / 2).sum(dim=1, keepdim=True)
+            prior = self.prior_strength * weight_sum * precision  # (B, 6), diagonal of Lambda
+            T_init_inv = inverse_transform(T_init)
         T = T_init
         n_free = 0 if self.grad_iterations is None else self.iterations - self.grad_iterations
         H = None
@@ -354,6 +391,10 @@ class GaussNewtonPose(nn.Module):
                 g = M.transpose(1, 2) @ g_a
                 diag = torch.diagonal(H, dim1=1, dim2=2)
                 H_damped = H + torch.diag_embed(self.damping * diag) + self.damping_abs * eye
+                if prior is not None:
+                    xi = se3_log(T_init_inv @ T)
+                    H_damped = H_damped + torch.diag_embed(prior)
+                    g = g - (prior * xi).unsqueeze(-1)
                 delta = torch.linalg.solve(H_damped, g).squeeze(-1)
                 # A non-finite step (only possible from non-finite K or T_init) is skipped.
                 finite = torch.isfinite(delta).all(dim=-1, keepdim=True)
