@@ -73,12 +73,16 @@ def _brute_force_zbuffer(uv, inv_depth, valid, H, W):
     return depth, winner
 
 
-def test_zbuffer_matches_brute_force_with_collisions():
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_zbuffer_matches_brute_force_with_collisions(dtype):
     H, W, N = 12, 17, 600  # many more points than pixels: heavy collisions
     g = torch.Generator().manual_seed(3)
     uv = torch.rand(2, N, 2, generator=g, dtype=torch.float64) * torch.tensor([W + 2, H + 2]) - 1.5
     inv_depth = torch.rand(2, N, generator=g, dtype=torch.float64) + 0.01
+    inv_depth[:, 1::7] = inv_depth[:, ::7][:, : inv_depth[:, 1::7].shape[1]]  # exact depth ties
+    uv[:, 1::7] = uv[:, ::7][:, : uv[:, 1::7].shape[1]]  # ... on the same pixel
     valid = torch.rand(2, N, generator=g) > 0.2
+    uv, inv_depth = uv.to(dtype), inv_depth.to(dtype)
     depth, winner = render_inverse_depth(uv, inv_depth, valid, H, W)
     for b in range(2):
         ref_depth, ref_winner = _brute_force_zbuffer(
@@ -168,3 +172,30 @@ def test_calibration_targets_visibility_padding_and_gather():
     torch.testing.assert_close(per_point[vis], (t.uv_gt - t.uv_init)[vis], atol=1e-9, rtol=0)
     flow, mask = calibration_flow(pts[:1], K[:1], T_gt[:1], T_init[:1], 375, 1242)
     assert torch.equal(flow, t.flow[:1]) and torch.equal(mask, t.mask[:1])
+
+
+def test_renderer_projection_pass_equals_project_points():
+    from dxq_lightning.geometry.rasterize import _project_pair
+
+    g = torch.Generator().manual_seed(8)
+    points = (torch.rand(2, 500, 3, generator=g, dtype=torch.float64) - 0.5) * 40
+    K = torch.tensor(
+        [[[700.0, 0.5, 600.0], [0.0, 710.0, 180.0], [0.0, 0.0, 1.0]]], dtype=torch.float64
+    ).repeat(2, 1, 1)
+    T_a = sample_perturbation(2, generator=g).double()
+    T_b = sample_perturbation(2, generator=g).double()
+    (uv_a, uv_b), (inv_a, inv_b), (valid_a, valid_b) = _project_pair(points, K, T_a, T_b)
+    for T, uv, inv, valid in ((T_a, uv_a, inv_a, valid_a), (T_b, uv_b, inv_b, valid_b)):
+        ref_uv, ref_inv, ref_valid = project_points(points, T, K)
+        assert torch.equal(valid, ref_valid) and (~valid).any() and valid.any()
+        torch.testing.assert_close(uv[valid], ref_uv[valid], rtol=1e-9, atol=1e-9)
+        torch.testing.assert_close(inv, ref_inv, rtol=1e-12, atol=0)
+        assert torch.isfinite(uv).all()
+
+
+def test_projection_honours_a_skewed_K():
+    K = torch.tensor([[[700.0, 3.0, 600.0], [0.0, 710.0, 180.0], [0.0, 0.0, 1.0]]], dtype=torch.float64)
+    points = torch.tensor([[[1.0, 2.0, 10.0], [-3.0, 0.5, 20.0]]], dtype=torch.float64)
+    uv, _, _ = project_points(points, torch.eye(4, dtype=torch.float64)[None], K)
+    expected = (K[0] @ points[0].T).T  # K X, then divide by Z
+    torch.testing.assert_close(uv[0], expected[:, :2] / expected[:, 2:], rtol=0, atol=1e-9)

@@ -56,6 +56,11 @@ def project_points(
     # gradients; they are masked out by `valid` anyway. This is kornia's `project_points`
     # (divide, then apply K) with the clamp in between, which kornia does not do (kornia#4555).
     z_safe = torch.where(valid, z, torch.full_like(z, min_depth))
-    uv = denormalize_points_with_intrinsics(p_cam[..., :2] / z_safe.unsqueeze(-1), K[:, None])
+    xy = p_cam[..., :2] / z_safe.unsqueeze(-1)
+    uv = denormalize_points_with_intrinsics(xy, K[:, None])
+    # kornia applies fx, fy, cx, cy only; a skewed K (s = K[0, 1]) adds s * y to u, as in the
+    # Gauss-Newton layer's Jacobian.
+    skew = K[:, 0, 1, None] * xy[..., 1]
+    uv = torch.stack([uv[..., 0] + skew, uv[..., 1]], dim=-1)
     inv_depth = torch.where(valid, 1.0 / z_safe, torch.zeros_like(z_safe))
     return uv, inv_depth, valid

@@ -7,7 +7,7 @@ from typing import NamedTuple
 import torch
 
 from dxq_lightning.geometry._checks import check_shape
-from dxq_lightning.geometry.projection import project_points
+from dxq_lightning.geometry.projection import MIN_DEPTH
 
 
 def pixel_indices(
@@ -27,11 +27,12 @@ def pixel_indices(
     """
     check_shape("uv", uv, "B", "N", 2)
     check_shape("valid", valid, uv.shape[0], uv.shape[1])
-    finite = torch.isfinite(uv).all(dim=-1)
-    uv_safe = torch.where(finite.unsqueeze(-1), uv, torch.full_like(uv, -1.0)).detach()
-    col = torch.floor(uv_safe[..., 0] + 0.5)
-    row = torch.floor(uv_safe[..., 1] + 0.5)
-    inside = valid & finite & (col >= 0) & (col < width) & (row >= 0) & (row < height)
+    cr = torch.floor(uv.detach() + 0.5)
+    col, row = cr[..., 0], cr[..., 1]
+    # NaN compares False and +-inf fails a bound, so these tests also reject non-finite uv.
+    inside = valid & (col >= 0) & (col < width) & (row >= 0) & (row < height)
+    if cr.dtype != torch.float64 and height * width > 2**24:  # keep row * W + col exact
+        col, row = col.double(), row.double()
     flat = torch.where(inside, row * width + col, torch.zeros_like(col)).long()
     return flat, inside
 
@@ -57,15 +58,27 @@ def _zbuffer(
     key = batch * (height * width) + pixel[batch, point]
     values = inv_depth.detach()[batch, point]
 
-    zbuffer = torch.zeros(B * height * width, dtype=values.dtype, device=uv.device)
-    zbuffer.scatter_reduce_(0, key, values, reduce="amax", include_self=True)
-    nearest = values >= zbuffer[key]
-    winner = torch.full((B * height * width,), N, dtype=torch.long, device=uv.device)
-    winner.scatter_reduce_(0, key[nearest], point[nearest], reduce="amin")
-
-    owns = winner[key] == point  # exactly one entry per owned pixel
-    winner[winner == N] = -1
-    return _ZBuffer(batch[owns], point[owns], key[owns], winner.view(B, height, width), pixel)
+    size = B * height * width
+    if values.dtype == torch.float32:
+        # One pass: pack (inverse depth, -point index) into an int64 and keep the maximum.
+        # The bit pattern of a non-negative float32 orders like its value, so the largest
+        # key is the nearest point, ties going to the lowest index.
+        depth_bits = values.clamp(min=0).view(torch.int32).long()
+        packed = (depth_bits << 32) | (N - 1 - point)
+        best = torch.full((size,), -1, dtype=torch.long, device=uv.device)
+        best.scatter_reduce_(0, key, packed, reduce="amax", include_self=True)
+        owns = best[key] == packed
+    else:  # float64 values do not fit next to an index in 64 bits: two passes
+        zbuffer = torch.zeros(size, dtype=values.dtype, device=uv.device)
+        zbuffer.scatter_reduce_(0, key, values, reduce="amax", include_self=True)
+        nearest = values >= zbuffer[key]
+        first = torch.full((size,), N, dtype=torch.long, device=uv.device)
+        first.scatter_reduce_(0, key[nearest], point[nearest], reduce="amin")
+        owns = first[key] == point  # exactly one entry per owned pixel
+    batch, point, key = batch[owns], point[owns], key[owns]
+    winner = torch.full((size,), -1, dtype=torch.long, device=uv.device)
+    winner[key] = point
+    return _ZBuffer(batch, point, key, winner.view(B, height, width), pixel)
 
 
 def render_inverse_depth(
@@ -102,7 +115,7 @@ def render_inverse_depth(
 def _depth_image(inv_depth: torch.Tensor, zb: _ZBuffer, height: int, width: int) -> torch.Tensor:
     B = inv_depth.shape[0]
     depth = inv_depth.new_zeros(B * height * width)
-    depth = depth.index_put((zb.key,), inv_depth[zb.batch, zb.point])
+    depth.index_put_((zb.key,), inv_depth[zb.batch, zb.point])  # in place: no copy of the image
     return depth.view(B, 1, height, width)
 
 
@@ -154,8 +167,12 @@ def render_calibration_targets(
     Returns:
         A :class:`CalibrationTargets`.
     """
-    uv_init, inv_init, valid_init = project_points(points, T_init, K)
-    uv_gt, _, valid_gt = project_points(points, T_gt, K)
+    check_shape("points", points, "B", "N", 3)
+    B = points.shape[0]
+    check_shape("K", K, B, 3, 3)
+    check_shape("T_gt", T_gt, B, 4, 4)
+    check_shape("T_init", T_init, B, 4, 4)
+    (uv_init, uv_gt), (inv_init, _), (valid_init, valid_gt) = _project_pair(points, K, T_init, T_gt)
     if point_mask is not None:
         check_shape("point_mask", point_mask, points.shape[0], points.shape[1])
         valid_init = valid_init & point_mask
@@ -169,13 +186,38 @@ def render_calibration_targets(
     visible = torch.zeros(B, N, dtype=torch.bool, device=points.device)
     visible[batch, point] = True
     values = (uv_gt - uv_init)[batch, point]  # (M, 2)
-    flow = uv_init.new_zeros(B * height * width, 2).index_put((key,), values)
+    flow = uv_init.new_zeros(B * height * width, 2)
+    flow.index_put_((key,), values)
     flow = flow.view(B, height, width, 2).permute(0, 3, 1, 2)
     mask = torch.zeros(B * height * width, dtype=torch.bool, device=points.device)
     mask[key] = True
     return CalibrationTargets(
         depth, flow, mask.view(B, 1, height, width), zb.winner, uv_init, uv_gt, zb.pixel, visible
     )
+
+
+def _project_pair(points: torch.Tensor, K: torch.Tensor, T_a: torch.Tensor, T_b: torch.Tensor):
+    """:func:`~dxq_lightning.geometry.project_points` under two extrinsics in one pass.
+
+    The same pinhole model (``uv = K X / Z``, invalid where ``Z <= MIN_DEPTH``, their ``uv``
+    finite), with ``K [R | t]`` of both transforms stacked into one ``(B, 6, 4)`` matrix so that
+    the ~120k points are read once by a single batched matrix product: the renderer's hot
+    path (``benchmarks/bench_projection.py``). A test checks it against ``project_points``.
+
+    Returns:
+        ``(uv_a, uv_b)`` ``(B, N, 2)``, ``(inv_depth_a, inv_depth_b)`` ``(B, N)`` and
+        ``(valid_a, valid_b)`` ``(B, N)`` bool.
+    """
+    P = torch.cat([K @ T_a[:, :3], K @ T_b[:, :3]], dim=1)  # (B, 6, 4)
+    q = points @ P[:, :, :3].transpose(1, 2)  # (B, N, 6); the matmul alone is the fast kernel
+    q = q + P[:, None, :, 3]
+    q = q.view(*points.shape[:2], 2, 3)  # (B, N, transform, xyz): last row of K is [0, 0, 1]
+    z = q[..., 2]
+    valid = z > MIN_DEPTH
+    inv = 1.0 / torch.where(valid, z, torch.full_like(z, MIN_DEPTH))  # finite behind the camera
+    uv = q[..., :2] * inv.unsqueeze(-1)
+    inv = torch.where(valid, inv, torch.zeros_like(inv))
+    return (uv[:, :, 0], uv[:, :, 1]), (inv[:, :, 0], inv[:, :, 1]), (valid[:, :, 0], valid[:, :, 1])
 
 
 def calibration_flow(
