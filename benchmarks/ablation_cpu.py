@@ -138,6 +138,10 @@ def make_trainer(max_steps: int, quick: bool) -> L.Trainer:
     )
 
 
+POSE_PRIOR = 0.0
+"""``--pose-prior``: Gauss-Newton prior strength of the GN variants (0: the paper's least squares)."""
+
+
 def make_module(
     variant: str, s: Settings, init_from: str | None = None, lr: float | None = None
 ) -> DXQNetModule:
@@ -147,6 +151,8 @@ def make_module(
         lr=lr or s.lr,
         panel_every_n_steps=0,
         init_from=init_from,
+        nll_beta=1.0,  # as configs/synthetic_cpu.yaml: the plain NLL barely learns in CPU budgets
+        pose_prior_strength=POSE_PRIOR,
         **VARIANTS[variant],
     )
 
@@ -230,7 +236,7 @@ def markdown(results: dict, meta: dict) -> str:
             f"({meta['seconds_per_step']:.2f} s/step for the full model measured before the run, budget "
             f"{meta['budget_minutes']} min), batch {meta['batch_size']}, {meta['image_size'][0]}x{meta['image_size'][1]}, "
             f"{meta['iterations']} GRU iterations, lr {meta['lr']}, {meta['train_frames']} synthetic training frames"
-            f"{' + KITTI raw frames 0-9' if meta['real_train'] else ''}. Wall time {meta['wall_minutes']:.0f} min."
+            f"{' + KITTI raw frames 0-9' if meta['real_train'] else ''}; beta-NLL {meta['nll_beta']:g}, pose prior {meta['pose_prior']:g}. Wall time {meta['wall_minutes']:.0f} min."
         ),
         "",
     ]
@@ -344,9 +350,19 @@ def main() -> None:
         default=(0.05, 0.2),
         help="fine-tune steps on KITTI-360 as fractions of the training steps (short, long)",
     )
+    parser.add_argument(
+        "--pose-prior",
+        type=float,
+        default=0.0,
+        help="pose prior strength of the Gauss-Newton variants (model.pose_prior_strength; 0: the paper)",
+    )
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
+    if not args.pose_prior >= 0:
+        parser.error(f"--pose-prior must be >= 0, got {args.pose_prior}")
+    global POSE_PRIOR
+    POSE_PRIOR = args.pose_prior
     torch.set_num_threads(args.threads)
     s = QUICK if args.quick else FULL
     args.out.mkdir(parents=True, exist_ok=True)
@@ -396,7 +412,8 @@ def main() -> None:
         "command": "python benchmarks/ablation_cpu.py "
         + ("--quick" if args.quick else f"--budget-minutes {args.budget_minutes:g}")
         + (" --real-train" if args.real_train else "")
-        + (f" --steps {args.steps}" if args.steps else ""),
+        + (f" --steps {args.steps}" if args.steps else "")
+        + (f" --pose-prior {args.pose_prior:g}" if args.pose_prior else ""),
         "machine": f"{platform.machine()} CPU, {torch.get_num_threads()} torch threads, torch {torch.__version__}",
         "date": date.today().isoformat(),
         "steps": steps,
@@ -408,6 +425,8 @@ def main() -> None:
         "lr": s.lr,
         "train_frames": s.train_frames,
         "real_train": args.real_train,
+        "pose_prior": args.pose_prior,
+        "nll_beta": 1.0,
         "wall_minutes": (time.time() - started) / 60,
     }
     report = markdown(results, meta)

@@ -27,6 +27,8 @@ def test_quick_ablation_writes_tables_and_plots(tmp_path, data_root):
             str(out),
             "--threads",
             "1",
+            "--pose-prior",
+            "1",
         ],
         check=False,
         capture_output=True,
@@ -52,6 +54,7 @@ def test_quick_ablation_writes_tables_and_plots(tmp_path, data_root):
         assert label in report
     data = json.loads((out / "ablation.json").read_text())
     results = data["results"]
+    assert data["meta"]["pose_prior"] == 1.0 and "--pose-prior 1" in data["meta"]["command"]
     assert set(results["Exp.0 synthetic"]) == {"base", "diff", "full"}
     full = results["Exp.0 synthetic"]["full"]
     # the table's numbers are the per-frame errors the run measured
