@@ -54,9 +54,10 @@ def _zbuffer(
     pixel, inside = pixel_indices(uv, valid, height, width)
     # Work on the compact list of points inside the image only: a full scan has ~5x more
     # points outside the camera view than inside it.
-    batch, point = torch.nonzero(inside, as_tuple=True)
-    key = batch * (height * width) + pixel[batch, point]
-    values = inv_depth.detach()[batch, point]
+    flat_index = torch.nonzero(inside.view(-1)).squeeze(1)  # b * N + n
+    batch, point = flat_index // N, flat_index % N
+    key = batch * (height * width) + pixel.view(-1).index_select(0, flat_index)
+    values = inv_depth.detach().reshape(-1).index_select(0, flat_index)
 
     size = B * height * width
     if values.dtype == torch.float32:
@@ -115,7 +116,8 @@ def render_inverse_depth(
 def _depth_image(inv_depth: torch.Tensor, zb: _ZBuffer, height: int, width: int) -> torch.Tensor:
     B = inv_depth.shape[0]
     depth = inv_depth.new_zeros(B * height * width)
-    depth.index_put_((zb.key,), inv_depth[zb.batch, zb.point])  # in place: no copy of the image
+    owner = zb.batch * inv_depth.shape[1] + zb.point
+    depth.index_put_((zb.key,), inv_depth.reshape(-1).index_select(0, owner))  # in place: no copy
     return depth.view(B, 1, height, width)
 
 
@@ -185,7 +187,8 @@ def render_calibration_targets(
     batch, point, key = zb.batch[has_flow], zb.point[has_flow], zb.key[has_flow]
     visible = torch.zeros(B, N, dtype=torch.bool, device=points.device)
     visible[batch, point] = True
-    values = (uv_gt - uv_init)[batch, point]  # (M, 2)
+    owner = batch * N + point
+    values = uv_gt.reshape(-1, 2).index_select(0, owner) - uv_init.reshape(-1, 2).index_select(0, owner)
     flow = uv_init.new_zeros(B * height * width, 2)
     flow.index_put_((key,), values)
     flow = flow.view(B, height, width, 2).permute(0, 3, 1, 2)
