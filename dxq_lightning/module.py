@@ -54,6 +54,8 @@ class DXQNetModule(L.LightningModule):
         size_config: overrides of the network's channel sizes.
         encoder_init: ``"mirrored"`` starts the depth encoder as a copy of the RGB encoder
             (separate weights, shared starting point); see :class:`~dxq_lightning.model.DXQNet`.
+        depth_dilation: odd ``k`` of a ``k x k`` max filter densifying the depth input (1: none, the
+            paper); see :class:`~dxq_lightning.model.DXQNet`.
         uncertainty: flow-loss uncertainty term: ``"laplace"`` (NLL ``|e|/sigma + log sigma``),
             ``"paper"`` (the paper's literal ``Q|e| + 1/Q`` with ``Q = 1/sigma``) or ``"none"``.
         pose_loss: add the geodesic loss through the differentiable pose layer.
@@ -92,6 +94,7 @@ class DXQNetModule(L.LightningModule):
         radius: int = 4,
         size_config: dict[str, Any] | None = None,
         encoder_init: Literal["independent", "mirrored"] = "independent",
+        depth_dilation: int = 1,
         uncertainty: Literal["laplace", "paper", "none"] = "laplace",
         pose_loss: bool = True,
         pose_solver: Literal["gauss_newton", "epnp_ransac"] = "gauss_newton",
@@ -121,6 +124,7 @@ class DXQNetModule(L.LightningModule):
             radius=radius,
             size_config=size_config,
             encoder_init=encoder_init,
+            depth_dilation=depth_dilation,
         )
         self.pose_layer = GaussNewtonPose(
             iterations=gn_iterations,

@@ -389,3 +389,32 @@ def test_mirrored_encoder_init_gives_equal_features_for_equal_inputs():
     assert net.depth_encoder.head.weight.data_ptr() != net.rgb_encoder.head.weight.data_ptr()
     with pytest.raises(ValueError, match="encoder_init"):
         DXQNet("small", encoder_init="shared")
+
+
+def test_depth_dilation_is_a_nearest_surface_max_filter_before_the_encoders():
+    torch.manual_seed(0)
+    net = DXQNet(size="small", iterations=1, depth_dilation=3)
+    seen = {}
+    net.depth_encoder.register_forward_pre_hook(lambda _m, args: seen.update(depth=args[0].clone()))
+    net.context_encoder.register_forward_pre_hook(lambda _m, args: seen.update(context=args[0].clone()))
+    H, W = 64, 72
+    depth = torch.zeros(1, 1, H, W)
+    depth[0, 0, 5, 5] = 0.5  # near point
+    depth[0, 0, 5, 6] = 0.1  # farther neighbour: its 3x3 window overlaps the near one's
+    depth[0, 0, 0, W - 1] = 0.2  # corner: the window is clipped at the border
+    net(torch.rand(1, 3, H, W), depth)
+    # brute-force reference: the largest inverse depth in each 3x3 window (0 outside the image)
+    expected = torch.zeros(H, W)
+    for r in range(H):
+        for c in range(W):
+            expected[r, c] = depth[0, 0, max(r - 1, 0) : r + 2, max(c - 1, 0) : c + 2].max()
+    scale = net.normalize_inputs(torch.zeros(1, 3, 1, 1), torch.ones(1, 1, 1, 1))[1].item()
+    torch.testing.assert_close(seen["depth"][0, 0], expected * scale)
+    torch.testing.assert_close(seen["context"][0, 0], expected * scale)  # first channel is depth
+    assert (expected > 0).sum() == 12 + 4 and expected[5, 7] == 0.1 and expected[5, 6] == 0.5
+
+
+def test_depth_dilation_must_be_an_odd_size():
+    for bad in (0, 2, -1):
+        with pytest.raises(ValueError, match="depth_dilation"):
+            DXQNet(size="small", depth_dilation=bad)

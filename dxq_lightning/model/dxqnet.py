@@ -28,6 +28,7 @@ from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from dxq_lightning.model.corr import CORR_MODES, build_correlation
@@ -192,6 +193,11 @@ class DXQNet(nn.Module):
             the RGB filters over the colour channels). The weights stay separate, as in the
             paper; only their starting point is shared, so that the correlation of the two
             feature maps is informative from the first step, as in RAFT's single shared encoder.
+        depth_dilation: odd kernel size ``k`` of a ``k x k`` max filter applied to the sparse
+            inverse depth before the encoders (1, the default and the paper: none). The max
+            keeps the nearest surface, so the filtered image is a denser version of the same
+            z-buffer (CalibNet and LCCNet densify their LiDAR input this way). The flow still
+            lives on the original pixels.
     """
 
     SIZES = SIZES
@@ -207,8 +213,12 @@ class DXQNet(nn.Module):
         context_input: str = "depth_rgb",
         corr_chunk_size: int = 8192,
         encoder_init: str = "independent",
+        depth_dilation: int = 1,
     ) -> None:
         super().__init__()
+        if int(depth_dilation) < 1 or int(depth_dilation) % 2 == 0:
+            raise ValueError(f"depth_dilation must be an odd kernel size >= 1, got {depth_dilation}")
+        self.depth_dilation = int(depth_dilation)
         if corr not in CORR_MODES:
             raise ValueError(f"corr must be one of {CORR_MODES}, got {corr!r}")
         if context_input not in CONTEXT_INPUTS:
@@ -281,6 +291,9 @@ class DXQNet(nn.Module):
                 f"got {image.shape[-2]}x{image.shape[-1]}"
             )
         image, depth = self.normalize_inputs(image, depth)
+        if self.depth_dilation > 1:
+            k = self.depth_dilation
+            depth = F.max_pool2d(depth, kernel_size=k, stride=1, padding=k // 2)
 
         f_depth, f_rgb = self.depth_encoder(depth), self.rgb_encoder(image)
         corr_fn = build_correlation(
