@@ -390,6 +390,10 @@ def main() -> None:
                 label=VARIANT_LABELS[variant], has_uncertainty=VARIANTS[variant]["uncertainty"] != "none"
             )
             results[name][variant] = res
+        # Keep what is done if a later step fails: the numbers of every finished variant.
+        (args.out / "ablation_partial.json").write_text(
+            json.dumps({"results": results}, default=_json) + "\n"
+        )
         if variant == "full":
             ckpt = args.out / "full.ckpt"
             torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams)}, ckpt)

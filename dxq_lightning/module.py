@@ -246,12 +246,12 @@ class DXQNetModule(L.LightningModule):
     def configure_optimizers(self):
         hp = self.hparams
         optimizer = torch.optim.AdamW(self.parameters(), lr=hp.lr, weight_decay=hp.weight_decay)
-        total = max(int(self.trainer.estimated_stepping_batches), 1)
+        total = max(int(self.trainer.estimated_stepping_batches), 1) + 1
         scheduler = torch.optim.lr_scheduler.OneCycleLR(
             optimizer,
             max_lr=hp.lr,
-            total_steps=total + 1,
-            pct_start=hp.pct_start,
+            total_steps=total,
+            pct_start=warmup_fraction(hp.pct_start, total),
             cycle_momentum=False,
             anneal_strategy="linear",
         )
@@ -386,6 +386,18 @@ class DXQNetModule(L.LightningModule):
             )
         panel = calibration_panel(batch, 0, uv_pred[0], sigma_pts[0].mean(-1), visible[0])
         experiment.add_image("calibration_panel", panel, self.global_step, dataformats="HWC")
+
+
+def warmup_fraction(pct_start: float, total_steps: int) -> float:
+    """OneCycle's warm-up fraction, widened so the warm-up lasts at least two steps.
+
+    ``torch.optim.lr_scheduler.OneCycleLR`` divides by ``pct_start * total_steps - 1``, which is 0
+    (a ZeroDivisionError) or negative (a nonsense schedule) for short runs such as a fine-tune
+    of 20 steps at ``pct_start=0.05``.
+    """
+    if total_steps <= 3:
+        return 0.75  # phase ends at 0.75 T - 1 and T - 1: both steps non-zero
+    return min(max(pct_start, 2.0 / total_steps), 0.5)
 
 
 def collect_rng_states() -> dict[str, Any]:

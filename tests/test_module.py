@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
@@ -9,7 +11,7 @@ from dxq_lightning.data.dataset import CalibrationDataset, collate_calibration
 from dxq_lightning.data.synthetic import SyntheticScenes
 from dxq_lightning.geometry import calibration_error
 from dxq_lightning.losses import geodesic_loss
-from dxq_lightning.module import DXQNetModule, load_network_weights
+from dxq_lightning.module import DXQNetModule, load_network_weights, warmup_fraction
 
 
 @pytest.fixture(scope="module")
@@ -125,3 +127,29 @@ def test_init_from_copies_only_matching_network_weights(tmp_path):
     torch.save({"state_dict": {"encoder.weight": torch.zeros(1)}}, tmp_path / "other.ckpt")
     with pytest.raises(ValueError, match=r"other\.ckpt: not a DXQ-Net checkpoint"):
         load_network_weights(target, tmp_path / "other.ckpt")
+
+
+@pytest.mark.parametrize("pct_start", [0.0, 0.05, 0.3, 0.9])
+def test_one_cycle_warmup_works_for_short_runs(pct_start):
+    # OneCycleLR divides by the warm-up length: 20 steps at pct_start 0.05 used to raise
+    # ZeroDivisionError (a short fine-tune). Every length must give a finite schedule that
+    # peaks at max_lr and ends near zero.
+    for total in range(2, 60):
+        param = torch.nn.Parameter(torch.zeros(1))
+        optimizer = torch.optim.AdamW([param], lr=1e-3)
+        scheduler = torch.optim.lr_scheduler.OneCycleLR(
+            optimizer,
+            max_lr=1e-3,
+            total_steps=total,
+            pct_start=warmup_fraction(pct_start, total),
+            cycle_momentum=False,
+            anneal_strategy="linear",
+        )
+        lrs = [optimizer.param_groups[0]["lr"]]
+        for _ in range(total - 1):
+            optimizer.step()
+            scheduler.step()
+            lrs.append(optimizer.param_groups[0]["lr"])
+        assert all(math.isfinite(x) and 0 < x <= 1e-3 * (1 + 1e-9) for x in lrs), (total, lrs)
+        if total >= 6:  # with a few discrete steps the peak can fall between two steps
+            assert max(lrs) > 0.5e-3 and lrs[-1] < max(lrs)
