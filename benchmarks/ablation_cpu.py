@@ -296,6 +296,7 @@ def plots(results: dict, out: Path) -> list[Path]:
             ax.set_title(name, fontsize=9)
             ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=7)
+    axes[0, -1].legend(fontsize=7)  # the fine-tuning panel has its own curves
     fig.tight_layout()
     paths.append(out / "ablation_error_cdf.png")
     fig.savefig(paths[-1], dpi=110)
