@@ -30,7 +30,7 @@ import json
 import math
 import platform
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import date
 from pathlib import Path
 
@@ -65,6 +65,7 @@ class Settings:
     test_frames: int
     repeat: int
     max_points: int
+    pose_prior: float = 0.0  # --pose-prior: GN prior strength of the GN variants (0: the paper)
 
 
 FULL = Settings((128, 416), (128, 480), 6, 4, 4e-4, 256, 32, 3, 6000)
@@ -138,10 +139,6 @@ def make_trainer(max_steps: int, quick: bool) -> L.Trainer:
     )
 
 
-POSE_PRIOR = 0.0
-"""``--pose-prior``: Gauss-Newton prior strength of the GN variants (0: the paper's least squares)."""
-
-
 def make_module(
     variant: str, s: Settings, init_from: str | None = None, lr: float | None = None
 ) -> DXQNetModule:
@@ -152,7 +149,7 @@ def make_module(
         panel_every_n_steps=0,
         init_from=init_from,
         nll_beta=1.0,  # as configs/synthetic_cpu.yaml: the plain NLL barely learns in CPU budgets
-        pose_prior_strength=POSE_PRIOR,
+        pose_prior_strength=s.pose_prior,
         **VARIANTS[variant],
     )
 
@@ -362,10 +359,8 @@ def main() -> None:
     args = parser.parse_args()
     if not args.pose_prior >= 0:
         parser.error(f"--pose-prior must be >= 0, got {args.pose_prior}")
-    global POSE_PRIOR
-    POSE_PRIOR = args.pose_prior
     torch.set_num_threads(args.threads)
-    s = QUICK if args.quick else FULL
+    s = replace(QUICK if args.quick else FULL, pose_prior=args.pose_prior)
     args.out.mkdir(parents=True, exist_ok=True)
     started = time.time()
 

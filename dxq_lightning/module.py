@@ -21,6 +21,7 @@ from dxq_lightning.geometry import gather_pixels, project_points, render_calibra
 from dxq_lightning.losses import feature_matching_loss, flow_loss, geodesic_loss
 from dxq_lightning.metrics import CalibrationMetrics, UncertaintyErrorCorrelation
 from dxq_lightning.model import DXQNet, GaussNewtonPose, weights_from_uncertainty
+from dxq_lightning.model.gauss_newton import DEFAULT_PRIOR_SIGMAS
 from dxq_lightning.model.pnp_ransac import solve_pnp_ransac
 from dxq_lightning.reports import TestReport
 
@@ -105,7 +106,7 @@ class DXQNetModule(L.LightningModule):
         feature_loss_weight: float = 0.0,
         gn_iterations: int = 10,
         pose_prior_strength: float = 0.0,
-        pose_prior_sigmas: tuple[float, float] = (0.0577, 0.0504),
+        pose_prior_sigmas: tuple[float, float] = DEFAULT_PRIOR_SIGMAS,
         gate_threshold: float = 0.5,
         gate_normalisation: Literal["rank", "minmax"] = "rank",
         ransac_reprojection_px: float = 3.0,

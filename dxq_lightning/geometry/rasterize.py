@@ -113,11 +113,17 @@ def render_inverse_depth(
     return _depth_image(inv_depth, zb, height, width), zb.winner
 
 
+def _take_points(per_point: torch.Tensor, batch: torch.Tensor, point: torch.Tensor) -> torch.Tensor:
+    """``per_point[batch, point]`` for ``(B, N, ...)`` as one flat ``index_select`` (faster on the CPU
+    than 2-D advanced indexing): ``(M, ...)``."""
+    B, N = per_point.shape[:2]
+    return per_point.reshape(B * N, *per_point.shape[2:]).index_select(0, batch * N + point)
+
+
 def _depth_image(inv_depth: torch.Tensor, zb: _ZBuffer, height: int, width: int) -> torch.Tensor:
     B = inv_depth.shape[0]
     depth = inv_depth.new_zeros(B * height * width)
-    owner = zb.batch * inv_depth.shape[1] + zb.point
-    depth.index_put_((zb.key,), inv_depth.reshape(-1).index_select(0, owner))  # in place: no copy
+    depth.index_put_((zb.key,), _take_points(inv_depth, zb.batch, zb.point))  # in place: no copy
     return depth.view(B, 1, height, width)
 
 
@@ -187,8 +193,7 @@ def render_calibration_targets(
     batch, point, key = zb.batch[has_flow], zb.point[has_flow], zb.key[has_flow]
     visible = torch.zeros(B, N, dtype=torch.bool, device=points.device)
     visible[batch, point] = True
-    owner = batch * N + point
-    values = uv_gt.reshape(-1, 2).index_select(0, owner) - uv_init.reshape(-1, 2).index_select(0, owner)
+    values = _take_points(uv_gt, batch, point) - _take_points(uv_init, batch, point)  # (M, 2)
     flow = uv_init.new_zeros(B * height * width, 2)
     flow.index_put_((key,), values)
     flow = flow.view(B, height, width, 2).permute(0, 3, 1, 2)

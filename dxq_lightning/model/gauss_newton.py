@@ -69,7 +69,10 @@ from dxq_lightning.geometry import inverse_transform, se3_exp, se3_log
 from dxq_lightning.geometry._checks import check_shape
 from dxq_lightning.geometry.projection import MIN_DEPTH
 
-__all__ = ["GaussNewtonPose", "weights_from_uncertainty"]
+__all__ = ["DEFAULT_PRIOR_SIGMAS", "GaussNewtonPose", "weights_from_uncertainty"]
+
+DEFAULT_PRIOR_SIGMAS = (0.10 / 3**0.5, 0.0872665 / 3**0.5)
+"""``(sigma_t m, sigma_r rad)`` of uniform +-10 cm / +-5 deg perturbations (``a / sqrt(3)``)."""
 
 
 def weights_from_uncertainty(
@@ -228,7 +231,7 @@ class GaussNewtonPose(nn.Module):
         jacobian_dtype: torch.dtype = torch.float64,
         cpu_chunk_points: int | None = 40_000,
         prior_strength: float = 0.0,
-        prior_sigmas: tuple[float, float] = (0.10 / 3**0.5, 0.0872665 / 3**0.5),
+        prior_sigmas: tuple[float, float] = DEFAULT_PRIOR_SIGMAS,
     ) -> None:
         super().__init__()
         if iterations < 1:
