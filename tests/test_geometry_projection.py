@@ -170,8 +170,11 @@ def test_calibration_targets_visibility_padding_and_gather():
     per_point = gather_pixels(t.flow, t.pixel)
     vis = t.visible
     torch.testing.assert_close(per_point[vis], (t.uv_gt - t.uv_init)[vis], atol=1e-9, rtol=0)
+    # calibration_flow takes the fast path (render_depth_and_flow): same pixels, same flow up to
+    # the rounding of a differently ordered matrix product
     flow, mask = calibration_flow(pts[:1], K[:1], T_gt[:1], T_init[:1], 375, 1242)
-    assert torch.equal(flow, t.flow[:1]) and torch.equal(mask, t.mask[:1])
+    assert torch.equal(mask, t.mask[:1])
+    torch.testing.assert_close(flow, t.flow[:1], atol=1e-9, rtol=0)
 
 
 def test_renderer_projection_pass_equals_project_points():
@@ -199,3 +202,78 @@ def test_projection_honours_a_skewed_K():
     uv, _, _ = project_points(points, torch.eye(4, dtype=torch.float64)[None], K)
     expected = (K[0] @ points[0].T).T  # K X, then divide by Z
     torch.testing.assert_close(uv[0], expected[:, :2] / expected[:, 2:], rtol=0, atol=1e-9)
+
+
+def _brute_force_depth_and_flow(points, K, T_gt, T_init, H, W, keep):
+    """One point at a time, float64: z-buffer on T_init (ties: lowest index), flow of the owners."""
+    depth, owner = np.zeros((H, W)), -np.ones((H, W), dtype=int)
+    flow, mask = np.zeros((2, H, W)), np.zeros((H, W), dtype=bool)
+    uv, landed = {}, 0
+    for i, p in enumerate(points):
+        x = T_init[:3, :3] @ p + T_init[:3, 3]
+        if not keep[i] or x[2] <= 0.1:
+            continue
+        u, v = (K @ x)[:2] / x[2]
+        c, r = math.floor(u + 0.5), math.floor(v + 0.5)
+        landed += 0 <= c < W and 0 <= r < H
+        if 0 <= c < W and 0 <= r < H and 1.0 / x[2] > depth[r, c]:
+            depth[r, c], owner[r, c], uv[i] = 1.0 / x[2], i, (u, v)
+    for r, c in zip(*np.nonzero(owner >= 0)):
+        i = owner[r, c]
+        x = T_gt[:3, :3] @ points[i] + T_gt[:3, 3]
+        if x[2] > 0.1:
+            flow[:, r, c] = (K @ x)[:2] / x[2] - np.array(uv[i])
+            mask[r, c] = True
+    return depth, flow, mask, landed
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_render_depth_and_flow_matches_brute_force(dtype):
+    from dxq_lightning.geometry import render_calibration_targets, render_depth_and_flow
+
+    H, W, N = 30, 52, 4000  # a small image: heavy collisions, many points near the borders
+    K = torch.tensor([[40.0, 0.0, 25.3], [0.0, 40.0, 14.6], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    pts = _street_points(N, seed=11).expand(2, -1, -1).clone()
+    pts[1] = _street_points(N, seed=12)
+    # points just in front of the camera under T_init that are behind it under T_gt
+    T_gt = AXES.expand(2, 4, 4).clone()
+    T_init = T_gt.clone()
+    T_init[:, 2, 3] += 0.4  # camera z: a point at z_gt in (-0.3, 0.1) has z_init in (0.1, 0.5)
+    T_init = T_init @ inverse_transform(sample_perturbation(2, generator=torch.Generator().manual_seed(13)))
+    near = torch.tensor([[0.1, 0.0, 0.0], [0.2, 0.05, 0.0], [0.05, -0.03, 0.01]], dtype=torch.float64)
+    pts[:, :3] = near + torch.tensor([0.27, 0.0, -0.08], dtype=torch.float64)  # ~0.1 m ahead under T_gt
+    point_mask = torch.rand(2, N, generator=torch.Generator().manual_seed(14)) > 0.1
+    out = render_depth_and_flow(
+        pts.to(dtype), K.expand(2, 3, 3).to(dtype), T_gt.to(dtype), T_init.to(dtype), H, W,
+        point_mask=point_mask,
+    )  # fmt: skip
+    assert (
+        out.depth.shape == (2, 1, H, W) and out.flow.shape == (2, 2, H, W) and out.mask.shape == (2, 1, H, W)
+    )
+    owned_without_flow = collisions = 0
+    for b in range(2):
+        ref_depth, ref_flow, ref_mask, landed = _brute_force_depth_and_flow(
+            pts[b].to(dtype).double().numpy(), K.numpy(), T_gt[b].to(dtype).double().numpy(),
+            T_init[b].to(dtype).double().numpy(), H, W, point_mask[b].numpy(),
+        )  # fmt: skip
+        np.testing.assert_array_equal(out.depth[b, 0].numpy() > 0, ref_depth > 0)
+        np.testing.assert_array_equal(out.mask[b, 0].numpy(), ref_mask)
+        tol = 1e-9 if dtype == torch.float64 else 2e-3
+        np.testing.assert_allclose(out.depth[b, 0].numpy(), ref_depth, rtol=tol, atol=0)
+        np.testing.assert_allclose(out.flow[b].numpy(), ref_flow, rtol=0, atol=tol * 50)
+        owned_without_flow += int(((ref_depth > 0) & ~ref_mask).sum())
+        collisions += landed - int((ref_depth > 0).sum())
+    assert owned_without_flow > 0  # the T_gt-behind-camera case really happened
+    assert collisions > int((out.depth > 0).sum())  # more points lost a z-buffer test than won one
+    # the full renderer gives the same images
+    t = render_calibration_targets(
+        pts.to(dtype),
+        K.expand(2, 3, 3).to(dtype),
+        T_gt.to(dtype),
+        T_init.to(dtype),
+        H,
+        W,
+        point_mask=point_mask,
+    )
+    assert torch.equal(t.mask, out.mask) and torch.equal(t.depth > 0, out.depth > 0)
+    torch.testing.assert_close(t.flow, out.flow, atol=1e-9 if dtype == torch.float64 else 1e-4, rtol=0)

@@ -13,10 +13,12 @@ from dxq_lightning.geometry.perturbation import (
 from dxq_lightning.geometry.projection import project_points, transform_points
 from dxq_lightning.geometry.rasterize import (
     CalibrationTargets,
+    DepthAndFlow,
     calibration_flow,
     gather_pixels,
     pixel_indices,
     render_calibration_targets,
+    render_depth_and_flow,
     render_inverse_depth,
 )
 from dxq_lightning.geometry.se3 import (
@@ -31,6 +33,7 @@ from dxq_lightning.geometry.se3 import (
 __all__ = [
     "ERROR_KEYS",
     "CalibrationTargets",
+    "DepthAndFlow",
     "calibration_error",
     "calibration_flow",
     "euler_to_matrix",
@@ -43,6 +46,7 @@ __all__ = [
     "pixel_indices",
     "project_points",
     "render_calibration_targets",
+    "render_depth_and_flow",
     "render_inverse_depth",
     "sample_perturbation",
     "scale_unit_parameters",

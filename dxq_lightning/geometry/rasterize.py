@@ -60,26 +60,53 @@ def _zbuffer(
     values = inv_depth.detach().reshape(-1).index_select(0, flat_index)
 
     size = B * height * width
-    if values.dtype == torch.float32:
-        # One pass: pack (inverse depth, -point index) into an int64 and keep the maximum.
-        # The bit pattern of a non-negative float32 orders like its value, so the largest
-        # key is the nearest point, ties going to the lowest index.
-        depth_bits = values.clamp(min=0).view(torch.int32).long()
-        packed = (depth_bits << 32) | (N - 1 - point)
-        best = torch.full((size,), -1, dtype=torch.long, device=uv.device)
-        best.scatter_reduce_(0, key, packed, reduce="amax", include_self=True)
-        owns = best[key] == packed
-    else:  # float64 values do not fit next to an index in 64 bits: two passes
-        zbuffer = torch.zeros(size, dtype=values.dtype, device=uv.device)
-        zbuffer.scatter_reduce_(0, key, values, reduce="amax", include_self=True)
-        nearest = values >= zbuffer[key]
-        first = torch.full((size,), N, dtype=torch.long, device=uv.device)
-        first.scatter_reduce_(0, key[nearest], point[nearest], reduce="amin")
-        owns = first[key] == point  # exactly one entry per owned pixel
+    owns = _nearest_per_pixel(key, values, point, N, size)
     batch, point, key = batch[owns], point[owns], key[owns]
     winner = torch.full((size,), -1, dtype=torch.long, device=uv.device)
     winner[key] = point
     return _ZBuffer(batch, point, key, winner.view(B, height, width), pixel)
+
+
+def _nearest_per_pixel(
+    key: torch.Tensor,
+    values: torch.Tensor,
+    point: torch.Tensor,
+    num_points: int,
+    size: int,
+    scratch: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """The z-buffer test: which of M candidates owns its pixel.
+
+    Args:
+        key: ``(M,)`` flat pixel index (batch offset included) of each candidate, ``< size``.
+        values: ``(M,)`` inverse depth, ``>= 0``.
+        point: ``(M,)`` point index (``< num_points``), for the tie-break: lowest wins.
+        num_points: N.
+        size: number of pixels ``B * H * W``.
+        scratch: optional all-zero int64 ``(size,)`` buffer for the float32 pass (saves an
+            allocation); the entries at ``key`` are left non-zero.
+
+    Returns:
+        ``(M,)`` bool, exactly one True per occupied pixel: the largest inverse depth.
+    """
+    if values.dtype == torch.float32:
+        # One pass: pack (inverse depth, -point index) into an int64 and keep the maximum.
+        # The bit pattern of a non-negative float32 orders like its value, so the largest
+        # key is the nearest point, ties going to the lowest index. Every packed key is >= 0,
+        # so an all-zero buffer is a valid start.
+        depth_bits = values.detach().clamp(min=0).view(torch.int32).long()
+        packed = (depth_bits << 32) | (num_points - 1 - point)
+        best = torch.zeros(size, dtype=torch.long, device=key.device) if scratch is None else scratch
+        best.scatter_reduce_(0, key, packed, reduce="amax", include_self=True)
+        return best.index_select(0, key) == packed
+    # float64 values do not fit next to an index in 64 bits: two passes
+    values = values.detach()
+    zbuffer = torch.zeros(size, dtype=values.dtype, device=key.device)
+    zbuffer.scatter_reduce_(0, key, values, reduce="amax", include_self=True)
+    nearest = values >= zbuffer[key]
+    first = torch.full((size,), num_points, dtype=torch.long, device=key.device)
+    first.scatter_reduce_(0, key[nearest], point[nearest], reduce="amin")
+    return first[key] == point
 
 
 def render_inverse_depth(
@@ -125,6 +152,16 @@ def _depth_image(inv_depth: torch.Tensor, zb: _ZBuffer, height: int, width: int)
     depth = inv_depth.new_zeros(B * height * width)
     depth.index_put_((zb.key,), _take_points(inv_depth, zb.batch, zb.point))  # in place: no copy
     return depth.view(B, 1, height, width)
+
+
+def _check_scan_inputs(points, K, T_gt, T_init, point_mask) -> None:
+    check_shape("points", points, "B", "N", 3)
+    B, N = points.shape[:2]
+    check_shape("K", K, B, 3, 3)
+    check_shape("T_gt", T_gt, B, 4, 4)
+    check_shape("T_init", T_init, B, 4, 4)
+    if point_mask is not None:
+        check_shape("point_mask", point_mask, B, N)
 
 
 class CalibrationTargets(NamedTuple):
@@ -175,14 +212,9 @@ def render_calibration_targets(
     Returns:
         A :class:`CalibrationTargets`.
     """
-    check_shape("points", points, "B", "N", 3)
-    B = points.shape[0]
-    check_shape("K", K, B, 3, 3)
-    check_shape("T_gt", T_gt, B, 4, 4)
-    check_shape("T_init", T_init, B, 4, 4)
+    _check_scan_inputs(points, K, T_gt, T_init, point_mask)
     (uv_init, uv_gt), (inv_init, _), (valid_init, valid_gt) = _project_pair(points, K, T_init, T_gt)
     if point_mask is not None:
-        check_shape("point_mask", point_mask, points.shape[0], points.shape[1])
         valid_init = valid_init & point_mask
     zb = _zbuffer(uv_init, inv_init, valid_init, height, width)
     depth = _depth_image(inv_init, zb, height, width)
@@ -228,6 +260,140 @@ def _project_pair(points: torch.Tensor, K: torch.Tensor, T_a: torch.Tensor, T_b:
     return (uv[:, :, 0], uv[:, :, 1]), (inv[:, :, 0], inv[:, :, 1]), (valid[:, :, 0], valid[:, :, 1])
 
 
+class DepthAndFlow(NamedTuple):
+    """A scan's sparse inverse-depth image and calibration flow (:func:`render_depth_and_flow`).
+
+    Attributes:
+        depth: ``(B, 1, H, W)`` inverse depth under ``T_init``, 0 where empty.
+        flow: ``(B, 2, H, W)`` ``uv_gt - uv_init`` of the pixel's owner, 0 outside ``mask``.
+        mask: ``(B, 1, H, W)`` bool, owned pixels whose point is in front of the camera under ``T_gt``.
+    """
+
+    depth: torch.Tensor
+    flow: torch.Tensor
+    mask: torch.Tensor
+
+
+#: Pixels of slack in the division-free pre-test of :func:`render_depth_and_flow`; the exact
+#: test on the survivors decides. Any value > 0 covers float rounding.
+_CULL_MARGIN_PX = 1.0
+
+
+def render_depth_and_flow(
+    points: torch.Tensor,
+    K: torch.Tensor,
+    T_gt: torch.Tensor,
+    T_init: torch.Tensor,
+    height: int,
+    width: int,
+    point_mask: torch.Tensor | None = None,
+) -> DepthAndFlow:
+    """Depth image, flow and mask of full scans: the fast path of :func:`render_calibration_targets`.
+
+    The same z-buffer (largest inverse depth, ties to the lowest point index), flow and mask,
+    without the per-point outputs. A full scan has ~6x more points outside the camera view
+    than inside it, so every point first meets the four side planes of the view frustum of
+    ``T_init`` (one small matrix product, with a pixel of slack), only the survivors are
+    projected exactly, and only the pixel owners are projected under ``T_gt``. Use it where
+    only the images are needed (a full scan, :func:`calibration_flow`);
+    :func:`render_calibration_targets` gives ``uv`` of every point, which training needs.
+
+    Args: as :func:`render_calibration_targets` (points ``(B, N, 3)``, K ``(B, 3, 3)``, T_gt and
+    T_init ``(B, 4, 4)``, H, W, optional ``(B, N)`` point_mask).
+
+    Returns:
+        A :class:`DepthAndFlow` (depth ``(B, 1, H, W)``, flow ``(B, 2, H, W)``, mask ``(B, 1, H, W)``).
+    """
+    _check_scan_inputs(points, K, T_gt, T_init, point_mask)
+    B = points.shape[0]
+    P_init, P_gt = K @ T_init[:, :3], K @ T_gt[:, :3]  # (B, 3, 4) each
+    depth = points.new_zeros(B, height * width)
+    flow = points.new_zeros(B, height * width, 2)
+    mask = torch.zeros(B, height * width, dtype=torch.bool, device=points.device)
+    for b in range(B):  # full scans come one or a few at a time; per sample, no batch offsets
+        _render_one(
+            points[b], P_init[b], P_gt[b], height, width, depth[b], flow[b], mask[b],
+            None if point_mask is None else point_mask[b],
+        )  # fmt: skip
+    return DepthAndFlow(
+        depth.view(B, 1, height, width),
+        flow.view(B, height, width, 2).permute(0, 3, 1, 2),
+        mask.view(B, 1, height, width),
+    )
+
+
+def _frustum_planes(P: torch.Tensor, height: int, width: int) -> torch.Tensor:
+    """(4, 4) planes ``a . [X; 1] > 0`` inside which ``K [R | t] X`` may land in the image.
+
+    With ``(x, y, z) = P [X; 1]``, a pixel column ``floor(x / z + 0.5)`` lies in ``[0, W)`` when
+    ``-0.5 z <= x < (W - 0.5) z``; each bound gets ``_CULL_MARGIN_PX`` of slack for rounding.
+    Together the four also imply ``z > 0``.
+    """
+    lo, m = 0.5 + _CULL_MARGIN_PX, _CULL_MARGIN_PX - 0.5
+    x, y, z = P
+    return torch.stack((x + lo * z, (width + m) * z - x, y + lo * z, (height + m) * z - y))
+
+
+def _render_one(points, P_init, P_gt, height, width, depth, flow, mask, point_mask) -> None:
+    """:func:`render_depth_and_flow` for one scan ``(N, 3)``, writing into zeroed ``depth`` (HW,),
+    ``flow`` (HW, 2) and ``mask`` (HW,)."""
+    planes = _frustum_planes(P_init, height, width)
+    # (4, N) = planes . X as contiguous rows; the offsets go to the right-hand side, since a
+    # broadcast add over N rows of 4 costs more than the product itself.
+    side = planes[:, :3] @ points.T
+    bound = -planes[:, 3]
+    keep = (side[0] > bound[0]) & (side[1] > bound[1]) & (side[2] > bound[2]) & (side[3] > bound[3])
+    if point_mask is not None:
+        keep &= point_mask
+    point = torch.nonzero(keep).squeeze(1)
+    candidates = points.index_select(0, point)
+    # Exact projection, as in _project_pair: uv = (x, y) * (1 / z), on (M,) rows.
+    x, y, z = _rows(P_init, candidates)
+    inside = z > MIN_DEPTH
+    inv = 1.0 / torch.where(inside, z, torch.ones_like(z))
+    u, v = x * inv, y * inv
+    col, row = torch.floor(u.detach() + 0.5), torch.floor(v.detach() + 0.5)
+    if col.dtype != torch.float64 and height * width > 2**24:  # keep row * W + col exact
+        col, row = col.double(), row.double()
+    inside &= (col >= 0) & (col < width) & (row >= 0) & (row < height)
+    # Candidates that miss the image vote for pixel 0 with inverse depth 0 and never own it
+    # (masked below): cheaper than compacting them out.
+    key = torch.where(inside, row * width + col, 0.0).long()
+    inv = torch.where(inside, inv, 0.0)
+    size = height * width
+    if inv.dtype == torch.float32:
+        # The zeroed flow image (8 bytes per pixel) doubles as the z-buffer's int64 scratch;
+        # the entries the z-buffer touched are zeroed again before the flow is written.
+        scratch = flow.view(torch.int64).view(size)
+        owns = _nearest_per_pixel(key, inv, point, points.shape[0], size, scratch)
+        scratch.index_fill_(0, key, 0)
+    else:
+        owns = _nearest_per_pixel(key, inv, point, points.shape[0], size)
+    owner = torch.nonzero(owns & inside).squeeze(1)
+    key, inv = key.index_select(0, owner), inv.index_select(0, owner)
+    depth.scatter_(0, key, inv)
+
+    # Only the owners are projected under T_gt.
+    x_gt, y_gt, z_gt = _rows(P_gt, candidates.index_select(0, owner))
+    has_flow = z_gt > MIN_DEPTH  # no flow for a point behind the camera under T_gt
+    inv_gt = 1.0 / torch.where(has_flow, z_gt, torch.ones_like(z_gt))
+    du = torch.where(has_flow, x_gt * inv_gt - u.index_select(0, owner), 0.0)
+    dv = torch.where(has_flow, y_gt * inv_gt - v.index_select(0, owner), 0.0)
+    flow_flat = flow.view(-1)  # (u, v) interleaved per pixel
+    flow_flat.scatter_(0, 2 * key, du)
+    flow_flat.scatter_(0, 2 * key + 1, dv)
+    mask.scatter_(0, key, has_flow)
+
+
+def _rows(P: torch.Tensor, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``P [X; 1]`` for ``P`` (3, 4) and points (M, 3) as three contiguous (M,) rows x, y, z.
+
+    The (3, M) product and a scalar add per row: a broadcast add over (M, 3) is slower.
+    """
+    q = P[:, :3] @ points.T
+    return q[0] + P[0, 3], q[1] + P[1, 3], q[2] + P[2, 3]
+
+
 def calibration_flow(
     points: torch.Tensor,
     K: torch.Tensor,
@@ -254,8 +420,8 @@ def calibration_flow(
         - ``mask`` ``(B, 1, H, W)`` bool: pixel owned by a point that is also in front of
           the camera under ``T_gt``.
     """
-    targets = render_calibration_targets(points, K, T_gt, T_init, height, width)
-    return targets.flow, targets.mask
+    rendered = render_depth_and_flow(points, K, T_gt, T_init, height, width)
+    return rendered.flow, rendered.mask
 
 
 def gather_pixels(image: torch.Tensor, pixel: torch.Tensor) -> torch.Tensor:
