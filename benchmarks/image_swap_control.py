@@ -1,0 +1,140 @@
+"""Control: does a trained model match the LiDAR to *this* camera image, or only to a scene prior?
+
+Runs a checkpoint on a test set three times: with each frame's own image, with the image of another
+frame of the set (frame i gets frame i+1's image), and with a uniform grey image. The depth image, K
+and the perturbations stay the same. A model that matches the scan to the image corrects the
+extrinsic only with the right image. If it does about as well with the wrong image, its corrections
+come from what every frame shares (a level ground plane, a horizon at the same rows), not from this
+frame. That holds on KITTI too, but not on a rig mounted differently.
+
+    python benchmarks/image_swap_control.py --ckpt runs/synthetic_cpu/.../best.ckpt [--kitti]
+
+Prints one markdown table per test set: mean errors (cm, degrees) and the mean absolute flow error
+per image axis at the LiDAR points that own a pixel (u horizontal, v vertical; px).
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+from datetime import date
+from pathlib import Path
+
+import torch
+
+from dxq_lightning.data.datamodule import DXQDataModule
+from dxq_lightning.data.dataset import collate_calibration
+from dxq_lightning.data.sources import SourceConfig
+from dxq_lightning.geometry import calibration_error, gather_pixels
+from dxq_lightning.module import DXQNetModule
+
+COLUMNS = ("E_t", "E_r", "E_roll", "E_pitch", "E_yaw")
+
+
+def test_sets(
+    data: Path, image_size: tuple[int, int], frames: int, kitti: bool
+) -> dict[str, list[SourceConfig]]:
+    sets = {
+        "synthetic (seed 300)": [
+            SourceConfig(
+                kind="synthetic", num_frames=frames, seed=300, render_size=list(image_size), scan="fov"
+            )
+        ]
+    }
+    if kitti:
+        sets["KITTI raw 10-19 + object, 3 perturbations each"] = [
+            SourceConfig(
+                kind="kitti_raw",
+                root=str(data / "kitti_raw"),
+                date="2011_09_26",
+                sequences=["unknown"],
+                start=10,
+                repeat=3,
+            ),
+            SourceConfig(kind="kitti_object", root=str(data / "kitti_object"), split="training", repeat=3),
+        ]
+    return sets
+
+
+@torch.no_grad()
+def run_condition(
+    module: DXQNetModule, samples: list[dict], shift: int | None, batch_size: int
+) -> dict[str, float]:
+    """Mean errors over ``samples`` when sample ``i`` is shown the image of sample ``i + shift``
+    (modulo the set size), or a uniform grey image where ``shift`` is None."""
+    n = len(samples)
+
+    def image_of(i: int) -> torch.Tensor:
+        if shift is None:
+            return torch.full_like(samples[i]["image"], 0.5)
+        return samples[(i + shift) % n]["image"]
+
+    errors = {k: [] for k in COLUMNS}
+    flow_err = []
+    for start in range(0, len(samples), batch_size):
+        idx = list(range(start, min(start + batch_size, len(samples))))
+        batch = module.on_after_batch_transfer(collate_calibration([samples[i] for i in idx]), 0)
+        image = torch.stack([image_of(i) for i in idx])
+        flows, sigmas = module.net(image, batch["targets"].depth)
+        T_pred, _, _, _ = module.solve_pose(batch, flows[-1], sigmas[-1], mode="gated")
+        e = calibration_error(T_pred.double(), batch["T_gt"].double())
+        for k in COLUMNS:
+            errors[k].append(e[k])
+        t = batch["targets"]
+        diff = gather_pixels(flows[-1], t.pixel) - gather_pixels(t.flow, t.pixel)
+        flow_err.append(diff[t.visible].abs())
+    out = {k: torch.cat(v).mean().item() for k, v in errors.items()}
+    u, v = torch.cat(flow_err).mean(0).tolist()
+    return {**out, "flow_u": u, "flow_v": v}
+
+
+def initial_errors(samples: list[dict]) -> dict[str, float]:
+    batch = collate_calibration(samples)
+    e = calibration_error(batch["T_init"].double(), batch["T_gt"].double())
+    return {k: e[k].mean().item() for k in COLUMNS}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--ckpt", type=Path, required=True, help="a DXQNetModule checkpoint")
+    parser.add_argument("--data", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "data")
+    parser.add_argument("--frames", type=int, default=32, help="synthetic test frames")
+    parser.add_argument("--kitti", action="store_true", help="also the real KITTI frames in --data")
+    parser.add_argument("--image-size", type=int, nargs=2, default=(128, 416), metavar=("H", "W"))
+    parser.add_argument("--batch-size", type=int, default=8)
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
+    if not args.ckpt.is_file():
+        parser.error(f"--ckpt {args.ckpt}: no such file")
+    torch.set_num_threads(args.threads)
+    module = DXQNetModule.load_from_checkpoint(args.ckpt, map_location="cpu").eval()
+    size = tuple(args.image_size)
+
+    print(f"checkpoint: {args.ckpt}")
+    print(
+        f"machine: {platform.machine()}, torch {torch.__version__}, threads {torch.get_num_threads()}, {date.today()}"
+    )
+    for name, sources in test_sets(args.data, size, args.frames, args.kitti).items():
+        dm = DXQDataModule(
+            test=sources, image_size=size, batch_size=args.batch_size, max_points=6000, test_seed=7
+        )
+        dm.setup("test")
+        dataset = dm.dataset("test")
+        samples = [dataset[i] for i in range(len(dataset))]
+        n = len(samples)
+        conditions = {"own image": 0, "image of another frame": 1, "uniform grey image": None}
+        print(f"\n#### {name} ({n} samples, {size[0]}x{size[1]})\n")
+        print("| image shown | " + " | ".join(COLUMNS) + " | flow err u [px] | flow err v [px] |")
+        print("|---|" + "---:|" * (len(COLUMNS) + 2))
+        r = initial_errors(samples)
+        print("| initial (no correction) | " + " | ".join(f"{r[k]:.2f}" for k in COLUMNS) + " | | |")
+        for label, shift in conditions.items():
+            r = run_condition(module, samples, shift, args.batch_size)
+            cells = " | ".join(f"{r[k]:.2f}" for k in (*COLUMNS, "flow_u", "flow_v"))
+            print(f"| {label} | {cells} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,50 @@
+"""`benchmarks/image_swap_control.py`: the own-image condition is the module's normal gated path."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+import torch
+
+from dxq_lightning.data.datamodule import DXQDataModule
+from dxq_lightning.data.dataset import collate_calibration
+from dxq_lightning.data.sources import SourceConfig
+from dxq_lightning.geometry import calibration_error
+from dxq_lightning.module import DXQNetModule
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "image_swap_control.py"
+
+
+def _load_script():
+    spec = importlib.util.spec_from_file_location("image_swap_control", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_control_conditions_use_the_modules_own_path():
+    control = _load_script()
+    torch.manual_seed(0)
+    module = DXQNetModule(size="small", iterations=2).eval()
+    dm = DXQDataModule(
+        test=[SourceConfig(kind="synthetic", num_frames=3, seed=5, render_size=[64, 208], scan="fov")],
+        image_size=(64, 208),
+        batch_size=2,
+        max_points=1500,
+    )
+    dm.setup("test")
+    samples = [dm.dataset("test")[i] for i in range(3)]
+
+    own = control.run_condition(module, samples, 0, batch_size=2)
+    with torch.no_grad():
+        batch = module.on_after_batch_transfer(collate_calibration(samples), 0)
+        T_pred = module.predict_step(batch, 0)["T_pred"]
+    reference = calibration_error(T_pred.double(), batch["T_gt"].double())
+    for key in control.COLUMNS:
+        assert own[key] == pytest.approx(reference[key].mean().item(), rel=1e-5, abs=1e-6)
+    # a shift by the set size is the own image again; a shift by one is not
+    assert control.run_condition(module, samples, 3, batch_size=3) == pytest.approx(own, rel=1e-5, abs=1e-6)
+    swapped = control.run_condition(module, samples, 1, batch_size=2)
+    assert swapped["flow_u"] != pytest.approx(own["flow_u"], rel=1e-6)
