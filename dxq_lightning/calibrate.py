@@ -8,9 +8,13 @@
    quality (mean uncertainty of the kept points, reprojection RMS, number of kept points).
 2. Across frames: one extrinsic from a quality-weighted robust mean on SE(3)
    (:func:`~dxq_lightning.calibration.robust_se3_mean`); frames that disagree are rejected.
-3. ``--iterations K > 1``: every frame starts again from the aggregate (the depth image is
+3. The image-swap check (:mod:`~dxq_lightning.calibration.image_check`): up to
+   ``--image-check-frames`` frames of round 1 run again with another frame's camera image. A model
+   that matches the scan to the image must then give another answer; if it gives about the same
+   one, its correction comes from a scene prior and a warning says so.
+4. ``--iterations K > 1``: every frame starts again from the aggregate (the depth image is
    re-rendered through it) and steps 1-2 repeat, K rounds in all.
-4. Outputs in DIR: ``extrinsic.yaml``, ``extrinsic_kitti.txt`` (a KITTI ``Tr`` line),
+5. Outputs in DIR: ``extrinsic.yaml``, ``extrinsic_kitti.txt`` (a KITTI ``Tr`` line),
    ``frames.csv`` (every round, every frame), ``report.html`` + ``figures/``.
 
 Where the start comes from: ``--initial`` (all frames), else the data's own calibration
@@ -41,8 +45,10 @@ import torch
 
 from dxq_lightning.calibration import (
     FrameEstimate,
+    ImageCheck,
     estimate_frames,
     frame_views,
+    image_swap_check,
     kitti_tr_line,
     load_model,
     prepare_sample,
@@ -134,6 +140,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--threads", type=int, help="CPU threads for torch (default: torch's choice)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--image-check-frames", type=int, default=16,
+        help="frames of the image-swap check: round 1 again with another frame's camera image, which "
+        "should change the result (default: 16; 0 turns the check off)",
+    )  # fmt: skip
     return p
 
 
@@ -487,6 +498,7 @@ def run(args: argparse.Namespace, argv: Sequence[str]) -> dict[str, Any]:
     rows: list[dict[str, Any]] = []
     rounds: list[dict[str, Any]] = []
     warned: set[str] = set()
+    image_check: ImageCheck | None = None
     start = policy.start
     for r in range(1, args.iterations + 1):
         estimates = estimate_frames(
@@ -502,6 +514,10 @@ def run(args: argparse.Namespace, argv: Sequence[str]) -> dict[str, Any]:
                 truth[est.index] = T_truth
             if r == 1 and est.T_start is not None:
                 first_starts[est.index] = est.T_start
+        if r == 1:
+            image_check = _image_check(args, module, source, policy.start, image_size, estimates)
+            if image_check is not None and image_check.passed is False:
+                sys.stderr.write(f"dxq calibrate: warning: {image_check.message}\n")
         weights, used, result = aggregate_round(estimates, args.data)
         mean = result.mean.numpy()
         rows += round_rows(r, estimates, weights, result, used, truth)
@@ -522,6 +538,7 @@ def run(args: argparse.Namespace, argv: Sequence[str]) -> dict[str, Any]:
         start = lambda index, frame, T=mean: T  # every frame restarts from the aggregate
 
     summary = _summary(args, argv, kind, camera, image_size, len(indices), rows, rounds, truth, first_starts)
+    summary["image_check"] = None if image_check is None else image_check.as_dict()
     paths = _write_outputs(out, summary, rows)
     overlays = []
     last = [row for row in rows if row["round"] == args.iterations]
@@ -536,6 +553,23 @@ def run(args: argparse.Namespace, argv: Sequence[str]) -> dict[str, Any]:
     paths.append(write_report(out, summary, rows, overlays))
     summary["paths"] = paths
     return summary
+
+
+def _image_check(args, module, source, start, image_size, estimates) -> ImageCheck | None:
+    """The image-swap check (``calibration.image_check``) on up to ``--image-check-frames`` frames of round 1."""
+    if args.image_check_frames <= 0:
+        return None
+    done = [e for e in estimates if e.T_pred is not None]
+    if len(done) > args.image_check_frames:
+        done = [done[i] for i in select_frames(len(done), args.image_check_frames)]
+    samples, T_own = [], []
+    for est in done:
+        sample, _ = prepare_sample(source, est.index, start, image_size, args.min_points, args.max_points)
+        if sample is not None:
+            samples.append(sample)
+            T_own.append(est.T_pred)
+    with torch.no_grad():
+        return image_swap_check(module, samples, T_own, args.batch_size)
 
 
 def _summary(
@@ -588,6 +622,8 @@ def _write_outputs(out: Path, summary: dict[str, Any], rows: list[dict[str, Any]
             for rd in summary["rounds"]
         ],
     }
+    if summary.get("image_check") is not None:
+        extra["image_check"] = summary["image_check"]
     if summary["has_truth"]:
         extra["errors"] = {
             "initial": summary["initial_errors"],
@@ -623,6 +659,10 @@ def _print_summary(summary: dict[str, Any]) -> None:
         print(
             f"  error vs ground truth: E_t {a['E_t']:.2f} -> {b['E_t']:.2f} cm, E_r {a['E_r']:.3f} -> {b['E_r']:.3f} deg"
         )
+    check = summary.get("image_check")
+    if check is not None:
+        verdict = {True: "passed", False: "FAILED", None: "not testable"}[check["passed"]]
+        print(f"  image check {verdict}: {check['message']}")
     print(f"  {kitti_tr_line(summary['final']['T'])}")
     print("  written: " + ", ".join(str(p) for p in summary["paths"]))
 

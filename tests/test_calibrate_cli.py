@@ -29,11 +29,8 @@ K = np.array([[180.0, 0, 127.5], [0, 180.0, 39.5], [0, 0, 1]])
 T_TRUE = np.array([[0, -1, 0, 0.02], [0, 0, -1, -0.08], [1, 0, 0, -0.27], [0, 0, 0, 1.0]])
 
 
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    torch.manual_seed(0)
-    module = DXQNetModule(size="small", iterations=2)
-    path = tmp_path_factory.mktemp("ckpt") / "untrained.ckpt"
+def save_checkpoint(module, path):
+    """``module`` in Lightning's checkpoint format (what ``dxq calibrate`` loads)."""
     torch.save(
         {
             "state_dict": module.state_dict(),
@@ -43,6 +40,13 @@ def checkpoint(tmp_path_factory):
         path,
     )
     return path
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    torch.manual_seed(0)
+    module = DXQNetModule(size="small", iterations=2)
+    return save_checkpoint(module, tmp_path_factory.mktemp("ckpt") / "untrained.ckpt")
 
 
 def write_rig(root, n=4, behind=()):

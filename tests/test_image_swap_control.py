@@ -24,18 +24,23 @@ def _load_script():
     return module
 
 
-def test_control_conditions_use_the_modules_own_path():
-    control = _load_script()
-    torch.manual_seed(0)
-    module = DXQNetModule(size="small", iterations=2).eval()
+def synthetic_samples(n: int) -> list[dict]:
+    """``n`` fixed test samples of small synthetic scenes (64 x 208)."""
     dm = DXQDataModule(
-        test=[SourceConfig(kind="synthetic", num_frames=3, seed=5, render_size=[64, 208], scan="fov")],
+        test=[SourceConfig(kind="synthetic", num_frames=n, seed=5, render_size=[64, 208], scan="fov")],
         image_size=(64, 208),
         batch_size=2,
         max_points=1500,
     )
     dm.setup("test")
-    samples = [dm.dataset("test")[i] for i in range(3)]
+    return [dm.dataset("test")[i] for i in range(n)]
+
+
+def test_control_conditions_use_the_modules_own_path():
+    control = _load_script()
+    torch.manual_seed(0)
+    module = DXQNetModule(size="small", iterations=2).eval()
+    samples = synthetic_samples(3)
 
     own = control.run_condition(module, samples, 0, batch_size=2)
     with torch.no_grad():

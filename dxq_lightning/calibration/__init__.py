@@ -2,7 +2,8 @@
 
 ``estimate`` (model + gated pose layer per frame) -> ``aggregate`` (quality-weighted robust
 mean on SE(3)) -> ``extrinsic_io`` (read the start, write the result) and ``report``
-(HTML with overlays, uncertainty maps and quality charts). ``dxq calibrate``
+(HTML with overlays, uncertainty maps and quality charts); ``image_check`` asks whether the
+correction depends on the camera image at all. ``dxq calibrate``
 (:mod:`dxq_lightning.calibrate`) wires them.
 """
 
@@ -31,15 +32,18 @@ from dxq_lightning.calibration.extrinsic_io import (
     write_extrinsic_yaml,
     write_kitti_tr,
 )
+from dxq_lightning.calibration.image_check import ImageCheck, image_swap_check
 from dxq_lightning.calibration.report import write_report
 
 __all__ = [
     "FrameEstimate",
+    "ImageCheck",
     "RobustMean",
     "estimate_frames",
     "frame_distances",
     "frame_file",
     "frame_views",
+    "image_swap_check",
     "kitti_tr_line",
     "load_model",
     "prepare_sample",

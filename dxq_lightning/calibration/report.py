@@ -186,7 +186,7 @@ def _table(header: Sequence[str], body: Sequence[Sequence[Any]]) -> str:
 STYLE = (
     "body{font-family:sans-serif;max-width:1300px;margin:2em auto;padding:0 1em}"
     "table{border-collapse:collapse;margin:1em 0;font-size:90%}td,th{border:1px solid #ccc;padding:3px 7px}"
-    "th{background:#eee}img{max-width:100%;border:1px solid #ccc}.note{color:#555}"
+    "th{background:#eee}img{max-width:100%;border:1px solid #ccc}.note{color:#555}.warn{color:#a00;font-weight:bold}"
 )
 
 
@@ -245,6 +245,14 @@ def write_report(
     parts.append(
         _table(["extrinsic", "x (m)", "y (m)", "z (m)", "roll (deg)", "pitch (deg)", "yaw (deg)"], body)
     )
+    check = summary.get("image_check")
+    if check is not None:
+        verdict = {True: "passed", False: "FAILED", None: "not testable"}[check["passed"]]
+        css = "warn" if check["passed"] is False else "note"
+        parts.append(
+            f"<p class='{css}'><b>Image-swap check {verdict}</b> ({check['frames']} frames): "
+            f"{html.escape(check['message'])}.</p>"
+        )
     if summary.get("has_truth"):
         keys = ["E_t", "E_x", "E_y", "E_z", "E_r", "E_roll", "E_pitch", "E_yaw"]
         body = [[name, *[summary[f"{name}_errors"][k] for k in keys]] for name in ("initial", "final")]
