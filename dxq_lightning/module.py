@@ -68,6 +68,12 @@ class DXQNetModule(L.LightningModule):
             the plain L1 gradient), see :func:`~dxq_lightning.losses.flow_loss`.
         feature_loss_weight: weight of the auxiliary correlation cross-entropy
             (:func:`~dxq_lightning.losses.feature_matching_loss`, not in the paper; 0 disables).
+        feature_warmup_steps: the first N optimizer steps train only the two encoders, with
+            that cross-entropy alone (not in the paper; 0, the default, disables). Such a step
+            skips the context encoder, the GRU and the pose layer, so it costs a fraction of a
+            full step (about a quarter on the CPU), and the correlation the GRU later reads is
+            already informative. Under DDP the skipped parameters get no gradient in those steps:
+            use ``strategy: ddp_find_unused_parameters_true``.
         gn_iterations: Gauss-Newton iterations.
         pose_prior_strength: Gaussian prior on the correction of ``T_init`` in the pose layer
             (MAP instead of least squares; not in the paper, 0 disables), see
@@ -104,6 +110,7 @@ class DXQNetModule(L.LightningModule):
         gamma: float = 0.8,
         nll_beta: float = 0.0,
         feature_loss_weight: float = 0.0,
+        feature_warmup_steps: int = 0,
         gn_iterations: int = 10,
         pose_prior_strength: float = 0.0,
         pose_prior_sigmas: tuple[float, float] = DEFAULT_PRIOR_SIGMAS,
@@ -117,6 +124,8 @@ class DXQNetModule(L.LightningModule):
         init_from: str | None = None,
     ) -> None:
         super().__init__()
+        if int(feature_warmup_steps) < 0:
+            raise ValueError(f"model.feature_warmup_steps must be >= 0, got {feature_warmup_steps}")
         self.save_hyperparameters()
         self.net = DXQNet(
             size=size,
@@ -215,6 +224,8 @@ class DXQNetModule(L.LightningModule):
     def training_step(self, batch, batch_idx):
         hp = self.hparams
         t = batch["targets"]
+        if self.global_step < hp.feature_warmup_steps:
+            return self._feature_warmup_step(batch)
         flows, sigmas, (f_depth, f_rgb) = self.net(batch["image"], t.depth, return_features=True)
         loss_f, parts = flow_loss(
             flows,
@@ -242,6 +253,15 @@ class DXQNetModule(L.LightningModule):
         self.log_dict(logs, prog_bar=True, batch_size=batch["image"].shape[0])
         if hp.panel_every_n_steps and self.global_step % hp.panel_every_n_steps == 0:
             self._log_panel(batch, flows[-1], sigmas[-1])
+        return loss
+
+    def _feature_warmup_step(self, batch):
+        """One step of ``feature_warmup_steps``: the encoders and the matching cross-entropy only."""
+        t = batch["targets"]
+        f_depth, f_rgb = self.net.encode(batch["image"], t.depth)
+        loss = feature_matching_loss(f_depth, f_rgb, t.flow, t.mask)
+        logs = {"train_feature_loss": loss.detach(), "train_loss": loss.detach()}
+        self.log_dict(logs, prog_bar=True, batch_size=batch["image"].shape[0])
         return loss
 
     def configure_optimizers(self):

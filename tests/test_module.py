@@ -153,3 +153,42 @@ def test_one_cycle_warmup_works_for_short_runs(pct_start):
         assert all(math.isfinite(x) and 0 < x <= 1e-3 * (1 + 1e-9) for x in lrs), (total, lrs)
         if total >= 6:  # with a few discrete steps the peak can fall between two steps
             assert max(lrs) > 0.5e-3 and lrs[-1] < max(lrs)
+
+
+def test_feature_warmup_trains_only_the_encoders_then_everything(tmp_path, batch):
+    import lightning as L
+
+    from dxq_lightning.data.datamodule import DXQDataModule
+    from dxq_lightning.data.sources import SourceConfig
+
+    torch.manual_seed(0)
+    probe = DXQNetModule(size="small", iterations=2)
+    b = _prepared(probe, batch)
+    with torch.no_grad():
+        _, _, features = probe.net(b["image"], b["targets"].depth, return_features=True)
+        encoded = probe.net.encode(b["image"], b["targets"].depth)
+    for a, c in zip(features, encoded):  # encode() gives exactly the features forward() correlates
+        torch.testing.assert_close(a, c, rtol=0, atol=0)
+
+    src = SourceConfig(kind="synthetic", num_frames=2, seed=1, render_size=[64, 208])
+    dm = DXQDataModule(train=src, image_size=(64, 208), batch_size=2, num_workers=0, max_points=2000)
+    parts = ("rgb_encoder", "depth_encoder", "context_encoder", "update_block")
+    for max_steps, changed in ((2, {"rgb_encoder", "depth_encoder"}), (3, set(parts))):
+        torch.manual_seed(0)
+        m = DXQNetModule(size="small", iterations=2, panel_every_n_steps=0, lr=1e-3, feature_warmup_steps=2)
+        before = {n: [p.detach().clone() for p in getattr(m.net, n).parameters()] for n in parts}
+        trainer = L.Trainer(
+            accelerator="cpu", max_steps=max_steps, logger=False, enable_checkpointing=False,
+            enable_progress_bar=False, enable_model_summary=False, limit_val_batches=0,
+            default_root_dir=str(tmp_path),
+        )  # fmt: skip
+        trainer.fit(m, datamodule=dm)
+        moved = {
+            n
+            for n in parts
+            if any(not torch.equal(a, p) for a, p in zip(before[n], getattr(m.net, n).parameters()))
+        }
+        assert moved == changed, (max_steps, moved)
+        assert ("train_geodesic_loss" in trainer.callback_metrics) == (max_steps > 2)
+    with pytest.raises(ValueError, match="feature_warmup_steps"):
+        DXQNetModule(size="small", feature_warmup_steps=-1)

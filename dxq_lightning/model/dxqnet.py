@@ -259,6 +259,27 @@ class DXQNet(nn.Module):
         """image (B, 3, H, W) in [0, 1] -> [-1, 1]; depth (B, 1, H, W) in 1/m -> times DEPTH_SCALE."""
         return image * 2.0 - 1.0, depth * DEPTH_SCALE
 
+    def _prepare_inputs(self, image: torch.Tensor, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        image, depth = self.normalize_inputs(image, depth)
+        if self.depth_dilation > 1:
+            k = self.depth_dilation
+            depth = F.max_pool2d(depth, kernel_size=k, stride=1, padding=k // 2)
+        return image, depth
+
+    def encode(self, image: torch.Tensor, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The correlation features alone (no context, no GRU): the cheap part of :meth:`forward`.
+
+        Args:
+            image: (B, 3, H, W) RGB in [0, 1]; H and W divisible by 8.
+            depth: (B, 1, H, W) sparse inverse depth in 1/m.
+
+        Returns:
+            ``(f_depth, f_rgb)``, each (B, C, H/8, W/8), exactly those :meth:`forward` correlates.
+        """
+        check_inputs(image, depth)
+        image, depth = self._prepare_inputs(image, depth)
+        return self.depth_encoder(depth), self.rgb_encoder(image)
+
     def forward(
         self,
         image: torch.Tensor,
@@ -290,11 +311,7 @@ class DXQNet(nn.Module):
                 f"DXQNet with levels={self.levels} needs inputs of at least {smallest}x{smallest}, "
                 f"got {image.shape[-2]}x{image.shape[-1]}"
             )
-        image, depth = self.normalize_inputs(image, depth)
-        if self.depth_dilation > 1:
-            k = self.depth_dilation
-            depth = F.max_pool2d(depth, kernel_size=k, stride=1, padding=k // 2)
-
+        image, depth = self._prepare_inputs(image, depth)
         f_depth, f_rgb = self.depth_encoder(depth), self.rgb_encoder(image)
         corr_fn = build_correlation(
             self.corr,
