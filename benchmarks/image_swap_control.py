@@ -1,11 +1,13 @@
-"""Control: does a trained model match the LiDAR to *this* camera image, or only to a scene prior?
+"""Control: does a trained model match the LiDAR to *this* camera image, or only apply a prior?
 
 Runs a checkpoint on a test set three times: with each frame's own image, with the image of another
 frame of the set (frame i gets frame i+1's image), and with a uniform grey image. The depth image, K
 and the perturbations stay the same. A model that matches the scan to the image corrects the
 extrinsic only with the right image. If it does about as well with the wrong image, its corrections
-come from what every frame shares (a level ground plane, a horizon at the same rows), not from this
-frame. That holds on KITTI too, but not on a rig mounted differently.
+come from what every frame shares, not from this frame: for the main-job model, the training rig's
+extrinsic, which is nearly the same in every frame, read against the LiDAR's own scan pattern in the
+depth image. ``--rig-rotation-deg 3`` tests synthetic frames whose true extrinsic varies by 3 degrees
+per axis: such a prior fails there, and real matching would not.
 
     python benchmarks/image_swap_control.py --ckpt runs/synthetic_cpu/.../best.ckpt [--kitti]
 
@@ -32,12 +34,18 @@ COLUMNS = ("E_t", "E_r", "E_roll", "E_pitch", "E_yaw")
 
 
 def test_sets(
-    data: Path, image_size: tuple[int, int], frames: int, kitti: bool
+    data: Path, image_size: tuple[int, int], frames: int, kitti: bool, rig_rotation_deg: float | None = None
 ) -> dict[str, list[SourceConfig]]:
+    rig = "" if rig_rotation_deg is None else f", true rig rotation spread {rig_rotation_deg} deg"
     sets = {
-        "synthetic (seed 300)": [
+        f"synthetic (seed 300{rig})": [
             SourceConfig(
-                kind="synthetic", num_frames=frames, seed=300, render_size=list(image_size), scan="fov"
+                kind="synthetic",
+                num_frames=frames,
+                seed=300,
+                render_size=list(image_size),
+                scan="fov",
+                rig_rotation_deg=rig_rotation_deg,
             )
         ]
     }
@@ -102,6 +110,12 @@ def main() -> None:
     parser.add_argument("--data", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "data")
     parser.add_argument("--frames", type=int, default=32, help="synthetic test frames")
     parser.add_argument("--kitti", action="store_true", help="also the real KITTI frames in --data")
+    parser.add_argument(
+        "--rig-rotation-deg",
+        type=float,
+        help="synthetic scenes whose true extrinsic varies this much about the nominal rig (degrees per axis; "
+        "default 0.6, the training data's)",
+    )
     parser.add_argument("--image-size", type=int, nargs=2, default=(128, 416), metavar=("H", "W"))
     parser.add_argument("--batch-size", type=int, default=8)
     parser.add_argument("--threads", type=int, default=2)
@@ -116,7 +130,7 @@ def main() -> None:
     print(
         f"machine: {platform.machine()}, torch {torch.__version__}, threads {torch.get_num_threads()}, {date.today()}"
     )
-    for name, sources in test_sets(args.data, size, args.frames, args.kitti).items():
+    for name, sources in test_sets(args.data, size, args.frames, args.kitti, args.rig_rotation_deg).items():
         dm = DXQDataModule(
             test=sources, image_size=size, batch_size=args.batch_size, max_points=6000, test_seed=7
         )

@@ -11,7 +11,7 @@
 3. The image-swap check (:mod:`~dxq_lightning.calibration.image_check`): up to
    ``--image-check-frames`` frames of round 1 run again with another frame's camera image. A model
    that matches the scan to the image must then give another answer; if it gives about the same
-   one, its correction comes from a scene prior and a warning says so.
+   one, its correction comes from a prior (such as its training rig's extrinsic) and a warning says so.
 4. ``--iterations K > 1``: every frame starts again from the aggregate (the depth image is
    re-rendered through it) and steps 1-2 repeat, K rounds in all.
 5. Outputs in DIR: ``extrinsic.yaml``, ``extrinsic_kitti.txt`` (a KITTI ``Tr`` line),

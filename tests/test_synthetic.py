@@ -385,3 +385,37 @@ def test_make_synthetic_command(tmp_path, capsys):
     assert first == expected
     with pytest.raises(SystemExit):
         make_synthetic_main(["--frames", "2"])  # --out is required
+
+
+def test_rig_rotation_spread_scales_only_the_true_camera_rotation():
+    from scipy.spatial.transform import Rotation
+
+    from dxq_lightning.data.synthetic.rig import AXES_CAM_FROM_LIDAR, RIG_ROTATION_DEG
+
+    def turn_deg(T):  # the camera's turn about the LiDAR-frame axes, as the generator draws it
+        R_lidar_cam = T[:3, :3].T
+        return Rotation.from_matrix(R_lidar_cam @ AXES_CAM_FROM_LIDAR).as_euler("ZYX", degrees=True)[::-1]
+
+    nominal = SyntheticScenes(6, seed=9, image_size=(64, 208), scan="fov")
+    wide = SyntheticScenes(6, seed=9, image_size=(64, 208), scan="fov", rig_rotation_deg=5 * RIG_ROTATION_DEG)
+    for i in range(6):
+        a, b = nominal.sample(i), wide.sample(i)
+        # the same draws, five times larger (none clipped for this seed); the scene is unchanged
+        np.testing.assert_allclose(
+            turn_deg(b.frame.T_cam_lidar), 5 * turn_deg(a.frame.T_cam_lidar), rtol=1e-6, atol=1e-6
+        )
+        np.testing.assert_array_equal(a.scene.T_world_lidar, b.scene.T_world_lidar)
+        np.testing.assert_array_equal(a.frame.K, b.frame.K)
+    assert max(np.abs(turn_deg(wide.sample(i).frame.T_cam_lidar)).max() for i in range(6)) > 2.0
+    with pytest.raises(ValueError, match="rig_rotation_deg"):
+        SyntheticScenes(2, rig_rotation_deg=-1)
+
+
+def test_a_wide_rig_still_sees_consistent_surfaces():
+    sample = generate_sample(5, 0, (128, 416), "fov", rig_rotation_deg=4.0)
+    f = sample.frame
+    proj = project_lidar(f.points, f.T_cam_lidar, f.K, f.image_size)
+    same = (
+        sample.camera.prim[proj.pixel[:, 1], proj.pixel[:, 0]] == sample.scan.prim[proj.index]
+    ) & ~np.isin(sample.scan.material[proj.index], mat.TRANSPARENT)
+    assert len(proj.index) > 1000 and same.mean() > 0.85

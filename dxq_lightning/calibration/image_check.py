@@ -2,8 +2,8 @@
 
 A model that matches the LiDAR scan to the camera image corrects the extrinsic only with the right
 image. Shown the image of another frame, it should move somewhere else. A model that has learnt
-a scene prior instead (a level ground plane, a horizon at the same rows in every frame) gives about
-the same correction with any image. The CPU-scale model of the main job does exactly that (README,
+a prior instead (for example the extrinsic of its training rig, read against the LiDAR's own scan
+pattern in the depth image) gives about the same correction with any image. The CPU-scale model of the main job does exactly that (README,
 "Status"). Such a model can agree with itself on every frame and still be wrong, and the per-frame
 quality numbers cannot tell. This check can.
 
@@ -99,7 +99,7 @@ def compare_estimates(
     if blind:
         message = (
             f"the correction hardly depends on the camera image. Shown another frame's image, {detail} "
-            f"(median over {n} frames). The model has probably learnt a scene prior, not matching the "
+            f"(median over {n} frames). The model has probably learnt a prior (such as its training rig's extrinsic), not matching the "
             "scan to this image: do not trust this extrinsic (README, 'Status')"
         )
         return ImageCheck(n, rot_fix, trans_fix, rot_change, trans_change, False, message)

@@ -51,6 +51,8 @@ class SourceConfig:
         seed: ``synthetic`` scene seed (use different seeds for train / val / test).
         render_size: ``synthetic`` rendered image ``[H, W]`` (default: KITTI's 375 x 1242).
         scan: ``synthetic`` LiDAR coverage, ``full`` (360 degrees) or ``fov`` (camera view only, faster).
+        rig_rotation_deg: ``synthetic`` spread of the true camera rotation about the nominal rig,
+            degrees per axis (default: the generator's 0.6, KITTI-like; see ``SyntheticScenes``).
         start, stop, step: keep frames ``[start:stop:step]`` of the source (a Python slice).
         repeat: list every frame this many times (ids ``<id>#<k>``), so that a small test set
             is evaluated under several fixed perturbations.
@@ -67,6 +69,7 @@ class SourceConfig:
     seed: int = 0
     render_size: list[int] | None = None
     scan: Literal["full", "fov"] = "fov"
+    rig_rotation_deg: float | None = None
     start: int = 0
     stop: int | None = None
     step: int = 1
@@ -163,6 +166,10 @@ def check_source_config(cfg: SourceConfig, name: str) -> None:
         raise ValueError(f"{name}.repeat: must be >= 1, got {cfg.repeat}")
     if cfg.render_size is not None and len(cfg.render_size) != 2:
         raise ValueError(f"{name}.render_size: expected [H, W], got {cfg.render_size}")
+    if cfg.rig_rotation_deg is not None and not 0.0 <= cfg.rig_rotation_deg <= 10.0:
+        raise ValueError(
+            f"{name}.rig_rotation_deg: must be within [0, 10] degrees, got {cfg.rig_rotation_deg}"
+        )
 
 
 def build_source(cfg: SourceConfig) -> Sequence[Frame]:
@@ -205,7 +212,8 @@ def _synthetic_source(cfg: SourceConfig) -> Sequence[Frame]:
     from dxq_lightning.data.synthetic import SyntheticScenes
 
     size = tuple(cfg.render_size) if cfg.render_size is not None else (375, 1242)
-    scenes = SyntheticScenes(cfg.num_frames, seed=cfg.seed, image_size=size, scan=cfg.scan)
+    rig = {} if cfg.rig_rotation_deg is None else {"rig_rotation_deg": cfg.rig_rotation_deg}
+    scenes = SyntheticScenes(cfg.num_frames, seed=cfg.seed, image_size=size, scan=cfg.scan, **rig)
     if cfg.root is None:
         return scenes
     from dxq_lightning.data.kitti import KittiObject
@@ -213,7 +221,8 @@ def _synthetic_source(cfg: SourceConfig) -> Sequence[Frame]:
 
     root = Path(cfg.root)
     marker = root / "COMPLETE"
-    recipe = f"frames={cfg.num_frames} seed={cfg.seed} size={list(size)} scan={cfg.scan}\n"
+    recipe = f"frames={cfg.num_frames} seed={cfg.seed} size={list(size)} scan={cfg.scan}"
+    recipe += "".join(f" {k}={v}" for k, v in rig.items()) + "\n"  # unchanged for old caches
     if not marker.is_file() or marker.read_text() != recipe:
         # Written once (DXQDataModule.prepare_data does this on rank 0) and read back; the
         # marker records the recipe, so a changed config regenerates instead of reusing.

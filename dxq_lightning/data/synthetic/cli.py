@@ -11,6 +11,7 @@ from tqdm import tqdm
 
 from dxq_lightning.data.errors import DataError
 from dxq_lightning.data.synthetic.generator import SyntheticScenes
+from dxq_lightning.data.synthetic.rig import RIG_ROTATION_DEG
 from dxq_lightning.data.synthetic.writer import prepare_output, write_frame, write_metadata
 
 
@@ -46,6 +47,11 @@ def _parser() -> argparse.ArgumentParser:
     )
     parser.set_defaults(scan="full")
     parser.add_argument("--no-shadows", action="store_true", help="skip sun shadows (faster)")
+    parser.add_argument(
+        "--rig-rotation-deg", type=float, default=RIG_ROTATION_DEG,
+        help=f"spread of the true camera rotation about the nominal rig, degrees per axis (default "
+        f"{RIG_ROTATION_DEG}, KITTI-like; a few degrees stop a model from learning one extrinsic)",
+    )  # fmt: skip
     parser.add_argument("--split", default="training", help="split folder name (default training)")
     parser.add_argument("--workers", type=int, default=1, help="generator processes (default 1)")
     parser.add_argument(
@@ -80,6 +86,8 @@ def make_synthetic_main(argv: list[str]) -> int:
         parser.error(f"--image-size must be at least 8 x 8, got {args.image_size[0]} {args.image_size[1]}")
     if args.workers < 1:
         parser.error(f"--workers must be >= 1, got {args.workers}")
+    if not 0.0 <= args.rig_rotation_deg <= 10.0:
+        parser.error(f"--rig-rotation-deg must be within [0, 10], got {args.rig_rotation_deg}")
     try:
         split_dir = prepare_output(args.out, args.split, overwrite=args.overwrite)
     except DataError as err:
@@ -91,6 +99,7 @@ def make_synthetic_main(argv: list[str]) -> int:
         image_size=tuple(args.image_size),
         scan=args.scan,
         shadows=not args.no_shadows,
+        rig_rotation_deg=args.rig_rotation_deg,
     )
     with tqdm(total=args.frames, desc="make-synthetic", unit="frame") as bar:
         if args.workers == 1:

@@ -11,7 +11,7 @@ import numpy as np
 from dxq_lightning.data.frame import Frame
 from dxq_lightning.data.synthetic.camera import CameraRender, render_camera
 from dxq_lightning.data.synthetic.lidar import Scan, camera_view_rays, scan_lidar
-from dxq_lightning.data.synthetic.rig import kitti_extrinsic, kitti_intrinsics
+from dxq_lightning.data.synthetic.rig import RIG_ROTATION_DEG, kitti_extrinsic, kitti_intrinsics
 from dxq_lightning.data.synthetic.scene import Scene, generate_scene
 
 CAMERA = "image_2"
@@ -47,6 +47,7 @@ def generate_sample(
     image_size: tuple[int, int] = (375, 1242),
     scan: Literal["full", "fov"] = "full",
     shadows: bool = True,
+    rig_rotation_deg: float = RIG_ROTATION_DEG,
 ) -> SyntheticSample:
     """Generate frame ``index`` of the set ``seed`` (a pure function of its arguments).
 
@@ -60,7 +61,7 @@ def generate_sample(
     scene_rng, rig_rng, camera_rng, lidar_rng = (np.random.default_rng(s) for s in streams)
     scene = generate_scene(scene_rng)
     K = kitti_intrinsics(image_size, rig_rng)
-    T_cam_lidar = kitti_extrinsic(rig_rng)
+    T_cam_lidar = kitti_extrinsic(rig_rng, rig_rotation_deg)
     T_world_cam = scene.T_world_lidar @ _rigid_inverse(T_cam_lidar)
     render = render_camera(scene, K, T_world_cam, image_size, camera_rng, shadows=shadows)
     view = camera_view_rays(K, T_cam_lidar, image_size) if scan == "fov" else None
@@ -93,6 +94,12 @@ class SyntheticScenes(Sequence):
         scan: ``"full"`` (360 degrees, ~100-130k points) or ``"fov"`` (only the rays that
             can reach the image plus a margin, like ``velodyne_reduced``; much faster).
         shadows: render sun shadows.
+        rig_rotation_deg: spread (one standard deviation per axis, degrees) of the true
+            camera rotation about the nominal KITTI rig. The default, 0.6, is KITTI-like: the true
+            extrinsic is nearly the same in every frame. A model can then learn that extrinsic and
+            read a perturbation off the LiDAR's own scan pattern in the depth image, without
+            looking at the camera image (README, "Status"; ``benchmarks/image_swap_control.py``).
+            A few degrees takes that shortcut away.
     """
 
     def __init__(
@@ -102,6 +109,7 @@ class SyntheticScenes(Sequence):
         image_size: tuple[int, int] = (375, 1242),
         scan: Literal["full", "fov"] = "full",
         shadows: bool = True,
+        rig_rotation_deg: float = RIG_ROTATION_DEG,
     ) -> None:
         if int(num_frames) < 0:
             raise ValueError(f"num_frames must be >= 0, got {num_frames}")
@@ -109,6 +117,9 @@ class SyntheticScenes(Sequence):
             raise ValueError(f"image_size must be (H, W) with both >= 8, got {image_size}")
         if scan not in ("full", "fov"):
             raise ValueError(f"scan must be 'full' or 'fov', got {scan!r}")
+        if not 0.0 <= float(rig_rotation_deg) <= 10.0:
+            raise ValueError(f"rig_rotation_deg must be within [0, 10] degrees, got {rig_rotation_deg}")
+        self.rig_rotation_deg = float(rig_rotation_deg)
         self.num_frames = int(num_frames)
         self.seed = int(seed)
         self.image_size = (int(image_size[0]), int(image_size[1]))
@@ -133,7 +144,9 @@ class SyntheticScenes(Sequence):
 
     def sample(self, index: int) -> SyntheticSample:
         """The frame with its ground truth (scene, depth and primitive maps, per-point labels)."""
-        return generate_sample(self.seed, self._index(index), self.image_size, self.scan, self.shadows)
+        return generate_sample(
+            self.seed, self._index(index), self.image_size, self.scan, self.shadows, self.rig_rotation_deg
+        )
 
     def __getitem__(self, index):  # type: ignore[override]
         if isinstance(index, slice):
@@ -143,5 +156,6 @@ class SyntheticScenes(Sequence):
     def __repr__(self) -> str:
         return (
             f"SyntheticScenes(num_frames={self.num_frames}, seed={self.seed}, "
-            f"image_size={self.image_size}, scan={self.scan!r}, shadows={self.shadows})"
+            f"image_size={self.image_size}, scan={self.scan!r}, shadows={self.shadows}, "
+            f"rig_rotation_deg={self.rig_rotation_deg})"
         )

@@ -76,15 +76,23 @@ def _rotation(roll: float, pitch: float, yaw: float) -> np.ndarray:
     return Rz @ Ry @ Rx
 
 
-def kitti_extrinsic(rng: np.random.Generator | None = None) -> np.ndarray:
+RIG_ROTATION_DEG = 0.6
+"""Default spread (one standard deviation per axis, degrees) of the true camera rotation about the
+nominal rig: KITTI's recording days differ by about this much."""
+
+
+def kitti_extrinsic(
+    rng: np.random.Generator | None = None, rotation_deg: float = RIG_ROTATION_DEG
+) -> np.ndarray:
     """KITTI-like ``T_cam_lidar``, optionally varied.
 
-    A generator turns the camera about the LiDAR-frame axes by ``N(0, 0.6 deg)`` each
-    (clipped to 1.5 deg) and moves its centre by ``N(0, 1.5 cm)`` per axis (clipped to
-    4 cm).
+    A generator turns the camera about the LiDAR-frame axes by ``N(0, rotation_deg)`` each
+    (clipped to 2.5 standard deviations: 1.5 deg by default) and moves its centre by
+    ``N(0, 1.5 cm)`` per axis (clipped to 4 cm).
 
     Args:
         rng: variation source; ``None`` gives the nominal rig.
+        rotation_deg: spread of the rotation about the nominal rig (:data:`RIG_ROTATION_DEG`).
 
     Returns:
         ``(4, 4)`` float64 mapping LiDAR points into the camera frame.
@@ -92,7 +100,9 @@ def kitti_extrinsic(rng: np.random.Generator | None = None) -> np.ndarray:
     R_lidar_cam = AXES_CAM_FROM_LIDAR.T
     center = CAMERA_CENTER_IN_LIDAR.copy()
     if rng is not None:
-        angles = np.radians(np.clip(rng.normal(0.0, 0.6, 3), -1.5, 1.5))
+        angles = np.radians(
+            np.clip(rng.normal(0.0, rotation_deg, 3), -2.5 * rotation_deg, 2.5 * rotation_deg)
+        )
         R_lidar_cam = _rotation(*angles) @ R_lidar_cam
         center = center + np.clip(rng.normal(0.0, 0.015, 3), -0.04, 0.04)
     T = np.eye(4)
