@@ -15,6 +15,12 @@
 #     the flow of a few minutes of CPU training is too noisy to observe the translation,
 #     and without the prior its errors leak into the translation estimate;
 #   - learning rate 4e-4 instead of 3e-5 (hundreds of steps, not 80 epochs).
+#
+# Every scene's true camera is turned by N(0, 3 deg) per axis about the nominal rig
+# (rig_rotation_deg: 3). With a nearly fixed rig (the generator's default 0.6 deg, like KITTI) the
+# network learns that one extrinsic and reads roll and pitch errors off the LiDAR's scan pattern,
+# without looking at the image (README, "Status"; benchmarks/image_swap_control.py). The test scenes
+# vary the same way, so the table measures matching against the image, not memory of a rig.
 seed_everything: 0
 test_after_fit: true
 trainer:
@@ -47,6 +53,7 @@ data:
     seed: 100
     render_size: [128, 416]
     scan: fov
+    rig_rotation_deg: 3.0
     root: runs/synthetic_cpu/data/train   # cache: generated once, reused by later runs
   val:
     kind: synthetic
@@ -54,12 +61,14 @@ data:
     seed: 200
     render_size: [128, 416]
     scan: fov
+    rig_rotation_deg: 3.0
   test:
     kind: synthetic
     num_frames: 32
     seed: 300
     render_size: [128, 416]
     scan: fov
+    rig_rotation_deg: 3.0
   image_size: [128, 416]
   max_translation: 0.10
   max_rotation_deg: 5.0
