@@ -24,6 +24,7 @@ from pathlib import Path
 
 import torch
 
+from dxq_lightning.calibration.image_check import swapped_samples
 from dxq_lightning.data.datamodule import DXQDataModule
 from dxq_lightning.data.dataset import collate_calibration
 from dxq_lightning.data.sources import SourceConfig
@@ -70,20 +71,15 @@ def run_condition(
 ) -> dict[str, float]:
     """Mean errors over ``samples`` when sample ``i`` is shown the image of sample ``i + shift``
     (modulo the set size), or a uniform grey image where ``shift`` is None."""
-    n = len(samples)
-
-    def image_of(i: int) -> torch.Tensor:
-        if shift is None:
-            return torch.full_like(samples[i]["image"], 0.5)
-        return samples[(i + shift) % n]["image"]
-
+    if shift is None:
+        shown = [dict(s, image=torch.full_like(s["image"], 0.5)) for s in samples]
+    else:
+        shown = swapped_samples(samples, shift)
     errors = {k: [] for k in COLUMNS}
     flow_err = []
     for start in range(0, len(samples), batch_size):
-        idx = list(range(start, min(start + batch_size, len(samples))))
-        batch = module.on_after_batch_transfer(collate_calibration([samples[i] for i in idx]), 0)
-        image = torch.stack([image_of(i) for i in idx])
-        flows, sigmas = module.net(image, batch["targets"].depth)
+        batch = module.on_after_batch_transfer(collate_calibration(shown[start : start + batch_size]), 0)
+        flows, sigmas = module.net(batch["image"], batch["targets"].depth)
         T_pred, _, _, _ = module.solve_pose(batch, flows[-1], sigmas[-1], mode="gated")
         e = calibration_error(T_pred.double(), batch["T_gt"].double())
         for k in COLUMNS:

@@ -17,11 +17,13 @@ scenes (a drive): where all images are nearly the same (a static rig), it gives 
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
+import torch
+
+from dxq_lightning.geometry import calibration_error
 
 #: A change below this fraction of the correction means the correction ignores the image.
 RATIO_THRESHOLD = 0.5
@@ -60,13 +62,10 @@ class ImageCheck:
         return asdict(self)
 
 
-def _rotation_deg(T_a: np.ndarray, T_b: np.ndarray) -> float:
-    R = T_a[:3, :3].T @ T_b[:3, :3]
-    return math.degrees(math.acos(float(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
-
-
-def _translation_cm(T_a: np.ndarray, T_b: np.ndarray) -> float:
-    return float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3]) * 100.0)
+def _median_difference(T_a: list[np.ndarray], T_b: list[np.ndarray]) -> tuple[float, float]:
+    """Median rotation (degrees) and translation (cm) of ``inv(T_a) T_b`` over the pairs."""
+    e = calibration_error(torch.as_tensor(np.stack(T_a)), torch.as_tensor(np.stack(T_b)))
+    return float(e["geodesic_deg"].median()), float(e["E_t"].median())
 
 
 def compare_estimates(
@@ -76,10 +75,8 @@ def compare_estimates(
     n = len(T_own)
     if n < 2:
         return ImageCheck(n, 0.0, 0.0, 0.0, 0.0, None, "image check skipped: it needs at least 2 frames")
-    rot_fix = float(np.median([_rotation_deg(a, b) for a, b in zip(T_start, T_own)]))
-    trans_fix = float(np.median([_translation_cm(a, b) for a, b in zip(T_start, T_own)]))
-    rot_change = float(np.median([_rotation_deg(a, b) for a, b in zip(T_own, T_swapped)]))
-    trans_change = float(np.median([_translation_cm(a, b) for a, b in zip(T_own, T_swapped)]))
+    rot_fix, trans_fix = _median_difference(T_start, T_own)
+    rot_change, trans_change = _median_difference(T_own, T_swapped)
     testable = []
     if rot_fix >= MIN_ROTATION_DEG:
         testable.append(("rotation", rot_change, rot_fix, "deg"))
@@ -107,10 +104,12 @@ def compare_estimates(
     return ImageCheck(n, rot_fix, trans_fix, rot_change, trans_change, True, message)
 
 
-def swapped_samples(samples: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Each sample with the image of the sample half the list away (same size: the network size)."""
+def swapped_samples(samples: list[dict[str, Any]], shift: int | None = None) -> list[dict[str, Any]]:
+    """Sample ``i`` with the image of sample ``i + shift`` (modulo the list; default: half the list
+    away); all images have the network size."""
     n = len(samples)
-    return [dict(s, image=samples[(i + n // 2) % n]["image"]) for i, s in enumerate(samples)]
+    shift = n // 2 if shift is None else shift
+    return [dict(s, image=samples[(i + shift) % n]["image"]) for i, s in enumerate(samples)]
 
 
 def image_swap_check(

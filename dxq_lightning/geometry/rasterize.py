@@ -241,8 +241,9 @@ def _project_pair(points: torch.Tensor, K: torch.Tensor, T_a: torch.Tensor, T_b:
 
     The same pinhole model (``uv = K X / Z``, invalid where ``Z <= MIN_DEPTH``, their ``uv``
     finite), with ``K [R | t]`` of both transforms stacked into one ``(B, 6, 4)`` matrix so that
-    the ~120k points are read once by a single batched matrix product: the renderer's hot
-    path (``benchmarks/bench_projection.py``). A test checks it against ``project_points``.
+    the points are read once by a single batched matrix product (the training renderer's
+    hot path; full scans take :func:`render_depth_and_flow`). A test checks it against
+    ``project_points``.
 
     Returns:
         ``(uv_a, uv_b)`` ``(B, N, 2)``, ``(inv_depth_a, inv_depth_b)`` ``(B, N)`` and
