@@ -1,12 +1,23 @@
-"""Tiny `dxq` configs for the end-to-end tests (CPU, seconds per run)."""
+"""Tiny `dxq` configs for the end-to-end tests (CPU, seconds per run), and the benchmark loader."""
 
 from __future__ import annotations
 
+import importlib.util
 from pathlib import Path
+from types import ModuleType
 
 import yaml
 
 TINY_SIZE = [64, 208]
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def load_benchmark(name: str) -> ModuleType:
+    """Import ``benchmarks/<name>.py`` (not a package) as a module."""
+    spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def tiny_config(root_dir: Path, data: dict, max_epochs: int = 1, extra_model: dict | None = None) -> dict:

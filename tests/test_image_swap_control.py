@@ -2,26 +2,15 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 import torch
+from cli_helpers import load_benchmark
 
 from dxq_lightning.data.datamodule import DXQDataModule
 from dxq_lightning.data.dataset import collate_calibration
 from dxq_lightning.data.sources import SourceConfig
 from dxq_lightning.geometry import calibration_error
 from dxq_lightning.module import DXQNetModule
-
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "image_swap_control.py"
-
-
-def _load_script():
-    spec = importlib.util.spec_from_file_location("image_swap_control", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def synthetic_samples(n: int) -> list[dict]:
@@ -37,7 +26,7 @@ def synthetic_samples(n: int) -> list[dict]:
 
 
 def test_control_conditions_use_the_modules_own_path():
-    control = _load_script()
+    control = load_benchmark("image_swap_control")
     torch.manual_seed(0)
     module = DXQNetModule(size="small", iterations=2).eval()
     samples = synthetic_samples(3)

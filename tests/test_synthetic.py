@@ -419,3 +419,41 @@ def test_a_wide_rig_still_sees_consistent_surfaces():
         sample.camera.prim[proj.pixel[:, 1], proj.pixel[:, 0]] == sample.scan.prim[proj.index]
     ) & ~np.isin(sample.scan.material[proj.index], mat.TRANSPARENT)
     assert len(proj.index) > 1000 and same.mean() > 0.85
+
+
+def test_depth_camera_image_encodes_the_camera_depth_and_changes_nothing_else(tmp_path):
+    photo = generate_sample(5, 1, (64, 208), "fov")
+    depth = generate_sample(5, 1, (64, 208), "fov", camera_image="depth")
+    np.testing.assert_array_equal(photo.frame.points, depth.frame.points)
+    np.testing.assert_array_equal(photo.frame.T_cam_lidar, depth.frame.T_cam_lidar)
+    np.testing.assert_array_equal(photo.camera.depth, depth.camera.depth)
+    image, z = depth.frame.image, depth.camera.depth
+    assert (
+        image.dtype == np.uint8
+        and (image[..., 0] == image[..., 1]).all()
+        and (image[..., 1] == image[..., 2]).all()
+    )
+    assert (image[z == 0] == 0).all()  # the sky is black
+    # the grey level is the documented sqrt(2 m / z): invert it and get the depth back
+    grey = image[..., 0].astype(np.float64)
+    mid = (grey > 20) & (grey < 250)
+    assert mid.sum() > 1000
+    z_back = 2.0 / (grey[mid] / 255.0) ** 2
+    assert np.median(np.abs(z_back - z[mid]) / z[mid]) < 0.01
+    assert (grey[(z > 0) & (z <= 2.0)] == 255).all()
+    assert not np.array_equal(photo.frame.image, image)
+    with pytest.raises(ValueError, match="camera_image"):
+        SyntheticScenes(2, camera_image="clay")
+    # the cache recipe records the option, so a photo cache is not reused for depth images
+    from dxq_lightning.data.sources import SourceConfig, build_source, check_source_config
+
+    cfg = SourceConfig(
+        kind="synthetic", root=str(tmp_path / "c"), num_frames=1, seed=5, render_size=[64, 208]
+    )
+    build_source(cfg)
+    photo_marker = (tmp_path / "c" / "COMPLETE").read_text()
+    cached = build_source(SourceConfig(**{**cfg.__dict__, "camera_image": "depth"}))
+    assert (tmp_path / "c" / "COMPLETE").read_text() != photo_marker
+    assert (cached[0].image[..., 0] == cached[0].image[..., 2]).all()
+    with pytest.raises(ValueError, match=r"data\.train\.camera_image"):
+        check_source_config(SourceConfig(kind="synthetic", camera_image="clay"), "data.train")

@@ -53,6 +53,8 @@ class SourceConfig:
         scan: ``synthetic`` LiDAR coverage, ``full`` (360 degrees) or ``fov`` (camera view only, faster).
         rig_rotation_deg: ``synthetic`` spread of the true camera rotation about the nominal rig,
             degrees per axis (default: the generator's 0.6, KITTI-like; see ``SyntheticScenes``).
+        camera_image: ``synthetic`` image kind, ``photo`` (default) or ``depth`` (the camera's own
+            depth as a grey image: a diagnostic without the cross-modal gap; see ``SyntheticScenes``).
         start, stop, step: keep frames ``[start:stop:step]`` of the source (a Python slice).
         repeat: list every frame this many times (ids ``<id>#<k>``), so that a small test set
             is evaluated under several fixed perturbations.
@@ -70,6 +72,7 @@ class SourceConfig:
     render_size: list[int] | None = None
     scan: Literal["full", "fov"] = "fov"
     rig_rotation_deg: float | None = None
+    camera_image: Literal["photo", "depth"] | None = None
     start: int = 0
     stop: int | None = None
     step: int = 1
@@ -170,6 +173,8 @@ def check_source_config(cfg: SourceConfig, name: str) -> None:
         raise ValueError(
             f"{name}.rig_rotation_deg: must be within [0, 10] degrees, got {cfg.rig_rotation_deg}"
         )
+    if cfg.camera_image is not None and cfg.camera_image not in ("photo", "depth"):
+        raise ValueError(f"{name}.camera_image: must be 'photo' or 'depth', got {cfg.camera_image!r}")
 
 
 def build_source(cfg: SourceConfig) -> Sequence[Frame]:
@@ -212,7 +217,10 @@ def _synthetic_source(cfg: SourceConfig) -> Sequence[Frame]:
     from dxq_lightning.data.synthetic import SyntheticScenes
 
     size = tuple(cfg.render_size) if cfg.render_size is not None else (375, 1242)
+    # options left at None are not passed, so the recipe of an older cache stays unchanged
     rig = {} if cfg.rig_rotation_deg is None else {"rig_rotation_deg": cfg.rig_rotation_deg}
+    if cfg.camera_image is not None:
+        rig["camera_image"] = cfg.camera_image
     scenes = SyntheticScenes(cfg.num_frames, seed=cfg.seed, image_size=size, scan=cfg.scan, **rig)
     if cfg.root is None:
         return scenes

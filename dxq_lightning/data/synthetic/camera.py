@@ -36,6 +36,28 @@ BLUR_SIGMA = 0.45
 """Optical blur in pixels (a single ray per pixel is sharper than a real lens)."""
 
 
+CAMERA_IMAGES = ("photo", "depth")
+"""What the camera image shows: the rendered photograph, or the camera's own depth (a diagnostic)."""
+
+
+def depth_shaded_image(depth: np.ndarray) -> np.ndarray:
+    """The camera's depth as a grey image: a diagnostic stand-in for the photograph.
+
+    Grey level ``min(1, sqrt(2 m / z))`` (1 up to 2 m, 0.5 at 8 m, 0.2 at 50 m), black on the sky.
+    With it the network matches depth against depth, the easiest case there is: a model that
+    does not learn a flow component even then is not held back by the cross-modal gap.
+
+    Args:
+        depth: ``(H, W)`` camera-frame z in metres, 0 on the sky.
+
+    Returns:
+        ``(H, W, 3)`` uint8, the three channels equal.
+    """
+    grey = np.where(depth > 0, np.sqrt(2.0 / np.maximum(depth, 1e-6)), 0.0)
+    grey_u8 = np.round(np.clip(grey, 0.0, 1.0) * 255.0).astype(np.uint8)
+    return np.repeat(grey_u8[..., None], 3, axis=2)
+
+
 @dataclass
 class CameraRender:
     """A rendered image with its ground truth.

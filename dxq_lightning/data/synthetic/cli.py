@@ -52,6 +52,11 @@ def _parser() -> argparse.ArgumentParser:
         help=f"spread of the true camera rotation about the nominal rig, degrees per axis (default "
         f"{RIG_ROTATION_DEG}, KITTI-like; a few degrees stop a model from learning one extrinsic)",
     )  # fmt: skip
+    parser.add_argument(
+        "--camera-image", choices=("photo", "depth"), default="photo",
+        help="photo (default) or depth: the camera's own depth as a grey image, a diagnostic "
+        "without the cross-modal gap",
+    )  # fmt: skip
     parser.add_argument("--split", default="training", help="split folder name (default training)")
     parser.add_argument("--workers", type=int, default=1, help="generator processes (default 1)")
     parser.add_argument(
@@ -100,6 +105,7 @@ def make_synthetic_main(argv: list[str]) -> int:
         scan=args.scan,
         shadows=not args.no_shadows,
         rig_rotation_deg=args.rig_rotation_deg,
+        camera_image=args.camera_image,
     )
     with tqdm(total=args.frames, desc="make-synthetic", unit="frame") as bar:
         if args.workers == 1:

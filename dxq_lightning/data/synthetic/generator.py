@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
 
 from dxq_lightning.data.frame import Frame
-from dxq_lightning.data.synthetic.camera import CameraRender, render_camera
+from dxq_lightning.data.synthetic.camera import CAMERA_IMAGES, CameraRender, depth_shaded_image, render_camera
 from dxq_lightning.data.synthetic.lidar import Scan, camera_view_rays, scan_lidar
 from dxq_lightning.data.synthetic.rig import RIG_ROTATION_DEG, kitti_extrinsic, kitti_intrinsics
 from dxq_lightning.data.synthetic.scene import Scene, generate_scene
@@ -48,12 +48,14 @@ def generate_sample(
     scan: Literal["full", "fov"] = "full",
     shadows: bool = True,
     rig_rotation_deg: float = RIG_ROTATION_DEG,
+    camera_image: Literal["photo", "depth"] = "photo",
 ) -> SyntheticSample:
     """Generate frame ``index`` of the set ``seed`` (a pure function of its arguments).
 
     The scene and rig come from ``numpy.random.default_rng([seed, index])`` (the scene
-    does not depend on ``image_size`` or ``scan``); sensor noise is drawn from streams
-    spawned from it.
+    does not depend on ``image_size``, ``scan`` or ``camera_image``); sensor noise is drawn
+    from streams spawned from it. ``camera_image="depth"`` replaces the photograph by
+    :func:`~dxq_lightning.data.synthetic.camera.depth_shaded_image` of the camera's depth.
     """
     # default_rng([seed, index]) seeds from this SeedSequence; its children are the
     # streams (Generator.spawn needs NumPy >= 1.25)
@@ -64,6 +66,8 @@ def generate_sample(
     T_cam_lidar = kitti_extrinsic(rig_rng, rig_rotation_deg)
     T_world_cam = scene.T_world_lidar @ _rigid_inverse(T_cam_lidar)
     render = render_camera(scene, K, T_world_cam, image_size, camera_rng, shadows=shadows)
+    if camera_image == "depth":
+        render = replace(render, image=depth_shaded_image(render.depth))
     view = camera_view_rays(K, T_cam_lidar, image_size) if scan == "fov" else None
     lidar = scan_lidar(scene, int(lidar_rng.integers(0, 2**31 - 1)), view)
     frame = Frame(
@@ -100,6 +104,9 @@ class SyntheticScenes(Sequence):
             read a perturbation off the LiDAR's own scan pattern in the depth image, without
             looking at the camera image (README, "Status"; ``benchmarks/image_swap_control.py``).
             A few degrees takes that shortcut away.
+        camera_image: ``"photo"`` (default) or ``"depth"``: the camera's own depth as a grey image
+            (:func:`~dxq_lightning.data.synthetic.camera.depth_shaded_image`), a diagnostic that
+            takes the cross-modal part out of the matching. The scan and the geometry are the same.
     """
 
     def __init__(
@@ -110,6 +117,7 @@ class SyntheticScenes(Sequence):
         scan: Literal["full", "fov"] = "full",
         shadows: bool = True,
         rig_rotation_deg: float = RIG_ROTATION_DEG,
+        camera_image: Literal["photo", "depth"] = "photo",
     ) -> None:
         if int(num_frames) < 0:
             raise ValueError(f"num_frames must be >= 0, got {num_frames}")
@@ -119,7 +127,10 @@ class SyntheticScenes(Sequence):
             raise ValueError(f"scan must be 'full' or 'fov', got {scan!r}")
         if not 0.0 <= float(rig_rotation_deg) <= 10.0:
             raise ValueError(f"rig_rotation_deg must be within [0, 10] degrees, got {rig_rotation_deg}")
+        if camera_image not in CAMERA_IMAGES:
+            raise ValueError(f"camera_image must be one of {CAMERA_IMAGES}, got {camera_image!r}")
         self.rig_rotation_deg = float(rig_rotation_deg)
+        self.camera_image = camera_image
         self.num_frames = int(num_frames)
         self.seed = int(seed)
         self.image_size = (int(image_size[0]), int(image_size[1]))
@@ -145,7 +156,13 @@ class SyntheticScenes(Sequence):
     def sample(self, index: int) -> SyntheticSample:
         """The frame with its ground truth (scene, depth and primitive maps, per-point labels)."""
         return generate_sample(
-            self.seed, self._index(index), self.image_size, self.scan, self.shadows, self.rig_rotation_deg
+            self.seed,
+            self._index(index),
+            self.image_size,
+            self.scan,
+            self.shadows,
+            self.rig_rotation_deg,
+            self.camera_image,
         )
 
     def __getitem__(self, index):  # type: ignore[override]
@@ -157,5 +174,5 @@ class SyntheticScenes(Sequence):
         return (
             f"SyntheticScenes(num_frames={self.num_frames}, seed={self.seed}, "
             f"image_size={self.image_size}, scan={self.scan!r}, shadows={self.shadows}, "
-            f"rig_rotation_deg={self.rig_rotation_deg})"
+            f"rig_rotation_deg={self.rig_rotation_deg}, camera_image={self.camera_image!r})"
         )

@@ -1,0 +1,191 @@
+"""How good must the flow be? The Gauss-Newton pose layer fed with known-quality correspondences.
+
+Runs the pose layer on the main job's held-out synthetic test frames (seed 300, true rig turned by
+N(0, 3 deg) per axis, the fixed test perturbations of ``test_seed 0``) with correspondences of known
+quality, for several strengths of the pose prior (``model.pose_prior_strength``):
+
+- the ground-truth pixels plus independent Laplace noise of scale ``b`` px per component
+  (uniform weights): what the layer recovers from unbiased flow of a given accuracy;
+- with ``--ckpt``, the network's own flow (gated weights, as ``dxq test``), the ground-truth u
+  with the network's v, and the ground truth plus the network's error vectors shuffled among the
+  points of each frame (same error distribution and sigmas, spatial structure destroyed).
+
+Separates the two ways a pose can stay wrong: flow that is too noisy (the noise rows), and flow
+errors that are structured, i.e. shared by many points (network vs shuffled). It also shows what
+the prior costs: it pulls the estimate towards ``T_init`` by an amount that does not shrink with
+better flow, because its precision scales with the summed point weights.
+
+    python benchmarks/pose_layer_oracle.py [--ckpt runs/synthetic_cpu/.../best.ckpt]
+
+Prints a markdown table of mean errors (E_t cm, E_r and yaw degrees).
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+from datetime import date
+from pathlib import Path
+
+import torch
+
+from dxq_lightning.data.datamodule import DXQDataModule
+from dxq_lightning.data.sources import SourceConfig
+from dxq_lightning.geometry import calibration_error, gather_pixels
+from dxq_lightning.model import GaussNewtonPose, weights_from_uncertainty
+from dxq_lightning.model.gauss_newton import DEFAULT_PRIOR_SIGMAS
+from dxq_lightning.module import DXQNetModule
+
+PRIOR_STRENGTHS = (0.0, 0.1, 0.3, 1.0)
+NOISE_SCALES_PX = (1.0, 3.0, 10.0)
+
+
+def test_batches(frames: int, image_size: tuple[int, int], batch_size: int, module=None) -> list[dict]:
+    """The main job's test frames as device-ready batches (targets rendered)."""
+    source = SourceConfig(
+        kind="synthetic",
+        num_frames=frames,
+        seed=300,
+        render_size=list(image_size),
+        scan="fov",
+        rig_rotation_deg=3.0,
+    )
+    dm = DXQDataModule(
+        test=source, image_size=image_size, batch_size=batch_size, max_points=6000, test_seed=0
+    )
+    dm.setup("test")
+    render = (module or DXQNetModule(size="small")).on_after_batch_transfer
+    return [render(batch, 0) for batch in dm.test_dataloader()]
+
+
+def correspondence_sets(
+    batch: dict, noise_scales: tuple[float, ...], generator: torch.Generator, module=None
+) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
+    """``{label: (targets (B, N, 2), weights (B, N))}`` for one batch."""
+    t = batch["targets"]
+    visible = t.visible
+    uniform = visible.to(t.uv_gt.dtype)
+    sets = {}
+    for b in noise_scales:
+        noise = torch.distributions.Laplace(0.0, b).sample(t.uv_gt.shape) if b else 0.0
+        sets[f"ground truth + Laplace noise b = {b:g} px"] = (t.uv_gt + noise, uniform)
+    if module is None:
+        return sets
+    hp = module.hparams
+    with torch.no_grad():
+        flows, sigmas = module.net(batch["image"], t.depth)
+    flow = gather_pixels(flows[-1], t.pixel)  # (B, N, 2)
+    sigma = gather_pixels(sigmas[-1], t.pixel)
+
+    def gated(s):
+        return weights_from_uncertainty(
+            s, visible, mode="gated", threshold=hp.gate_threshold, normalisation=hp.gate_normalisation
+        )
+
+    predicted = t.uv_init + flow
+    sets["network flow (gated, as dxq test)"] = (predicted, gated(sigma))
+    sets["ground-truth u + network v (gated)"] = (
+        torch.stack((t.uv_gt[..., 0], predicted[..., 1]), -1),
+        gated(sigma),
+    )
+    error = predicted - t.uv_gt
+    shuffled_error, shuffled_sigma = error.clone(), sigma.clone()
+    for i in range(error.shape[0]):
+        idx = visible[i].nonzero().squeeze(1)
+        perm = idx[torch.randperm(len(idx), generator=generator)]
+        shuffled_error[i, idx], shuffled_sigma[i, idx] = error[i, perm], sigma[i, perm]
+    sets["ground truth + network errors shuffled among points (gated)"] = (
+        t.uv_gt + shuffled_error,
+        gated(shuffled_sigma),
+    )
+    return sets
+
+
+def run_oracle(
+    batches: list[dict],
+    module: DXQNetModule | None,
+    noise_scales: tuple[float, ...],
+    strengths: tuple[float, ...],
+    gn_iterations: int,
+    generator: torch.Generator,
+) -> tuple[dict[tuple[str, float], list[dict]], list[dict]]:
+    """Pose errors (:func:`calibration_error` dicts, one per batch) per ``(correspondences, prior
+    strength)``, and those of ``T_init``."""
+    errors: dict[tuple[str, float], list[dict]] = {}
+    initial = []
+    # the module's own layer settings where there is one, so its rows are what `dxq test` computes
+    sigmas = DEFAULT_PRIOR_SIGMAS if module is None else module.pose_layer.prior_sigmas
+    for batch in batches:
+        initial.append(calibration_error(batch["T_init"].double(), batch["T_gt"].double()))
+        for label, (targets, weights) in correspondence_sets(batch, noise_scales, generator, module).items():
+            for strength in strengths:
+                layer = GaussNewtonPose(
+                    iterations=gn_iterations, prior_strength=strength, prior_sigmas=sigmas
+                )
+                with torch.no_grad():
+                    T_pred, _ = layer(
+                        batch["points"],
+                        targets,
+                        weights,
+                        batch["targets"].visible,
+                        batch["K"],
+                        batch["T_init"],
+                    )
+                errors.setdefault((label, strength), []).append(
+                    calibration_error(T_pred.double(), batch["T_gt"].double())
+                )
+    return errors, initial
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--ckpt", type=Path, help="a DXQNetModule checkpoint (adds the network rows)")
+    parser.add_argument("--frames", type=int, default=32)
+    parser.add_argument("--image-size", type=int, nargs=2, default=(128, 416), metavar=("H", "W"))
+    parser.add_argument("--batch-size", type=int, default=8)
+    parser.add_argument(
+        "--gn-iterations", type=int, help="Gauss-Newton iterations (default: the checkpoint's, else 10)"
+    )
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
+    if args.ckpt is not None and not args.ckpt.is_file():
+        parser.error(f"--ckpt {args.ckpt}: no such file")
+    if args.frames < 1:
+        parser.error(f"--frames must be >= 1, got {args.frames}")
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    generator = torch.Generator().manual_seed(0)
+    module = None
+    if args.ckpt is not None:
+        module = DXQNetModule.load_from_checkpoint(args.ckpt, map_location="cpu").eval()
+    size = tuple(args.image_size)
+    batches = test_batches(args.frames, size, args.batch_size, module)
+    gn_iterations = args.gn_iterations or (module.pose_layer.iterations if module is not None else 10)
+
+    errors, initial = run_oracle(batches, module, NOISE_SCALES_PX, PRIOR_STRENGTHS, gn_iterations, generator)
+
+    def mean(parts: list[dict], key: str) -> float:
+        return torch.cat([p[key] for p in parts]).mean().item()
+
+    print(f"checkpoint: {args.ckpt}")
+    print(
+        f"machine: {platform.machine()}, torch {torch.__version__}, threads {torch.get_num_threads()}, {date.today()}"
+    )
+    print(f"\n{args.frames} synthetic test frames (seed 300, rig spread 3 deg), {size[0]}x{size[1]}\n")
+    print("| correspondences | prior strength | E_t (cm) | E_r (deg) | E_yaw (deg) |")
+    print("|---|---:|---:|---:|---:|")
+    print(
+        f"| initial (no correction) | | {mean(initial, 'E_t'):.2f} | {mean(initial, 'E_r'):.2f} | "
+        f"{mean(initial, 'E_yaw'):.2f} |"
+    )
+    for (label, strength), parts in errors.items():
+        print(
+            f"| {label} | {strength:g} | {mean(parts, 'E_t'):.2f} | {mean(parts, 'E_r'):.2f} | "
+            f"{mean(parts, 'E_yaw'):.2f} |"
+        )
+
+
+if __name__ == "__main__":
+    main()
