@@ -13,7 +13,9 @@
 #   - beta-NLL (nll_beta: 1) so the flow gets the plain L1 gradient while sigma is learnt;
 #   - a Gaussian prior on the pose correction in the Gauss-Newton layer (pose_prior_strength):
 #     the flow of a few minutes of CPU training is too noisy to observe the translation,
-#     and without the prior its errors leak into the translation estimate;
+#     and without the prior its errors leak into the translation estimate. At strength 1 the prior
+#     also caps the translation correction at about a third, even for perfect flow
+#     (benchmarks/pose_layer_oracle.py); a model with good flow should use 0 to 0.1;
 #   - learning rate 4e-4 instead of 3e-5 (hundreds of steps, not 80 epochs).
 #
 # Every scene's true camera is turned by N(0, 3 deg) per axis about the nominal rig

@@ -57,6 +57,9 @@ class DXQNetModule(L.LightningModule):
             (separate weights, shared starting point); see :class:`~dxq_lightning.model.DXQNet`.
         depth_dilation: odd ``k`` of a ``k x k`` max filter densifying the depth input (1: none, the
             paper); see :class:`~dxq_lightning.model.DXQNet`.
+        context_input: what the context encoder sees: ``"depth_rgb"`` (default: the depth image and
+            the pixel-aligned RGB image) or ``"depth"`` (the depth image only, as RAFT's context
+            encoder sees only its first image); see :class:`~dxq_lightning.model.DXQNet`.
         uncertainty: flow-loss uncertainty term: ``"laplace"`` (NLL ``|e|/sigma + log sigma``),
             ``"paper"`` (the paper's literal ``Q|e| + 1/Q`` with ``Q = 1/sigma``) or ``"none"``.
         pose_loss: add the geodesic loss through the differentiable pose layer.
@@ -102,6 +105,7 @@ class DXQNetModule(L.LightningModule):
         size_config: dict[str, Any] | None = None,
         encoder_init: Literal["independent", "mirrored"] = "independent",
         depth_dilation: int = 1,
+        context_input: Literal["depth_rgb", "depth"] = "depth_rgb",
         uncertainty: Literal["laplace", "paper", "none"] = "laplace",
         pose_loss: bool = True,
         pose_solver: Literal["gauss_newton", "epnp_ransac"] = "gauss_newton",
@@ -135,6 +139,7 @@ class DXQNetModule(L.LightningModule):
             size_config=size_config,
             encoder_init=encoder_init,
             depth_dilation=depth_dilation,
+            context_input=context_input,
         )
         self.pose_layer = GaussNewtonPose(
             iterations=gn_iterations,

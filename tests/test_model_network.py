@@ -418,3 +418,27 @@ def test_depth_dilation_must_be_an_odd_size():
     for bad in (0, 2, -1):
         with pytest.raises(ValueError, match="depth_dilation"):
             DXQNet(size="small", depth_dilation=bad)
+
+
+def test_depth_only_context_lets_the_image_in_through_the_correlation_alone():
+    from dxq_lightning.module import DXQNetModule
+
+    torch.manual_seed(0)
+    depth = torch.rand(1, 1, 64, 72) * (torch.rand(1, 1, 64, 72) > 0.7)
+    image_a, image_b = torch.rand(1, 3, 64, 72), torch.rand(1, 3, 64, 72)
+    for context_input in ("depth_rgb", "depth"):
+        net = DXQNet(size="small", iterations=2, context_input=context_input).eval()
+        assert net.context_encoder.in_channels == (4 if context_input == "depth_rgb" else 1)
+        # an RGB encoder blind to its input makes the correlation the same for any image
+        with torch.no_grad():
+            net.rgb_encoder.head.weight.zero_()
+            flow_a = net(image_a, depth)[0][-1]
+            flow_b = net(image_b, depth)[0][-1]
+        if context_input == "depth":
+            torch.testing.assert_close(flow_a, flow_b)
+        else:
+            assert (flow_a - flow_b).abs().max() > 1e-4
+    module = DXQNetModule(size="small", iterations=1, context_input="depth")
+    assert module.net.context_input == "depth" and module.hparams.context_input == "depth"
+    with pytest.raises(ValueError, match="context_input"):
+        DXQNet(size="small", context_input="rgb")
