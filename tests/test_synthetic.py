@@ -457,3 +457,13 @@ def test_depth_camera_image_encodes_the_camera_depth_and_changes_nothing_else(tm
     assert (cached[0].image[..., 0] == cached[0].image[..., 2]).all()
     with pytest.raises(ValueError, match=r"data\.train\.camera_image"):
         check_source_config(SourceConfig(kind="synthetic", camera_image="clay"), "data.train")
+
+
+def test_make_synthetic_writes_depth_images_on_request(tmp_path):
+    out = tmp_path / "depth"
+    args = ["--out", str(out), "--frames", "1", "--seed", "3", "--image-size", "48", "160", "--fov-scan"]
+    assert make_synthetic_main(args + ["--camera-image", "depth"]) == 0
+    image = cv2.imread(str(out / "training/image_2/000000.png"))
+    expected = SyntheticScenes(1, seed=3, image_size=(48, 160), scan="fov", camera_image="depth")[0].image
+    np.testing.assert_array_equal(image[..., ::-1], expected)
+    assert "camera_image='depth'" in (out / "synthetic.json").read_text()

@@ -218,10 +218,10 @@ def _synthetic_source(cfg: SourceConfig) -> Sequence[Frame]:
 
     size = tuple(cfg.render_size) if cfg.render_size is not None else (375, 1242)
     # options left at None are not passed, so the recipe of an older cache stays unchanged
-    rig = {} if cfg.rig_rotation_deg is None else {"rig_rotation_deg": cfg.rig_rotation_deg}
+    options = {} if cfg.rig_rotation_deg is None else {"rig_rotation_deg": cfg.rig_rotation_deg}
     if cfg.camera_image is not None:
-        rig["camera_image"] = cfg.camera_image
-    scenes = SyntheticScenes(cfg.num_frames, seed=cfg.seed, image_size=size, scan=cfg.scan, **rig)
+        options["camera_image"] = cfg.camera_image
+    scenes = SyntheticScenes(cfg.num_frames, seed=cfg.seed, image_size=size, scan=cfg.scan, **options)
     if cfg.root is None:
         return scenes
     from dxq_lightning.data.kitti import KittiObject
@@ -230,7 +230,7 @@ def _synthetic_source(cfg: SourceConfig) -> Sequence[Frame]:
     root = Path(cfg.root)
     marker = root / "COMPLETE"
     recipe = f"frames={cfg.num_frames} seed={cfg.seed} size={list(size)} scan={cfg.scan}"
-    recipe += "".join(f" {k}={v}" for k, v in rig.items()) + "\n"  # unchanged for old caches
+    recipe += "".join(f" {k}={v}" for k, v in options.items()) + "\n"  # unchanged for old caches
     if not marker.is_file() or marker.read_text() != recipe:
         # Written once (DXQDataModule.prepare_data does this on rank 0) and read back; the
         # marker records the recipe, so a changed config regenerates instead of reusing.

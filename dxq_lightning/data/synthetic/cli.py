@@ -10,6 +10,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from dxq_lightning.data.errors import DataError
+from dxq_lightning.data.synthetic.camera import CAMERA_IMAGES
 from dxq_lightning.data.synthetic.generator import SyntheticScenes
 from dxq_lightning.data.synthetic.rig import RIG_ROTATION_DEG
 from dxq_lightning.data.synthetic.writer import prepare_output, write_frame, write_metadata
@@ -53,7 +54,7 @@ def _parser() -> argparse.ArgumentParser:
         f"{RIG_ROTATION_DEG}, KITTI-like; a few degrees stop a model from learning one extrinsic)",
     )  # fmt: skip
     parser.add_argument(
-        "--camera-image", choices=("photo", "depth"), default="photo",
+        "--camera-image", choices=CAMERA_IMAGES, default="photo",
         help="photo (default) or depth: the camera's own depth as a grey image, a diagnostic "
         "without the cross-modal gap",
     )  # fmt: skip
