@@ -115,13 +115,13 @@ def run_oracle(
     initial = []
     # the module's own layer settings where there is one, so its rows are what `dxq test` computes
     sigmas = DEFAULT_PRIOR_SIGMAS if module is None else module.pose_layer.prior_sigmas
+    layers = {
+        s: GaussNewtonPose(iterations=gn_iterations, prior_strength=s, prior_sigmas=sigmas) for s in strengths
+    }
     for batch in batches:
         initial.append(calibration_error(batch["T_init"].double(), batch["T_gt"].double()))
         for label, (targets, weights) in correspondence_sets(batch, noise_scales, generator, module).items():
-            for strength in strengths:
-                layer = GaussNewtonPose(
-                    iterations=gn_iterations, prior_strength=strength, prior_sigmas=sigmas
-                )
+            for strength, layer in layers.items():
                 with torch.no_grad():
                     T_pred, _ = layer(
                         batch["points"],
@@ -135,6 +135,11 @@ def run_oracle(
                     calibration_error(T_pred.double(), batch["T_gt"].double())
                 )
     return errors, initial
+
+
+def mean_error(parts: list[dict], key: str) -> float:
+    """Mean of one error (``"E_t"``, ``"E_r"`` ...) over the per-batch dicts of :func:`run_oracle`."""
+    return torch.cat([p[key] for p in parts]).mean().item()
 
 
 def main() -> None:
@@ -166,9 +171,6 @@ def main() -> None:
 
     errors, initial = run_oracle(batches, module, NOISE_SCALES_PX, PRIOR_STRENGTHS, gn_iterations, generator)
 
-    def mean(parts: list[dict], key: str) -> float:
-        return torch.cat([p[key] for p in parts]).mean().item()
-
     print(f"checkpoint: {args.ckpt}")
     print(
         f"machine: {platform.machine()}, torch {torch.__version__}, threads {torch.get_num_threads()}, {date.today()}"
@@ -177,13 +179,13 @@ def main() -> None:
     print("| correspondences | prior strength | E_t (cm) | E_r (deg) | E_yaw (deg) |")
     print("|---|---:|---:|---:|---:|")
     print(
-        f"| initial (no correction) | | {mean(initial, 'E_t'):.2f} | {mean(initial, 'E_r'):.2f} | "
-        f"{mean(initial, 'E_yaw'):.2f} |"
+        f"| initial (no correction) | | {mean_error(initial, 'E_t'):.2f} | {mean_error(initial, 'E_r'):.2f} | "
+        f"{mean_error(initial, 'E_yaw'):.2f} |"
     )
     for (label, strength), parts in errors.items():
         print(
-            f"| {label} | {strength:g} | {mean(parts, 'E_t'):.2f} | {mean(parts, 'E_r'):.2f} | "
-            f"{mean(parts, 'E_yaw'):.2f} |"
+            f"| {label} | {strength:g} | {mean_error(parts, 'E_t'):.2f} | {mean_error(parts, 'E_r'):.2f} | "
+            f"{mean_error(parts, 'E_yaw'):.2f} |"
         )
 
 

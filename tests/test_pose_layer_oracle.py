@@ -25,10 +25,6 @@ def _batch(module: DXQNetModule, n: int = 3) -> dict:
     return module.on_after_batch_transfer(collate_calibration(samples), 0)
 
 
-def _mean(parts: list[dict], key: str) -> float:
-    return torch.cat([p[key] for p in parts]).mean().item()
-
-
 def test_network_row_is_the_modules_gated_solve_and_exact_flow_is_recovered():
     oracle = load_benchmark("pose_layer_oracle")
     torch.manual_seed(0)
@@ -42,13 +38,19 @@ def test_network_row_is_the_modules_gated_solve_and_exact_flow_is_recovered():
     reference = calibration_error(T_pred.double(), batch["T_gt"].double())
     network = errors[("network flow (gated, as dxq test)", 0.5)]
     for key in ("E_t", "E_r", "E_yaw"):
-        assert _mean(network, key) == pytest.approx(reference[key].mean().item(), rel=1e-5, abs=1e-6)
+        assert oracle.mean_error(network, key) == pytest.approx(
+            reference[key].mean().item(), rel=1e-5, abs=1e-6
+        )
 
     # exact correspondences without a prior give the true extrinsic; with it, a pull towards T_init
     exact = errors[("ground truth + Laplace noise b = 0 px", 0.0)]
-    assert _mean(exact, "E_t") < 1e-3 and _mean(exact, "E_r") < 1e-4
+    assert oracle.mean_error(exact, "E_t") < 1e-3 and oracle.mean_error(exact, "E_r") < 1e-4
     pulled = errors[("ground truth + Laplace noise b = 0 px", 0.5)]
-    assert 0.05 * _mean(initial, "E_t") < _mean(pulled, "E_t") < _mean(initial, "E_t")
+    assert (
+        0.05 * oracle.mean_error(initial, "E_t")
+        < oracle.mean_error(pulled, "E_t")
+        < oracle.mean_error(initial, "E_t")
+    )
 
     # the shuffled row keeps each frame's error vectors, only their assignment to points changes
     sets = oracle.correspondence_sets(batch, (), torch.Generator().manual_seed(1), module)
