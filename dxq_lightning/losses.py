@@ -1,6 +1,6 @@
 """Training losses: the sequence flow loss with uncertainty and the SE(3) geodesic loss.
 
-Conventions (NOTES §2): the network predicts a positive scale ``sigma`` per pixel and flow
+Conventions (docs/design.md §2): the network predicts a positive scale ``sigma`` per pixel and flow
 component (larger = less certain). The paper's ``Q`` is read as ``Q = 1 / sigma``.
 """
 
@@ -210,7 +210,7 @@ def geodesic_loss(
     ``Se3.log``), giving ``[rho, omega]``: ``omega`` is the rotation vector in radians and
     ``rho = V(omega)^-1 dt`` in metres (``~ dt`` for calibration-sized rotations). The loss is
     ``translation_weight * |rho|_1 + rotation_weight * |omega|_1`` per frame. Runs in float64
-    with autocast disabled (small-angle cancellation, NOTES §4) and returns ``T_pred``'s
+    with autocast disabled (small-angle cancellation, docs/design.md §4) and returns ``T_pred``'s
     dtype; finite gradients at ``T_pred == T_gt`` (``|x|`` has subgradient 0 at 0).
 
     Args:
@@ -283,7 +283,7 @@ class DXQLoss(nn.Module):
         T_gt: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Total loss and its detached parts (``loss``, ``flow_loss``, ``geodesic_loss`` and
-        the :func:`flow_loss` diagnostics); names have no "/" (NOTES §7)."""
+        the :func:`flow_loss` diagnostics); names have no "/" (docs/design.md §7)."""
         l_f, parts = flow_loss(
             flows, uncertainties, flow_gt, mask, self.gamma, self.uncertainty, self.max_flow, self.min_sigma
         )

@@ -2,7 +2,7 @@
 
 Both metrics keep per-sample values in ``cat`` list states, so they are exact under DDP
 (torchmetrics gathers and concatenates the states before ``compute``). Result names use
-``_`` only: a "/" in a monitored name makes sub-folders in checkpoint file names (NOTES §7).
+``_`` only: a "/" in a monitored name makes sub-folders in checkpoint file names (docs/design.md §7).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The DXQ-Net LightningModule: thin glue around plain modules and functions.
 
-Per batch (NOTES §1): render the miscalibrated depth image and the ground-truth flow on
+Per batch (docs/design.md §1): render the miscalibrated depth image and the ground-truth flow on
 the device -> network -> flow and uncertainty at the points -> pose layer -> losses or
 metrics. Every piece is testable without a Trainer; this file only wires them.
 """
@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from torchmetrics import CatMetric
 
+from dxq_lightning.flow_metrics import FlowAxisMetrics, cell_mean_flow, correlation_peak_flow
 from dxq_lightning.geometry import gather_pixels, project_points, render_calibration_targets
 from dxq_lightning.losses import feature_matching_loss, flow_loss, geodesic_loss
 from dxq_lightning.metrics import CalibrationMetrics, UncertaintyErrorCorrelation
@@ -34,6 +35,8 @@ HEADLINE_SUFFIXES = (
     "E_r_median",
     "uncertainty_r2",
     "uncertainty_spearman",
+    "u_err",
+    "v_err",
 )
 """The metrics Lightning prints after ``dxq test`` (everything is in the written report)."""
 
@@ -87,6 +90,10 @@ class DXQNetModule(L.LightningModule):
         gate_threshold: inference gate on the normalised uncertainty (paper: 0.5).
         gate_normalisation: ``"rank"`` (default) or ``"minmax"``, see
             :func:`~dxq_lightning.model.weights_from_uncertainty`.
+        gate_per_axis: gate each flow component on its own uncertainty (not in the paper,
+            which gates points): the pose layer then takes ``u`` from the points most certain in
+            ``u`` and ``v`` from those most certain in ``v``; see
+            :func:`~dxq_lightning.model.weights_from_uncertainty`.
         ransac_reprojection_px: EPnP-RANSAC inlier threshold in pixels.
         lr: peak learning rate of AdamW + OneCycle (paper: 3e-5).
         weight_decay: AdamW weight decay (paper: 4e-4).
@@ -120,6 +127,7 @@ class DXQNetModule(L.LightningModule):
         pose_prior_sigmas: tuple[float, float] = DEFAULT_PRIOR_SIGMAS,
         gate_threshold: float = 0.5,
         gate_normalisation: Literal["rank", "minmax"] = "rank",
+        gate_per_axis: bool = False,
         ransac_reprojection_px: float = 3.0,
         lr: float = 3e-5,
         weight_decay: float = 4e-4,
@@ -150,6 +158,10 @@ class DXQNetModule(L.LightningModule):
             setattr(self, f"{stage}_calibrated", CalibrationMetrics())
             setattr(self, f"{stage}_initial", CalibrationMetrics())
             setattr(self, f"{stage}_uncertainty", UncertaintyErrorCorrelation())
+            # Per-axis diagnostics: the network's flow at the points, and the encoders'
+            # correlation peak (is the horizontal offset learnt, by which part?).
+            setattr(self, f"{stage}_flow_axes", FlowAxisMetrics())
+            setattr(self, f"{stage}_match_axes", FlowAxisMetrics())
         self.test_index = CatMetric(nan_strategy="disable")
         self.test_diagnostics = CatMetric(nan_strategy="disable")  # EPnP has no rms: NaN kept
         self.test_report: TestReport | None = None
@@ -221,6 +233,7 @@ class DXQNetModule(L.LightningModule):
                 mode=mode,
                 threshold=hp.gate_threshold,
                 normalisation=hp.gate_normalisation,
+                per_axis=bool(hp.get("gate_per_axis", False)) and mode == "gated",
             )
         T_pred, diagnostics = self.pose_layer(points, targets, weights, visible, K, T_init)
         return T_pred, diagnostics, sigma_pts, visible
@@ -286,12 +299,25 @@ class DXQNetModule(L.LightningModule):
     # -- evaluation --------------------------------------------------------------------------
     def _evaluate(self, batch, stage: str):
         t = batch["targets"]
-        flows, sigmas = self.net(batch["image"], t.depth)
+        flows, sigmas, (f_depth, f_rgb) = self.net(batch["image"], t.depth, return_features=True)
         T_pred, diagnostics, sigma_pts, visible = self.solve_pose(batch, flows[-1], sigmas[-1], mode="gated")
         getattr(self, f"{stage}_calibrated").update(T_pred.double(), batch["T_gt"].double())
         getattr(self, f"{stage}_initial").update(batch["T_init"].double(), batch["T_gt"].double())
         flow_err = (gather_pixels(flows[-1], t.pixel) - gather_pixels(t.flow, t.pixel)).norm(dim=-1)
         getattr(self, f"{stage}_uncertainty").update(sigma_pts.mean(-1)[visible], flow_err[visible])
+        flow_pts, flow_gt_pts = gather_pixels(flows[-1], t.pixel), gather_pixels(t.flow, t.pixel)
+        getattr(self, f"{stage}_flow_axes").update(flow_pts[visible], flow_gt_pts[visible])
+        stride = t.flow.shape[-1] // f_depth.shape[-1]
+        peak = correlation_peak_flow(f_depth.float(), f_rgb.float(), self.hparams.radius) * stride
+        cell_flow, has_flow = cell_mean_flow(t.flow, t.mask, stride)
+        has_flow = has_flow[:, 0]
+        getattr(self, f"{stage}_match_axes").update(
+            peak.permute(0, 2, 3, 1)[has_flow], cell_flow.permute(0, 2, 3, 1)[has_flow]
+        )
+        if stage == "val":  # the encoders' own objective, comparable across stages
+            generator = torch.Generator().manual_seed(0)  # the same query cells every validation
+            loss_m = feature_matching_loss(f_depth, f_rgb, t.flow, t.mask, generator=generator)
+            self.log("val_feature_loss", loss_m, batch_size=batch["image"].shape[0])
         return T_pred, diagnostics, flows, sigmas
 
     def validation_step(self, batch, batch_idx):
@@ -351,7 +377,12 @@ class DXQNetModule(L.LightningModule):
         uncertainty = getattr(self, f"{stage}_uncertainty")
         results = {"calibrated": calibrated.compute(), "initial": initial.compute()}
         results["uncertainty"] = {k: v for k, v in uncertainty.compute().items()}
+        axes = {"flow": getattr(self, f"{stage}_flow_axes"), "match": getattr(self, f"{stage}_match_axes")}
         logs = {f"{stage}_{k}": v for k, v in results["calibrated"].items()}
+        for name, metric in axes.items():
+            values = metric.compute()
+            logs.update({f"{stage}_{name}_{k}": v for k, v in values.items() if k != "n"})
+            metric.reset()
         logs.update({f"{stage}_initial_{k}": v for k, v in results["initial"].items()})
         logs.update(
             {
@@ -380,9 +411,12 @@ class DXQNetModule(L.LightningModule):
                 mode="gated",
                 threshold=self.hparams.gate_threshold,
                 normalisation=self.hparams.gate_normalisation,
+                per_axis=bool(self.hparams.get("gate_per_axis", False)),
             )
             > 0
         )
+        if kept.dim() == 3:  # per-axis gate: a point counts as kept when either component is
+            kept = kept.any(-1)
         mean_sigma = (sigma_pts.mean(-1) * kept).sum(1) / kept.sum(1).clamp(min=1)
         return {
             "frame_id": batch["frame_id"],

@@ -444,6 +444,43 @@ def test_gated_weights_recover_the_pose_when_sigma_flags_outliers():
         assert max_errors(T_pred, T_gt)[0] < 0.05
 
 
+def test_per_axis_gate_ranks_each_component_on_its_own_sigma():
+    g = torch.Generator().manual_seed(40)
+    sigma = 0.5 + torch.rand(2, 9, 2, generator=g, dtype=F64) * 5
+    mask = all_true(2, 9)
+    mask[1, 7:] = False
+    w = weights_from_uncertainty(sigma, mask, mode="gated", per_axis=True)
+    assert w.shape == (2, 9, 2)
+    for b, n in ((0, 9), (1, 7)):
+        for c in range(2):
+            ranks = np.argsort(np.argsort(sigma[b, :n, c].numpy(), kind="stable"), kind="stable")
+            np.testing.assert_array_equal(w[b, :n, c].numpy(), (ranks / (n - 1) < 0.5).astype(float))
+    assert (w[1, 7:] == 0).all()
+    with pytest.raises(ValueError, match="per_axis"):
+        weights_from_uncertainty(sigma[..., 0], mask, mode="gated", per_axis=True)
+
+
+def test_per_axis_gate_recovers_the_pose_when_each_axis_is_corrupted_on_other_points():
+    # u is wrong (and uncertain) on one set of points, v on another: a joint gate on the mean sigma
+    # keeps corrupted components, the per-axis gate drops exactly them.
+    points, targets, K, T_gt, T_init = make_scene(2, 400, seed=41, noise_px=0.3)
+    g = torch.Generator().manual_seed(42)
+    bad_u = torch.rand(2, 400, generator=g) < 0.4
+    bad_v = ~bad_u & (torch.rand(2, 400, generator=g) < 0.6)
+    targets = targets.clone()
+    targets[..., 0] = torch.where(bad_u, targets[..., 0] + 25.0, targets[..., 0])
+    targets[..., 1] = torch.where(bad_v, targets[..., 1] - 25.0, targets[..., 1])
+    sigma = torch.stack((torch.where(bad_u, 8.0, 0.5), torch.where(bad_v, 8.0, 0.5)), dim=-1).to(F64)
+    sigma = sigma * (1 + 0.1 * torch.rand(2, 400, 2, generator=g, dtype=F64))
+    mask = all_true(2, 400)
+    per_axis = weights_from_uncertainty(sigma, mask, mode="gated", per_axis=True)
+    joint = weights_from_uncertainty(sigma, mask, mode="gated")
+    T_axis, _ = GaussNewtonPose()(points, targets, per_axis, mask, K, T_init)
+    T_joint, _ = GaussNewtonPose()(points, targets, joint, mask, K, T_init)
+    assert max_errors(T_axis, T_gt)[0] < 0.05
+    assert max_errors(T_joint, T_gt)[0] > 5 * max_errors(T_axis, T_gt)[0]
+
+
 # -- pose prior (MAP) ----------------------------------------------------------------------------
 
 

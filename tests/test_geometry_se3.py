@@ -1,4 +1,4 @@
-"""SE(3)/SO(3) maps and Euler angles against closed forms and gradcheck (NOTES §4)."""
+"""SE(3)/SO(3) maps and Euler angles against closed forms and gradcheck (docs/design.md §4)."""
 
 import math
 

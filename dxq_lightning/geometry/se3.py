@@ -107,7 +107,7 @@ def matrix_to_euler(R: torch.Tensor) -> torch.Tensor:
 
     ``roll = atan2(r32, r33)``, ``pitch = atan2(-r31, sqrt(r32^2 + r33^2))``,
     ``yaw = atan2(r21, r11)``. This is the standard Z-Y-X pitch formula; the paper
-    prints ``sqrt(r31^2 + r33^2)``, which we treat as a typo (NOTES §2).
+    prints ``sqrt(r31^2 + r33^2)``, which we treat as a typo (docs/design.md §2).
 
     Args:
         R: rotations ``(B, 3, 3)``.

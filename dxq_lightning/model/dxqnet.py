@@ -1,6 +1,6 @@
 """DXQ-Net's probabilistic calibration-flow network (RAFT-derived), composed.
 
-Data flow (NOTES §1): the sparse inverse-depth image rendered with ``T_init`` and the
+Data flow (docs/design.md §1): the sparse inverse-depth image rendered with ``T_init`` and the
 RGB image go through separate encoders to 1/8 resolution; a correlation pyramid
 relates every depth pixel to the RGB pixels; a 3x3 ConvGRU refines, for each depth
 pixel, the calibration flow (where its point should land in the RGB image) and a

@@ -6,7 +6,7 @@ Problem (the paper's eqs. 10 and 11)::
 
 with ``P_i`` a LiDAR point, ``p_hat_i = p~_i + F(p~_i)`` the flow-corrected pixel and
 ``w_ic`` a per-point (or per-point, per-component) weight. The result is
-``T_pred = T_init @ dT*`` (NOTES §2: the perturbation is recovered on the LiDAR side).
+``T_pred = T_init @ dT*`` (docs/design.md §2: the perturbation is recovered on the LiDAR side).
 
 Parametrisation and Jacobian
 ----------------------------
@@ -82,10 +82,11 @@ def weights_from_uncertainty(
     threshold: float = 0.5,
     normalisation: str = "rank",
     weight_range: tuple[float, float] = (1e-3, 1e3),
+    per_axis: bool = False,
 ) -> torch.Tensor:
     """Gauss-Newton weights from the network's per-point uncertainty.
 
-    ``sigma`` is a positive scale (larger = less certain; NOTES §2), per point or per point and
+    ``sigma`` is a positive scale (larger = less certain; docs/design.md §2), per point or per point and
     flow component.
 
     ``mode="weighted"`` (training): ``w = 1 / sigma^2`` per component, divided by its
@@ -120,10 +121,15 @@ def weights_from_uncertainty(
         threshold: gate on the normalised uncertainty (gated mode).
         normalisation: ``"rank"`` or ``"minmax"`` (gated mode).
         weight_range: ``(min, max)`` relative weights (weighted mode).
+        per_axis: gated mode with ``sigma`` ``(B, N, 2)`` only: gate each flow component on
+            the rank of its own ``sigma`` and return ``(B, N, 2)`` weights, so that the pose
+            layer takes ``u`` from the points most certain in ``u`` and ``v`` from those most
+            certain in ``v`` (the horizontal offset is seen at vertical edges, the vertical one
+            almost everywhere: one joint gate keeps points for the wrong axis).
 
     Returns:
-        ``weights``: weighted mode ``sigma``'s shape, gated mode ``(B, N)``; 0 where
-        ``point_mask`` is False or ``sigma`` is not finite and positive.
+        ``weights``: weighted mode ``sigma``'s shape, gated mode ``(B, N)`` (``(B, N, 2)``
+        with ``per_axis``); 0 where ``point_mask`` is False or ``sigma`` is not finite and positive.
     """
     if sigma.dim() == 2:
         check_shape("sigma", sigma, "B", "N")
@@ -150,8 +156,22 @@ def weights_from_uncertainty(
 
     if mode != "gated":
         raise ValueError(f"mode must be 'weighted' or 'gated', got {mode!r}")
+    if per_axis:
+        if sigma.dim() != 3:
+            raise ValueError(f"per_axis gating needs sigma of shape (B, N, 2), got {tuple(sigma.shape)}")
+        return torch.stack(
+            [
+                _gate(sigma[..., c].detach(), valid, threshold, normalisation).to(sigma.dtype)
+                for c in range(sigma.shape[-1])
+            ],
+            dim=-1,
+        )
     s = sigma.mean(dim=-1) if sigma.dim() == 3 else sigma
-    s = s.detach()
+    return _gate(s.detach(), valid, threshold, normalisation).to(sigma.dtype)
+
+
+def _gate(s: torch.Tensor, valid: torch.Tensor, threshold: float, normalisation: str) -> torch.Tensor:
+    """``(B, N)`` bool: valid points whose per-frame normalised ``s`` (B, N) is below ``threshold``."""
     n_valid = valid.sum(dim=1, keepdim=True)
     if normalisation == "rank":
         filled = torch.where(valid, s, torch.full_like(s, float("inf")))
@@ -169,15 +189,14 @@ def weights_from_uncertainty(
         )
     else:
         raise ValueError(f"normalisation must be 'rank' or 'minmax', got {normalisation!r}")
-    keep = valid & (normalised < threshold)
-    return keep.to(sigma.dtype)
+    return valid & (normalised < threshold)
 
 
 class GaussNewtonPose(nn.Module):
     """Weighted Gauss-Newton refinement of ``T_init`` from 2D-3D correspondences.
 
     No learnable parameters. Batched over frames and padded points, autocast disabled
-    (half precision ruins a 6x6 solve, NOTES §6). Residuals, the 6x6 solve and the pose
+    (half precision ruins a 6x6 solve, docs/design.md §4). Residuals, the 6x6 solve and the pose
     update always run in float64; so do the Jacobian and the ``J^T W J`` accumulation unless
     ``jacobian_dtype=torch.float32``. See the module docstring for the Jacobian.
 

@@ -1,0 +1,38 @@
+# Stage 1 of the CPU training recipe (checkpoints/README.md): the two encoders alone learn to
+# match the depth image to the camera image, on the feature-matching cross-entropy.
+#
+#   dxq fit --config configs/synthetic_cpu.yaml --config configs/recipe/stage1_encoders.yaml
+#
+# Such a step skips the context encoder, the GRU and the pose layer (about a third of the cost
+# of a full step on the CPU), so thousands of them are affordable; the GRU of stage 2 then reads
+# a correlation that already points at the match. The validation logs val_match_u_err /
+# val_match_v_err (the correlation peak's error per axis, px) and val_flow_* (the network's flow).
+trainer:
+  max_epochs: -1
+  max_steps: 2500
+  val_check_interval: 256
+  default_root_dir: runs/recipe/stage1
+  logger:
+    - class_path: lightning.pytorch.loggers.TensorBoardLogger
+      init_args: {save_dir: runs/recipe/stage1}
+    - class_path: lightning.pytorch.loggers.CSVLogger
+      init_args: {save_dir: runs/recipe/stage1, name: csv}
+test_after_fit: false
+checkpoint:
+  monitor: val_match_u_err
+  filename: best-step{step:06d}-matchu{val_match_u_err:.2f}
+model:
+  depth_dilation: 3
+  feature_warmup_steps: 2500
+  lr: 1.0e-3
+  panel_every_n_steps: 0
+data:
+  train:
+    kind: synthetic
+    num_frames: 2048
+    seed: 100
+    render_size: [128, 416]
+    scan: fov
+    rig_rotation_deg: 3.0
+    root: runs/recipe/data/train
+  max_points: null
