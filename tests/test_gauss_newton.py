@@ -444,6 +444,34 @@ def test_gated_weights_recover_the_pose_when_sigma_flags_outliers():
         assert max_errors(T_pred, T_gt)[0] < 0.05
 
 
+def test_inference_stops_on_convergence_with_the_same_result(monkeypatch):
+    points, targets, K, T_gt, T_init = make_scene(4, 300, seed=43, noise_px=0.5)
+    B, N = points.shape[:2]
+    weights, mask = torch.ones(B, N, dtype=F64), all_true(B, N)
+    calls = []
+    original = GaussNewtonPose._normal_equations
+
+    def counting(self, problem, T):
+        calls.append(1)
+        return original(self, problem, T)
+
+    monkeypatch.setattr(GaussNewtonPose, "_normal_equations", counting)
+    with torch.no_grad():
+        T_all, _ = GaussNewtonPose(iterations=10, tolerance=0.0)(points, targets, weights, mask, K, T_init)
+        full = len(calls)
+        calls.clear()
+        T_stop, diag = GaussNewtonPose(iterations=10)(points, targets, weights, mask, K, T_init)
+    assert full == 10 and len(calls) < 10
+    torch.testing.assert_close(T_stop, T_all, atol=1e-9, rtol=0)
+    assert diag["ok"].all()
+    # With autograd every step is unrolled: the same fixed count as before.
+    calls.clear()
+    GaussNewtonPose(iterations=10)(points, targets.clone().requires_grad_(), weights, mask, K, T_init)
+    assert len(calls) == 10
+    with pytest.raises(ValueError, match="tolerance"):
+        GaussNewtonPose(tolerance=-1.0)
+
+
 def test_per_axis_gate_ranks_each_component_on_its_own_sigma():
     g = torch.Generator().manual_seed(40)
     sigma = 0.5 + torch.rand(2, 9, 2, generator=g, dtype=F64) * 5
@@ -518,7 +546,11 @@ def test_prior_solution_is_a_stationary_point_of_the_map_objective(strength):
     points, targets, K, _T_gt, T_init = make_scene(2, 200, seed=12, noise_px=2.0)
     weights = torch.rand(2, 200, dtype=F64, generator=torch.Generator().manual_seed(3)) + 0.5
     sigmas = (0.05, 0.04)
-    layer = GaussNewtonPose(iterations=30, damping=0.0, prior_strength=strength, prior_sigmas=sigmas)
+    # tolerance 0: run all 30 steps (with the prior the iteration converges only linearly, and
+    # this test is about the fixed point, not the stopping rule)
+    layer = GaussNewtonPose(
+        iterations=30, damping=0.0, prior_strength=strength, prior_sigmas=sigmas, tolerance=0.0
+    )
     T_pred, _ = layer(points, targets, weights, all_true(2, 200), K, T_init)
     precision = torch.tensor([sigmas[0] ** -2] * 3 + [sigmas[1] ** -2] * 3, dtype=F64)
     Lambda = strength * weights.sum(dim=1, keepdim=True) * precision

@@ -201,9 +201,16 @@ class GaussNewtonPose(nn.Module):
     ``jacobian_dtype=torch.float32``. See the module docstring for the Jacobian.
 
     Args:
-        iterations: fixed number of unrolled Gauss-Newton steps. From the paper's
+        iterations: number of Gauss-Newton steps. With autograd (training) they are all
+            unrolled; without it (inference, ``torch.no_grad``) this is the most, and the loop
+            stops once every frame's step is below ``tolerance``. From the paper's
             +-10 cm / +-5 deg, 3-4 steps already reach the least-squares optimum (to ~1e-6 deg,
             see the benchmark); the default 10 leaves margin for noisy flows.
+        tolerance: inference only: stop once the largest step component of every frame
+            (metres and radians) is at most this. Gauss-Newton converges about quadratically
+            here, so after a step of 1e-5 (10 um, 0.0006 deg) the estimate is within ~1e-9 deg
+            of the converged one (``benchmarks/bench_gauss_newton.py``: 4 steps from +-10 cm /
+            +-5 deg); 0 always runs ``iterations`` steps.
         damping: Levenberg damping relative to the diagonal of ``J^T W J``.
         damping_abs: absolute damping (``* I``, in px^2 per unit weight), keeps empty or
             degenerate systems solvable.
@@ -251,10 +258,14 @@ class GaussNewtonPose(nn.Module):
         cpu_chunk_points: int | None = 40_000,
         prior_strength: float = 0.0,
         prior_sigmas: tuple[float, float] = DEFAULT_PRIOR_SIGMAS,
+        tolerance: float = 1e-5,
     ) -> None:
         super().__init__()
         if iterations < 1:
             raise ValueError(f"iterations must be >= 1, got {iterations}")
+        if not tolerance >= 0:  # also rejects NaN
+            raise ValueError(f"tolerance must be >= 0, got {tolerance}")
+        self.tolerance = float(tolerance)
         if damping < 0 or damping_abs <= 0:
             raise ValueError(
                 f"need damping >= 0 and damping_abs > 0, got damping={damping}, damping_abs={damping_abs}"
@@ -293,7 +304,7 @@ class GaussNewtonPose(nn.Module):
             f"min_points={self.min_points}, huber_delta={self.huber_delta}, "
             f"grad_iterations={self.grad_iterations}, jacobian_dtype={self.jacobian_dtype}, "
             f"cpu_chunk_points={self.cpu_chunk_points}, prior_strength={self.prior_strength}, "
-            f"prior_sigmas={self.prior_sigmas}"
+            f"prior_sigmas={self.prior_sigmas}, tolerance={self.tolerance}"
         )
 
     def forward(
@@ -397,6 +408,10 @@ class GaussNewtonPose(nn.Module):
             prior = self.prior_strength * weight_sum * precision  # (B, 6), diagonal of Lambda
             T_init_inv = inverse_transform(T_init)
         T = T_init
+        # Without autograd nothing is unrolled, so the loop may stop once it has converged.
+        differentiable = torch.is_grad_enabled() and any(
+            x.requires_grad for x in (points, targets, weights, K, T_init)
+        )
         n_free = 0 if self.grad_iterations is None else self.iterations - self.grad_iterations
         H = None
         for it in range(self.iterations):
@@ -424,6 +439,8 @@ class GaussNewtonPose(nn.Module):
                 T = T @ se3_exp(delta)
             if it + 1 == n_free:
                 T = T.detach()
+            if not differentiable and bool((delta.abs().amax(dim=-1) <= self.tolerance).all()):
+                break
 
         T_pred = torch.where(ok.view(-1, 1, 1), T, T_init)
         diagnostics = self._diagnostics(problem, T_pred.detach(), H.detach(), ok)

@@ -1,0 +1,36 @@
+# Stage 2 of the CPU training recipe (checkpoints/README.md): the whole network, end to end,
+# from the encoders of stage 1.
+#
+#   dxq fit --config configs/synthetic_cpu.yaml --config configs/recipe/stage2_full.yaml \
+#       --model.init_from STAGE1.ckpt
+#
+# The auxiliary feature-matching loss stays on, so the encoders keep improving while the GRU
+# learns to read their correlation. The pose prior is weak (0.1): at 1 it caps the
+# translation correction at about a third even for perfect flow (benchmarks/pose_layer_oracle.py).
+trainer:
+  max_epochs: -1
+  max_steps: 1300
+  val_check_interval: 100
+  default_root_dir: runs/recipe/stage2
+  logger:
+    - class_path: lightning.pytorch.loggers.TensorBoardLogger
+      init_args: {save_dir: runs/recipe/stage2}
+    - class_path: lightning.pytorch.loggers.CSVLogger
+      init_args: {save_dir: runs/recipe/stage2, name: csv}
+test_after_fit: true
+model:
+  depth_dilation: 3
+  feature_loss_weight: 0.5
+  pose_prior_strength: 0.1
+  lr: 4.0e-4
+  panel_every_n_steps: 200
+data:
+  train:
+    kind: synthetic
+    num_frames: 2048
+    seed: 100
+    render_size: [128, 416]
+    scan: fov
+    rig_rotation_deg: 3.0
+    root: runs/recipe/data/train
+  max_points: null
