@@ -115,6 +115,10 @@ def main() -> None:
     parser.add_argument("--image-size", type=int, nargs=2, default=(128, 416), metavar=("H", "W"))
     parser.add_argument("--batch-size", type=int, default=8)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument(
+        "--max-points", type=int, default=0,
+        help="LiDAR points per frame (0, the default: all in view, as the training recipe and dxq calibrate)",
+    )
     args = parser.parse_args()
     if not args.ckpt.is_file():
         parser.error(f"--ckpt {args.ckpt}: no such file")
@@ -128,7 +132,8 @@ def main() -> None:
     )
     for name, sources in test_sets(args.data, size, args.frames, args.kitti, args.rig_rotation_deg).items():
         dm = DXQDataModule(
-            test=sources, image_size=size, batch_size=args.batch_size, max_points=6000, test_seed=7
+            test=sources, image_size=size, batch_size=args.batch_size, max_points=args.max_points or None,
+            test_seed=7,
         )
         dm.setup("test")
         dataset = dm.dataset("test")

@@ -40,8 +40,10 @@ PRIOR_STRENGTHS = (0.0, 0.1, 0.3, 1.0)
 NOISE_SCALES_PX = (1.0, 3.0, 10.0)
 
 
-def test_batches(frames: int, image_size: tuple[int, int], batch_size: int, module=None) -> list[dict]:
-    """The main job's test frames as device-ready batches (targets rendered)."""
+def test_batches(
+    frames: int, image_size: tuple[int, int], batch_size: int, module=None, max_points: int | None = 6000
+) -> list[dict]:
+    """The main job's test frames as device-ready batches (targets rendered; ``max_points`` None: all)."""
     source = SourceConfig(
         kind="synthetic",
         num_frames=frames,
@@ -51,7 +53,7 @@ def test_batches(frames: int, image_size: tuple[int, int], batch_size: int, modu
         rig_rotation_deg=3.0,
     )
     dm = DXQDataModule(
-        test=source, image_size=image_size, batch_size=batch_size, max_points=6000, test_seed=0
+        test=source, image_size=image_size, batch_size=batch_size, max_points=max_points, test_seed=0
     )
     dm.setup("test")
     render = (module or DXQNetModule(size="small")).on_after_batch_transfer
@@ -84,6 +86,15 @@ def correspondence_sets(
 
     predicted = t.uv_init + flow
     sets["network flow (gated, as dxq test)"] = (predicted, gated(sigma))
+    per_axis = weights_from_uncertainty(
+        sigma, visible, mode="gated", threshold=hp.gate_threshold, normalisation=hp.gate_normalisation,
+        per_axis=True,
+    )
+    sets["network flow (each axis gated on its own sigma)"] = (predicted, per_axis)
+    sets["network flow (weights 1/sigma^2, as in training)"] = (
+        predicted,
+        weights_from_uncertainty(sigma, visible, mode="weighted"),
+    )
     sets["ground-truth u + network v (gated)"] = (
         torch.stack((t.uv_gt[..., 0], predicted[..., 1]), -1),
         gated(sigma),
@@ -154,6 +165,9 @@ def main() -> None:
         "--gn-iterations", type=int, help="Gauss-Newton iterations (default: the checkpoint's, else 10)"
     )
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument(
+        "--max-points", type=int, default=6000, help="LiDAR points per frame (0: all in view, as the recipe)"
+    )
     args = parser.parse_args()
     if args.ckpt is not None and not args.ckpt.is_file():
         parser.error(f"--ckpt {args.ckpt}: no such file")
@@ -166,7 +180,7 @@ def main() -> None:
     if args.ckpt is not None:
         module = DXQNetModule.load_from_checkpoint(args.ckpt, map_location="cpu").eval()
     size = tuple(args.image_size)
-    batches = test_batches(args.frames, size, args.batch_size, module)
+    batches = test_batches(args.frames, size, args.batch_size, module, args.max_points or None)
     gn_iterations = args.gn_iterations or (module.pose_layer.iterations if module is not None else 10)
 
     errors, initial = run_oracle(batches, module, NOISE_SCALES_PX, PRIOR_STRENGTHS, gn_iterations, generator)

@@ -9,7 +9,7 @@
 # translation correction at about a third even for perfect flow (benchmarks/pose_layer_oracle.py).
 trainer:
   max_epochs: -1
-  max_steps: 1300
+  max_steps: 1000
   val_check_interval: 100
   default_root_dir: runs/recipe/stage2
   logger:
