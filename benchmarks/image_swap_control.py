@@ -35,15 +35,20 @@ COLUMNS = ("E_t", "E_r", "E_roll", "E_pitch", "E_yaw")
 
 
 def test_sets(
-    data: Path, image_size: tuple[int, int], frames: int, kitti: bool, rig_rotation_deg: float | None = None
+    data: Path,
+    image_size: tuple[int, int],
+    frames: int,
+    kitti: bool,
+    rig_rotation_deg: float | None = None,
+    seed: int = 300,
 ) -> dict[str, list[SourceConfig]]:
     rig = "" if rig_rotation_deg is None else f", true rig rotation spread {rig_rotation_deg} deg"
     sets = {
-        f"synthetic (seed 300{rig})": [
+        f"synthetic (seed {seed}{rig})": [
             SourceConfig(
                 kind="synthetic",
                 num_frames=frames,
-                seed=300,
+                seed=seed,
                 render_size=list(image_size),
                 scan="fov",
                 rig_rotation_deg=rig_rotation_deg,
@@ -61,6 +66,16 @@ def test_sets(
                 repeat=3,
             ),
             SourceConfig(kind="kitti_object", root=str(data / "kitti_object"), split="training", repeat=3),
+        ]
+        # frames 8-14: held out from a fine-tune on frames 0-7 (checkpoints/README.md)
+        sets["KITTI-360 frames 8-14, 3 perturbations each"] = [
+            SourceConfig(
+                kind="kitti360",
+                root=str(data / "kitti360"),
+                sequences=["2013_05_28_drive_unknown_sync"],
+                start=8,
+                repeat=3,
+            )
         ]
     return sets
 
@@ -105,6 +120,7 @@ def main() -> None:
     parser.add_argument("--ckpt", type=Path, required=True, help="a DXQNetModule checkpoint")
     parser.add_argument("--data", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "data")
     parser.add_argument("--frames", type=int, default=32, help="synthetic test frames")
+    parser.add_argument("--seed", type=int, default=300, help="synthetic scene seed (300: the main job's test set)")
     parser.add_argument("--kitti", action="store_true", help="also the real KITTI frames in --data")
     parser.add_argument(
         "--rig-rotation-deg",
@@ -130,7 +146,7 @@ def main() -> None:
     print(
         f"machine: {platform.machine()}, torch {torch.__version__}, threads {torch.get_num_threads()}, {date.today()}"
     )
-    for name, sources in test_sets(args.data, size, args.frames, args.kitti, args.rig_rotation_deg).items():
+    for name, sources in test_sets(args.data, size, args.frames, args.kitti, args.rig_rotation_deg, args.seed).items():
         dm = DXQDataModule(
             test=sources, image_size=size, batch_size=args.batch_size, max_points=args.max_points or None,
             test_seed=7,

@@ -32,9 +32,12 @@ from __future__ import annotations
 import argparse
 import csv
 import math
+import os
 import re
 import shlex
+import shutil
 import sys
+import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -62,6 +65,17 @@ from dxq_lightning.calibration import (
     write_kitti_tr,
     write_report,
 )
+from dxq_lightning.calibration.extrinsic_io import correction_fields, rotation_fields
+from dxq_lightning.calibration.direct.calibrate_round import (
+    METHODS,
+    append_to_outputs,
+    confidence_lines,
+    direct_round,
+    frame_image_size,
+    resolve_method,
+    round_methods,
+)
+from dxq_lightning.calibration.direct.refine import ESTIMATES
 from dxq_lightning.data.errors import DataError
 from dxq_lightning.data.sources import DEFAULT_CAMERA, SourceConfig, build_source
 from dxq_lightning.geometry import (
@@ -87,11 +101,21 @@ def build_parser() -> argparse.ArgumentParser:
         description="Calibrate a LiDAR-camera rig with a trained DXQ-Net checkpoint.",
         epilog="example: dxq calibrate --ckpt model.ckpt --data my_rig --out calib_out --iterations 2",
     )
-    p.add_argument("--ckpt", required=True, help="trained DXQ-Net checkpoint (.ckpt)")
+    p.add_argument("--ckpt", help="trained DXQ-Net checkpoint (.ckpt); --method mi needs none")
+    p.add_argument(
+        "--method", choices=METHODS,
+        help="dxq: the trained model; mi: direct mutual-information + depth-edge refinement, no model; "
+        "dxq+mi: the model, then the direct refinement from its result (default: dxq with --ckpt, else mi)",
+    )  # fmt: skip
+    p.add_argument(
+        "--estimate", choices=ESTIMATES, default="all",
+        help="direct refinement: all 6 axes, or rotation only keeping the start's translation (default: all)",
+    )  # fmt: skip
     p.add_argument(
         "--data", required=True, help="rig folder (images/, points/, calib.yaml) or a KITTI dataset root"
     )
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--out", required=True, help="output folder (written in full at the end, or not at all)")
+    p.add_argument("--overwrite", action="store_true", help="replace a non-empty --out folder")
     start = p.add_mutually_exclusive_group()
     start.add_argument("--initial", help="extrinsic to start from: YAML/JSON 4x4 or KITTI calib file "
                        "(default: the data's own calibration)")  # fmt: skip
@@ -128,6 +152,11 @@ def build_parser() -> argparse.ArgumentParser:
                    "rounded down to multiples of 8)")  # fmt: skip
     p.add_argument("--batch-size", type=int, default=4, help="frames per network call (default: 4)")
     p.add_argument(
+        "--memory-limit-gb", type=float,
+        help="memory the network may use (default: what the device has available); a larger estimate "
+        "lowers --batch-size, then switches to the on-demand correlation, else stops",
+    )  # fmt: skip
+    p.add_argument(
         "--min-points",
         type=int,
         default=500,
@@ -154,6 +183,12 @@ def _check_counts(args: argparse.Namespace) -> None:
         value = getattr(args, name)
         if value is not None and value < minimum:
             raise CalibrateError(f"--{name.replace('_', '-')} {value}: must be >= {minimum}")
+    if args.perturb is not None and not all(math.isfinite(v) for v in args.perturb):
+        shown = " ".join(f"{v:g}" for v in args.perturb)
+        raise CalibrateError(f"--perturb {shown}: every value must be a finite number (metres, degrees)")
+    limit = args.memory_limit_gb
+    if limit is not None and not (math.isfinite(limit) and limit > 0):
+        raise CalibrateError(f"--memory-limit-gb {args.memory_limit_gb}: must be a positive number")
 
 
 # -- data ------------------------------------------------------------------------------------
@@ -281,6 +316,78 @@ def network_image_size(args, module, checkpoint, source, indices) -> tuple[int, 
     return int(H), int(W)
 
 
+BYTES_PER_PIXEL = 650
+"""Activations of one inference pass per input pixel, besides the correlation volume (bytes).
+
+Measured with ``benchmarks/calibrate_memory.py`` (peak RSS of the paper-size network on the CPU:
+about 480 B/px with the on-demand correlation at 480 x 1536, 650 at 256 x 832): the larger one."""
+
+
+def estimate_peak_bytes(image_size: tuple[int, int], batch_size: int, corr: str, levels: int = 4) -> int:
+    """Peak memory (bytes) of one network call on ``batch_size`` frames of ``image_size``.
+
+    ``all_pairs`` stores the correlation of every 1/8-resolution pixel with every other one,
+    ``N^2`` float32 for ``N = HW / 64``, plus its pooled pyramid (``1 + 1/4 + 1/16 ...``): 4.2 GB
+    for one 1080 x 1920 frame. ``on_demand`` computes the lookups as needed and leaves only the
+    per-pixel activations.
+    """
+    H, W = image_size
+    n = (H // 8) * (W // 8)
+    volume = 4 * n * n * sum(4.0**-level for level in range(levels)) if corr == "all_pairs" else 0.0
+    return int(batch_size * (volume + BYTES_PER_PIXEL * H * W))
+
+
+def available_memory_bytes(device: torch.device) -> int | None:
+    """Free memory of ``device``: CUDA's free memory, else the system's ``MemAvailable``."""
+    if device.type == "cuda":
+        return int(torch.cuda.mem_get_info(device)[0])
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def fit_to_memory(module, image_size, batch_size: int, device, limit_gb: float | None) -> int:
+    """The batch size (and correlation mode, set on ``module``) whose estimated peak fits in memory.
+
+    Tries smaller batches with the network's correlation, then the on-demand correlation; says
+    so on stderr when it changes anything.
+
+    Raises:
+        CalibrateError: not even one frame with the on-demand correlation fits.
+    """
+    budget = limit_gb * 2**30 if limit_gb is not None else available_memory_bytes(device)
+    if budget is None:
+        return batch_size
+    levels, corr = int(module.net.levels), module.net.corr
+    modes = [corr] if corr == "on_demand" else [corr, "on_demand"]
+    for mode in modes:
+        for batch in range(batch_size, 0, -1):
+            if estimate_peak_bytes(image_size, batch, mode, levels) <= budget:
+                if (mode, batch) != (corr, batch_size):
+                    module.net.corr = mode
+                    need = estimate_peak_bytes(image_size, batch_size, corr, levels) / 2**30
+                    sys.stderr.write(
+                        f"dxq calibrate: warning: {image_size[0]}x{image_size[1]} at --batch-size {batch_size} "
+                        f"with corr {corr} needs about {need:.1f} GiB, {budget / 2**30:.1f} GiB available: "
+                        f"using --batch-size {batch} and corr {mode}\n"
+                    )
+                return batch
+    need = estimate_peak_bytes(image_size, 1, "on_demand", levels) / 2**30
+    raise CalibrateError(
+        f"--image-size {image_size[0]} {image_size[1]}: one frame needs about {need:.1f} GiB even with the "
+        f"on-demand correlation, {budget / 2**30:.1f} GiB available; pass a smaller --image-size "
+        "(or --memory-limit-gb)"
+    )
+
+
 def _device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -293,6 +400,41 @@ def _device(name: str) -> torch.device:
     return device
 
 
+# -- the output folder -----------------------------------------------------------------------
+class OutputFolder:
+    """``--out``, written all at once: files go to a hidden folder beside it, renamed at the end.
+
+    Created before any work, so an unwritable place fails at once; an error or an interrupt
+    leaves ``--out`` as it was (:meth:`discard` removes the hidden folder).
+    """
+
+    def __init__(self, out: str | Path, overwrite: bool) -> None:
+        self.out = Path(out)
+        if self.out.exists() and not self.out.is_dir():
+            raise CalibrateError(f"--out {self.out}: exists and is not a folder")
+        if self.out.is_dir() and any(self.out.iterdir()) and not overwrite:
+            raise CalibrateError(f"--out {self.out}: folder is not empty; pass --overwrite to replace it")
+        try:
+            self.out.parent.mkdir(parents=True, exist_ok=True)
+            self.staging = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.partial-", dir=self.out.parent))
+        except OSError as err:
+            raise CalibrateError(f"--out {self.out}: cannot write there ({err.strerror or err})") from None
+
+    def publish(self, paths: list[Path]) -> list[Path]:
+        """Move the finished folder into place (replacing an old one); ``paths`` as they are then."""
+        old = None
+        if self.out.exists():
+            old = self.out.with_name(f".{self.out.name}.old-{os.getpid()}")
+            self.out.rename(old)
+        self.staging.rename(self.out)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+        return [self.out / p.relative_to(self.staging) for p in paths]
+
+    def discard(self) -> None:
+        shutil.rmtree(self.staging, ignore_errors=True)
+
+
 # -- the rounds ------------------------------------------------------------------------------
 def _errors(T: np.ndarray, T_truth: np.ndarray) -> dict[str, float]:
     e = calibration_error(torch.as_tensor(T)[None], torch.as_tensor(T_truth)[None])
@@ -300,11 +442,22 @@ def _errors(T: np.ndarray, T_truth: np.ndarray) -> dict[str, float]:
 
 
 def _pose_columns(prefix: str, T: np.ndarray | None) -> dict[str, Any]:
-    names = ("tx_m", "ty_m", "tz_m", "roll_deg", "pitch_deg", "yaw_deg")
+    """Translation and unit quaternion (no gimbal lock) of an absolute extrinsic."""
+    names = ("tx_m", "ty_m", "tz_m", "qw", "qx", "qy", "qz")
     if T is None:
         return {f"{prefix}{n}": "" for n in names}
-    t, rpy = translation_and_rpy(T)
-    return {f"{prefix}{n}": repr(v) for n, v in zip(names, [*t, *rpy])}
+    values = [*T[:3, 3], *rotation_fields(T)["rotation_quaternion_wxyz"]]
+    return {f"{prefix}{n}": repr(float(v)) for n, v in zip(names, values)}
+
+
+def _correction_columns(T_start: np.ndarray | None, T: np.ndarray | None) -> dict[str, Any]:
+    """The frame's correction ``inv(T_start) @ T`` in small, well-conditioned angles."""
+    names = ("corr_tx_m", "corr_ty_m", "corr_tz_m", "corr_roll_deg", "corr_pitch_deg", "corr_yaw_deg")
+    if T_start is None or T is None:
+        return {n: "" for n in (*names, "corr_angle_deg")}
+    c = correction_fields(T_start, T)
+    row = {n: repr(v) for n, v in zip(names, [*c["translation_m"], *c["rotation_rpy_deg"]])}
+    return row | {"corr_angle_deg": repr(c["angle_deg"])}
 
 
 def round_rows(
@@ -338,6 +491,7 @@ def round_rows(
             )
         row.update(_pose_columns("start_", est.T_start))
         row.update(_pose_columns("", est.T_pred))
+        row.update(_correction_columns(est.T_start, est.T_pred))
         row.update(
             {
                 f"T_{r}{c}": (repr(float(est.T_pred[r, c])) if est.T_pred is not None else "")
@@ -477,21 +631,39 @@ def aggregate_round(estimates: list[FrameEstimate], data: str):
 
 
 def run(args: argparse.Namespace, argv: Sequence[str]) -> dict[str, Any]:
-    """Everything after argument parsing; raises :class:`CalibrateError` / ``DataError`` on bad input."""
+    """Everything after argument parsing; raises :class:`CalibrateError` / ``DataError`` on bad input.
+
+    ``--out`` appears complete at the end, or is left as it was (error, interrupt).
+    """
     _check_counts(args)
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise CalibrateError(f"--out {out}: exists and is not a folder")
-    device = _device(args.device)
+    output = OutputFolder(args.out, args.overwrite)
     try:
-        module, checkpoint = load_model(args.ckpt, device)
+        summary = _calibrate_into(output.staging, args, argv)
+        summary["paths"] = output.publish(summary["paths"])
+    except BaseException:
+        output.discard()
+        raise
+    return summary
+
+
+def _calibrate_into(out: Path, args: argparse.Namespace, argv: Sequence[str]) -> dict[str, Any]:
+    """The whole calibration, its files written into the (staging) folder ``out``."""
+    device = _device(args.device)
+    module = checkpoint = None
+    try:
+        methods = round_methods(resolve_method(args.method, args.ckpt), args.iterations)
+        if "dxq" in methods:
+            module, checkpoint = load_model(args.ckpt, device)
     except ValueError as err:
         raise CalibrateError(str(err)) from None
     source, kind, camera = open_source(args)
     indices = select_frames(len(source), args.frames)
-    image_size = network_image_size(args, module, checkpoint, source, indices)
+    image_size = (
+        network_image_size(args, module, checkpoint, source, indices) if module else frame_image_size(source, indices)
+    )
+    if module is not None:
+        args.batch_size = fit_to_memory(module, image_size, args.batch_size, device, args.memory_limit_gb)
     policy = StartPolicy.from_args(args, kind, camera)
-    out.mkdir(parents=True, exist_ok=True)
 
     truth: dict[int, np.ndarray] = {}
     first_starts: dict[int, np.ndarray] = {}
@@ -500,8 +672,9 @@ def run(args: argparse.Namespace, argv: Sequence[str]) -> dict[str, Any]:
     warned: set[str] = set()
     image_check: ImageCheck | None = None
     start = policy.start
-    for r in range(1, args.iterations + 1):
-        estimates = estimate_frames(
+    for r, round_method in enumerate(methods, start=1):
+        direct = direct_round(source, indices, start, args.estimate, args.min_points, args.data) if round_method == "mi" else None
+        estimates = direct.estimates if direct else estimate_frames(
             module, source, indices, start, image_size, batch_size=args.batch_size,
             min_points=args.min_points, max_points=args.max_points, progress=not args.no_progress,
             description=f"round {r}/{args.iterations}",
@@ -514,11 +687,11 @@ def run(args: argparse.Namespace, argv: Sequence[str]) -> dict[str, Any]:
                 truth[est.index] = T_truth
             if r == 1 and est.T_start is not None:
                 first_starts[est.index] = est.T_start
-        if r == 1:
+        if r == 1 and direct is None:
             image_check = _image_check(args, module, source, policy.start, image_size, estimates)
             if image_check is not None and image_check.passed is False:
                 sys.stderr.write(f"dxq calibrate: warning: {image_check.message}\n")
-        weights, used, result = aggregate_round(estimates, args.data)
+        weights, used, result = (direct.weights, direct.used, direct.mean) if direct else aggregate_round(estimates, args.data)
         mean = result.mean.numpy()
         rows += round_rows(r, estimates, weights, result, used, truth)
         t, rpy = translation_and_rpy(mean)
@@ -529,7 +702,9 @@ def run(args: argparse.Namespace, argv: Sequence[str]) -> dict[str, Any]:
                 "inliers": int(result.inliers.sum()),
                 "threshold_cm": result.threshold * 100,
                 "translation_m": t,
+                **rotation_fields(mean),
                 "rotation_rpy_deg": rpy,
+                "correction_from_initial": correction_fields(next(iter(first_starts.values()), mean), mean),
                 "T": mean,
                 "errors": _mean_errors(mean, truth) if truth else {},
                 "skipped": sum(e.skipped is not None for e in estimates),
@@ -541,8 +716,8 @@ def run(args: argparse.Namespace, argv: Sequence[str]) -> dict[str, Any]:
     summary["image_check"] = None if image_check is None else image_check.as_dict()
     paths = _write_outputs(out, summary, rows)
     overlays = []
-    last = [row for row in rows if row["round"] == args.iterations]
-    for row in _pick_overlays(last, args.overlays):
+    last = [row for row in rows if row["round"] == len(methods)]
+    for row in _pick_overlays(last, args.overlays if module else 0):
         i = int(row["index"])
         T_first = first_starts.get(i, summary["initial"]["T"])
         sample, _ = prepare_sample(
@@ -551,6 +726,9 @@ def run(args: argparse.Namespace, argv: Sequence[str]) -> dict[str, Any]:
         if sample is not None:
             overlays.append((str(row["frame_id"]), frame_views(module, sample, mean, truth.get(i))))
     paths.append(write_report(out, summary, rows, overlays))
+    if direct is not None:  # the direct fit's per-axis confidence: extrinsic.yaml, report, terminal
+        append_to_outputs(out, direct.result)
+        summary["direct_lines"] = confidence_lines(direct.result)
     summary["paths"] = paths
     return summary
 
@@ -581,7 +759,7 @@ def _summary(
     T_initial = next(iter(first_starts.values())) if first_starts else mean
     summary: dict[str, Any] = {
         "command": "dxq calibrate " + " ".join(shlex.quote(a) for a in argv),
-        "checkpoint": str(args.ckpt),
+        "checkpoint": str(args.ckpt) if args.ckpt else "none (--method mi)",
         "data": f"{args.data} ({kind}, camera {camera})",
         "data_path": str(args.data),
         "kind": kind,
@@ -596,7 +774,8 @@ def _summary(
     }
     for name, T in (("initial", T_initial), ("final", mean)):
         t, rpy = translation_and_rpy(T)
-        summary[name] = {"T": T, "translation_m": t, "rotation_rpy_deg": rpy}
+        summary[name] = {"T": T, "translation_m": t, **rotation_fields(T), "rotation_rpy_deg": rpy}
+    summary["correction"] = correction_fields(T_initial, mean)
     if truth:
         summary["initial_errors"] = _mean_errors(first_starts, truth)
         summary["final_errors"] = _mean_errors(mean, truth)
@@ -615,7 +794,7 @@ def _write_outputs(out: Path, summary: dict[str, Any], rows: list[dict[str, Any]
         "frames": {k: summary[f"frames_{k}"] for k in ("total", "used", "rejected", "skipped")},
         "initial": {
             "T_cam_lidar": summary["initial"]["T"].tolist(),
-            **{k: summary["initial"][k] for k in ("translation_m", "rotation_rpy_deg")},
+            **{k: v for k, v in summary["initial"].items() if k != "T"},
         },
         "rounds": [
             {k: v for k, v in rd.items() if k != "T"} | {"T_cam_lidar": rd["T"].tolist()}
@@ -631,7 +810,7 @@ def _write_outputs(out: Path, summary: dict[str, Any], rows: list[dict[str, Any]
             "units": "E_t, E_x, E_y, E_z in cm; E_r, E_roll, E_pitch, E_yaw, geodesic_deg in degrees",
         }
     return [
-        write_extrinsic_yaml(out / "extrinsic.yaml", mean, extra),
+        write_extrinsic_yaml(out / "extrinsic.yaml", mean, extra, T_initial=summary["initial"]["T"]),
         write_kitti_tr(out / "extrinsic_kitti.txt", mean),
         write_frames_csv(out / "frames.csv", rows),
     ]
@@ -639,14 +818,8 @@ def _write_outputs(out: Path, summary: dict[str, Any], rows: list[dict[str, Any]
 
 def _print_summary(summary: dict[str, Any]) -> None:
     def pose(e: dict[str, Any]) -> str:
-        t, rpy = e["translation_m"], e["rotation_rpy_deg"]
-        return (
-            "t = ["
-            + ", ".join(f"{v:+.4f}" for v in t)
-            + "] m, rpy = ["
-            + ", ".join(f"{v:+.3f}" for v in rpy)
-            + "] deg"
-        )
+        t, q = e["translation_m"], e["rotation_quaternion_wxyz"]
+        return f"t = [{', '.join(f'{v:+.4f}' for v in t)}] m, q(wxyz) = [{', '.join(f'{v:+.5f}' for v in q)}]"
 
     print(
         f"dxq calibrate: {summary['frames_used']} of {summary['frames_total']} frames used "
@@ -654,6 +827,11 @@ def _print_summary(summary: dict[str, Any]) -> None:
     )
     print(f"  initial {pose(summary['initial'])}")
     print(f"  final   {pose(summary['final'])}")
+    c = summary["correction"]
+    print(
+        f"  correction inv(initial) @ final: t = [{', '.join(f'{v:+.4f}' for v in c['translation_m'])}] m, "
+        f"rpy = [{', '.join(f'{v:+.3f}' for v in c['rotation_rpy_deg'])}] deg ({c['angle_deg']:.3f} deg)"
+    )
     if summary["has_truth"]:
         a, b = summary["initial_errors"], summary["final_errors"]
         print(
@@ -663,6 +841,8 @@ def _print_summary(summary: dict[str, Any]) -> None:
     if check is not None:
         verdict = {True: "passed", False: "FAILED", None: "not testable"}[check["passed"]]
         print(f"  image check {verdict}: {check['message']}")
+    for line in summary.get("direct_lines", []):
+        print(f"  {line}")
     print(f"  {kitti_tr_line(summary['final']['T'])}")
     print("  written: " + ", ".join(str(p) for p in summary["paths"]))
 
@@ -683,6 +863,14 @@ def calibrate_main(argv: Sequence[str] | None = None) -> int:
     except (CalibrateError, DataError) as err:
         sys.stderr.write(f"dxq calibrate: error: {err}\n")
         return 2
+    except OSError as err:  # e.g. the disk filled up or --out turned read-only while writing
+        where = err.filename or args.out
+        message = f"{where}: {err.strerror or err}; --out {args.out} left as it was"
+        sys.stderr.write(f"dxq calibrate: error: {message}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write(f"dxq calibrate: interrupted; --out {args.out} left as it was\n")
+        return 130
     finally:
         torch.set_num_threads(threads)  # calibrate_main may be called from a longer-lived process
     _print_summary(summary)

@@ -1,7 +1,13 @@
-"""Reading DXQ-Net checkpoints with errors a user can act on."""
+"""Reading DXQ-Net checkpoints safely, with errors a user can act on.
+
+Checkpoints are read with ``torch.load(weights_only=True)``: tensors, numbers, strings and
+containers only. A pickled object that would run code while loading is refused, never executed;
+the project's own checkpoints need nothing more.
+"""
 
 from __future__ import annotations
 
+import pickle
 from pathlib import Path
 from typing import Any
 
@@ -14,14 +20,25 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
     """Load a Lightning checkpoint of :class:`~dxq_lightning.module.DXQNetModule` on the CPU.
 
     Raises:
-        ValueError: the file is missing, cannot be read by ``torch.load``, or is not a DXQ-Net
-            checkpoint (no ``state_dict`` with ``net.*`` weights).
+        ValueError: the file is missing, needs more than ``weights_only=True`` loading (it holds
+            pickled objects, which could run code), cannot be read by ``torch.load``, or is not a
+            DXQ-Net checkpoint (no ``state_dict`` with ``net.*`` weights).
     """
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"{path}: checkpoint file does not exist")
     try:
-        checkpoint = torch.load(path, map_location="cpu", weights_only=False)
+        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as err:
+        found = [line.strip() for line in str(err).splitlines() if "GLOBAL" in line]
+        if not found:  # not a pickle at all, or a corrupt one
+            problem = _weights_only_problem(err)
+            raise ValueError(f"{path}: not a readable PyTorch checkpoint ({problem})") from None
+        raise ValueError(
+            f"{path}: refused: the checkpoint holds pickled objects beyond tensors and plain values, "
+            f"which could run code when loaded ({found[0].rstrip('.')}); "
+            "DXQ-Net checkpoints never need them"
+        ) from None
     except Exception as err:  # noqa: BLE001 -- torch raises many types for a corrupt file
         raise ValueError(f"{path}: not a readable PyTorch checkpoint ({type(err).__name__}: {err})") from None
     state = checkpoint.get("state_dict") if isinstance(checkpoint, dict) else None
@@ -32,7 +49,54 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
     return checkpoint
 
 
+def _weights_only_problem(err: Exception) -> str:
+    """The line of torch's long ``weights_only`` message that says what is wrong."""
+    lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+    marker = next((i for i, line in enumerate(lines) if "WeightsUnpickler error" in line), None)
+    return lines[marker + 1] if marker is not None and marker + 1 < len(lines) else type(err).__name__
+
+
 def read_network_state(path: str | Path) -> dict[str, torch.Tensor]:
     """The network's ``state_dict`` (keys without the ``net.`` prefix) from a checkpoint."""
     state = read_checkpoint(path)["state_dict"]
     return {k[len(NETWORK_PREFIX) :]: v for k, v in state.items() if k.startswith(NETWORK_PREFIX)}
+
+
+RELEASE_KEYS = ("state_dict", "hyper_parameters", "hparams_name", "pytorch-lightning_version", "epoch", "global_step")
+"""What a released checkpoint keeps: the weights and what ``dxq test`` / ``calibrate`` need."""
+
+
+def export_release_checkpoint(
+    source: str | Path, target: str | Path, hparam_updates: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """Write the inference part of a training checkpoint: weights and hyper-parameters only.
+
+    The optimizer state (twice the weights for AdamW), the loops, callbacks and random-generator
+    states are dropped, so the file is about the size of the weights and loads with
+    ``torch.load(weights_only=True)``. It works with ``dxq test / validate / predict
+    --ckpt_path``, ``dxq calibrate --ckpt`` and ``--model.init_from`` (training continues as a new
+    stage with a fresh optimizer), not with ``dxq fit --ckpt_path`` (an exact resume needs the
+    optimizer).
+
+    Args:
+        source: a checkpoint written by ``dxq fit``.
+        target: the file to write (its folder is created).
+        hparam_updates: hyper-parameters to set in the copy, e.g. inference settings such as
+            ``{"pose_prior_strength": 0.1}``; unknown names raise ``ValueError``.
+
+    Returns:
+        The written dictionary.
+    """
+    checkpoint = read_checkpoint(source)
+    released = {k: checkpoint[k] for k in RELEASE_KEYS if k in checkpoint}
+    hparams = dict(released.get("hyper_parameters", {}))
+    unknown = sorted(set(hparam_updates or {}) - set(hparams))
+    if unknown:
+        raise ValueError(f"{source}: no hyper-parameters named {unknown}; known: {sorted(hparams)}")
+    hparams.update(hparam_updates or {})
+    hparams["init_from"] = None  # the weights are in the file; the training run's source may not exist
+    released["hyper_parameters"] = hparams
+    target = Path(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(released, target)
+    return released

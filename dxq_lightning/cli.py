@@ -12,7 +12,12 @@
 
 from __future__ import annotations
 
+import json
+import re
 import sys
+import warnings
+from argparse import ArgumentError
+from pathlib import Path
 from typing import Any
 
 from dxq_lightning.data.errors import DataError
@@ -22,6 +27,50 @@ TOOLS = {
     "calibrate": ("dxq_lightning.calibrate", "calibrate_main"),
 }
 
+WEIGHT_OPTIONS = ("size", "size_config", "radius", "context_input", "encoder_init", "depth_dilation")
+"""Model options the trained weights are tied to: with ``--ckpt_path`` they must match the checkpoint.
+
+Every other ``--model.*`` option given on the command line or in a config (the pose solver, the
+gate, Gauss-Newton iterations, the prior, GRU iterations, the correlation mode ...) overrides
+the checkpoint's hyper-parameters.
+"""
+
+LIGHTNING_CKPT_ALIASES = ("best", "last", "hpc")
+"""``--ckpt_path`` values Lightning resolves itself (no file of that name is read)."""
+
+
+def _comparable(value: Any) -> str:
+    """A canonical text of a hyper-parameter (tuples and lists alike, ``None`` and ``{}`` alike)."""
+    return json.dumps(value or None, sort_keys=True, default=str)
+
+
+def merge_checkpoint_hparams(
+    checkpoint_hparams: dict[str, Any], explicit: dict[str, Any], ckpt_path: str | Path
+) -> dict[str, Any]:
+    """The model options of a run from a checkpoint: its hyper-parameters, overridden by ``explicit``.
+
+    Args:
+        checkpoint_hparams: the checkpoint's ``hyper_parameters``.
+        explicit: the ``--model.*`` options the user gave (command line and configs, no defaults).
+        ckpt_path: the checkpoint, for the message.
+
+    Raises:
+        ValueError: an explicit option of :data:`WEIGHT_OPTIONS` differs from the checkpoint's.
+    """
+    conflicts = [
+        f"model.{key} {explicit[key]!r} (the checkpoint has {checkpoint_hparams[key]!r})"
+        for key in WEIGHT_OPTIONS
+        if key in explicit
+        and key in checkpoint_hparams
+        and _comparable(explicit[key]) != _comparable(checkpoint_hparams[key])
+    ]
+    if conflicts:
+        raise ValueError(
+            f"--ckpt_path {ckpt_path}: {'; '.join(conflicts)} contradicts the trained weights; "
+            "drop the option or set it to the checkpoint's value"
+        )
+    return {**checkpoint_hparams, **explicit}
+
 
 def _lightning_cli_class():
     from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint
@@ -30,7 +79,49 @@ def _lightning_cli_class():
     from dxq_lightning.callbacks import PredictionWriter
 
     class DXQLightningCLI(LightningCLI):
-        """LightningCLI with DXQ-Net defaults, fail-fast config errors and printed test tables."""
+        """LightningCLI with DXQ-Net defaults, fail-fast config errors and printed test tables.
+
+        With ``--ckpt_path`` the checkpoint is first read with ``weights_only=True`` (a file that
+        would run code is refused), and the ``--model.*`` options the user gave win over the
+        checkpoint's hyper-parameters (Lightning's own order is the reverse), except those the
+        weights are tied to (:data:`WEIGHT_OPTIONS`), which must agree.
+        """
+
+        def parse_arguments(self, parser, args) -> None:
+            super().parse_arguments(parser, args)
+            # What the user gave (command line and configs), without the defaults.
+            self.explicit_model: dict[str, Any] = {}
+            subcommand = self.config.get("subcommand")
+            if subcommand and (args is None or isinstance(args, (list, tuple))):
+                explicit = parser.parse_args(args, defaults=False)
+                model = explicit[subcommand].get("model")
+                self.explicit_model = model.as_dict() if hasattr(model, "as_dict") else dict(model or {})
+
+        def _parse_ckpt_path(self) -> None:
+            from dxq_lightning.checkpoints import read_checkpoint
+
+            subcommand = self.config.get("subcommand")
+            ckpt_path = self.config[subcommand].get("ckpt_path") if subcommand else None
+            name = str(ckpt_path or "")
+            if not name or name in LIGHTNING_CKPT_ALIASES or name.startswith("registry"):
+                return
+            try:
+                checkpoint = read_checkpoint(ckpt_path)
+                hparams = dict(checkpoint.get("hyper_parameters") or {})
+                hparams.pop("_instantiator", None)
+                if not hparams:
+                    return
+                merged = merge_checkpoint_hparams(hparams, self.explicit_model, ckpt_path)
+            except ValueError as err:
+                message = str(err)
+                self.parser.error(message if message.startswith("--ckpt_path") else f"--ckpt_path {message}")
+            self.config = self.parser.parse_object({subcommand: {"model": merged}}, self.config)
+
+        def _prepare_subcommand_kwargs(self, subcommand: str) -> dict[str, Any]:
+            kwargs = super()._prepare_subcommand_kwargs(subcommand)
+            if "weights_only" in kwargs and kwargs["weights_only"] is None:
+                kwargs["weights_only"] = True  # explicit, so no environment variable turns it off
+            return kwargs
 
         def add_arguments_to_parser(self, parser) -> None:
             parser.add_argument(
@@ -65,8 +156,28 @@ def _lightning_cli_class():
             # report it like jsonargparse reports an unknown key, without a traceback.
             try:
                 super().instantiate_classes()
+                self._check_model_against_data()
             except (ValueError, DataError) as err:
                 self.parser.error(str(err))
+
+        def _check_model_against_data(self) -> None:
+            """Errors that would otherwise end a started run: image size, ``init_from`` weights."""
+            from dxq_lightning.calibration.estimate import smallest_input
+            from dxq_lightning.module import load_network_weights
+
+            smallest = smallest_input(self.model)
+            size = getattr(self.datamodule, "image_size", None)
+            if size is not None and min(size) < smallest:
+                raise ValueError(
+                    f"data.image_size {list(size)}: the model needs both sides to be at least {smallest} "
+                    "(its correlation pyramid would vanish)"
+                )
+            init_from = self.model.hparams.get("init_from")
+            if self.subcommand == "fit" and init_from:
+                try:
+                    load_network_weights(self.model, init_from)
+                except ValueError as err:
+                    raise ValueError(f"model.init_from {err}") from None
 
         def after_fit(self) -> None:
             if not self.config[self.subcommand].get("test_after_fit"):
@@ -104,8 +215,65 @@ def run_lightning_cli(args: list[str] | None = None, run: bool = True) -> Any:
         seed_everything_default=0,
         save_config_kwargs={"overwrite": True},
         auto_configure_optimizers=False,
-        parser_kwargs={"prog": "dxq"},
+        parser_kwargs={"prog": "dxq", "exit_on_error": False},
     )
+
+
+PARSER_KEY = re.compile(r'Parser key "([^"]+)":(.*)')
+UNION_NOISE = ("Does not validate", "Subtypes:", "Errors:", "- ", "Given value")
+
+
+def one_line_error(message: str) -> str:
+    """jsonargparse's multi-line error as one line: ``full.key: what is wrong``.
+
+    A nested error (a value inside a union such as ``data.train``) reads
+    ``Parser key "data.train": ... Parser key "kind": Expected ...``; the keys are joined.
+    """
+    lines = [line.strip() for line in message.splitlines() if line.strip()]
+    keys: list[str] = []
+    for line in lines:
+        match = PARSER_KEY.fullmatch(line)
+        if match:
+            key = match.group(1)
+            keys.append(key if not keys or key.startswith(keys[-1] + ".") else f"{keys[-1]}.{key}")
+            if match.group(2).strip():
+                return f"{keys[-1]}: {match.group(2).strip()}"
+        elif keys and not line.startswith(UNION_NOISE):
+            return f"{keys[-1]}: {line}"
+    return " ".join(lines)
+
+
+def config_files(argv: list[str]) -> list[str]:
+    """The files of every ``--config`` / ``-c`` in ``argv``, in order."""
+    files = []
+    for i, arg in enumerate(argv):
+        if arg in ("--config", "-c") and i + 1 < len(argv):
+            files.append(argv[i + 1])
+        elif arg.startswith("--config="):
+            files.append(arg.split("=", 1)[1])
+    return files
+
+
+def check_config_files(argv: list[str]) -> None:
+    """Raise ``DataError`` naming the first ``--config`` file that is not readable YAML.
+
+    jsonargparse's own message does not say which of several stacked configs is broken.
+    """
+    import yaml
+
+    for name in config_files(argv):
+        path = Path(name)
+        if not path.is_file():
+            continue  # jsonargparse names a missing file itself
+        try:
+            yaml.safe_load(path.read_text())
+        except UnicodeDecodeError:
+            raise DataError(path, "--config: not a text file (not UTF-8)") from None
+        except yaml.YAMLError as err:
+            mark = getattr(err, "problem_mark", None)
+            where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
+            problem = getattr(err, "problem", None) or str(err).splitlines()[0]
+            raise DataError(path, f"--config: not valid YAML: {problem}{where}") from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -115,11 +283,27 @@ def main(argv: list[str] | None = None) -> int:
         module_name, function = TOOLS[argv[0]]
         module = __import__(module_name, fromlist=[function])
         return int(getattr(module, function)(argv[1:]) or 0)
+    subcommand = next((a for a in argv if not a.startswith("-")), "")
     try:
-        run_lightning_cli(argv)
-    except DataError as err:  # a bad file met during a run: say which, not where in our code
+        check_config_files(argv)
+    except DataError as err:
+        sys.stderr.write(f"dxq {subcommand}: error: {err}\n")
+        return 2
+    try:
+        with warnings.catch_warnings():
+            # LightningCLI warns when args are passed while sys.argv is set: that is how main works.
+            warnings.filterwarnings("ignore", message="LightningCLI's args parameter")
+            run_lightning_cli(argv)
+    except ArgumentError as err:  # a bad option or config: one line, no usage text
+        message = one_line_error(str(err))
+        sys.stderr.write(f"dxq {subcommand}: error: {message} (dxq {subcommand} --help lists the options)\n")
+        return 2
+    except DataError as err:  # a bad file: say which, not where in our code
         sys.stderr.write(f"dxq: error: {err}\n")
         return 1
+    except KeyboardInterrupt:
+        sys.stderr.write(f"dxq {subcommand}: interrupted\n")
+        return 130
     return 0
 
 

@@ -116,7 +116,8 @@ def check_outputs(out, n_rows, has_truth):
         "frame_id",
         "status",
         "tx_m",
-        "roll_deg",
+        "qw",
+        "corr_roll_deg",
         "T_23",
         "mean_sigma_px",
         "rms_px",
@@ -223,14 +224,13 @@ def test_rig_folder_two_rounds_and_the_aggregate_is_the_weighted_inlier_mean(che
     assert len(doc["rounds"]) == 2
     # Round 2 starts every frame from round 1's aggregate.
     round1 = np.array(doc["rounds"][0]["T_cam_lidar"])
-    t1, rpy1 = translation_and_rpy(round1)
+    q1 = Rotation.from_matrix(round1[:3, :3]).as_quat()[[3, 0, 1, 2]]
     for r in rows[4:]:
         np.testing.assert_allclose(
-            [float(r[c]) for c in ("start_tx_m", "start_ty_m", "start_tz_m")], t1, atol=1e-12
+            [float(r[c]) for c in ("start_tx_m", "start_ty_m", "start_tz_m")], round1[:3, 3], atol=1e-12
         )
-        np.testing.assert_allclose(
-            [float(r[c]) for c in ("start_roll_deg", "start_pitch_deg", "start_yaw_deg")], rpy1, atol=1e-9
-        )
+        q = np.array([float(r[c]) for c in ("start_qw", "start_qx", "start_qy", "start_qz")])
+        assert abs(float(q @ q1)) == pytest.approx(1.0, abs=1e-12)  # the same rotation (q ~ -q)
     # The final extrinsic is the weighted Karcher mean of round 2's inliers (independent log map).
     T = np.array(doc["T_cam_lidar"])
     inliers = [r for r in rows[4:] if r["status"] == "inlier"]

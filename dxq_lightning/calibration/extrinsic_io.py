@@ -33,10 +33,18 @@ from typing import Any
 import numpy as np
 import torch
 import yaml
+from scipy.spatial.transform import Rotation
 
 from dxq_lightning.data.errors import DataError
-from dxq_lightning.data.folder import as_rigid_transform
-from dxq_lightning.data.io import calib_values, homogeneous, read_calib_text, require_file, split_projection
+from dxq_lightning.data.io import (
+    as_rigid_transform,
+    calib_values,
+    homogeneous,
+    read_calib_text,
+    read_text,
+    require_file,
+    split_projection,
+)
 from dxq_lightning.geometry import matrix_to_euler
 
 YAML_KEYS = ("T_cam_lidar", "extrinsic", "T", "Tr")
@@ -61,7 +69,7 @@ def read_extrinsic(path: str | Path, camera: str | None = None) -> np.ndarray:
 
 
 def _read_structured(path: Path) -> np.ndarray:
-    text = path.read_text()
+    text = read_text(path, "a YAML/JSON extrinsic")
     try:
         data = json.loads(text) if path.suffix.lower() == ".json" else yaml.safe_load(text)
     except (json.JSONDecodeError, yaml.YAMLError) as err:
@@ -77,7 +85,7 @@ def _read_structured(path: Path) -> np.ndarray:
 def _camera_offset(calib: dict[str, str], key: str, path: Path) -> np.ndarray:
     if key not in calib:
         return np.eye(4)
-    _, offset = split_projection(calib_values(calib, key, (3, 4), path))
+    _, offset = split_projection(calib_values(calib, key, (3, 4), path), path, key)
     return offset
 
 
@@ -129,9 +137,62 @@ def translation_and_rpy(T: np.ndarray) -> tuple[list[float], list[float]]:
     return [float(v) for v in T[:3, 3]], [float(v) for v in rpy]
 
 
-def write_extrinsic_yaml(path: str | Path, T: np.ndarray, extra: dict[str, Any] | None = None) -> Path:
-    """Write ``T_cam_lidar`` (4 x 4), its translation and roll/pitch/yaw, and ``extra`` fields.
+def rotation_fields(T: np.ndarray) -> dict[str, list[float]]:
+    """The rotation of a ``(4, 4)`` without gimbal lock: unit quaternion and rotation vector.
 
+    Returns:
+        ``{"rotation_quaternion_wxyz": [w, x, y, z] (w >= 0), "rotation_vector_deg": axis * angle}``.
+        Both are well defined for every rotation, unlike roll/pitch/yaw at pitch +-90 deg (a
+        camera looking along the LiDAR's x axis, as on KITTI), where roll and yaw blur into one.
+    """
+    rotation = Rotation.from_matrix(np.asarray(T, dtype=np.float64)[:3, :3])
+    x, y, z, w = rotation.as_quat()
+    sign = -1.0 if w < 0 else 1.0
+    return {
+        "rotation_quaternion_wxyz": [float(sign * v) for v in (w, x, y, z)],
+        "rotation_vector_deg": [float(v) for v in np.degrees(rotation.as_rotvec())],
+    }
+
+
+def correction_fields(T_start: np.ndarray, T: np.ndarray) -> dict[str, Any]:
+    """The correction ``dT = inv(T_start) @ T`` from a start to a result, in small angles.
+
+    ``T = T_start @ dT``: the convention of ``dxq calibrate --perturb`` (``start = T @ inv(dT)``),
+    so a perfect result reports the ``--perturb`` values. A correction is a small rotation,
+    where roll/pitch/yaw are well conditioned, whatever the rig's own orientation.
+
+    Returns:
+        ``{"translation_m", "rotation_rpy_deg", "rotation_vector_deg", "angle_deg"}`` of ``dT``.
+    """
+    dT = np.linalg.inv(np.asarray(T_start, dtype=np.float64)) @ np.asarray(T, dtype=np.float64)
+    translation, rpy = translation_and_rpy(dT)
+    rotvec = rotation_fields(dT)["rotation_vector_deg"]
+    return {
+        "translation_m": translation,
+        "rotation_rpy_deg": rpy,
+        "rotation_vector_deg": rotvec,
+        "angle_deg": float(np.linalg.norm(rotvec)),
+    }
+
+
+CONVENTION = (
+    "T_cam_lidar maps LiDAR points into the camera frame (x_cam = R x_lidar + t) and is the source "
+    "of truth; rotation_quaternion_wxyz and rotation_vector_deg (axis times angle) describe R without "
+    "gimbal lock; roll/pitch/yaw are intrinsic Z-Y-X Euler angles, R = Rz(yaw) Ry(pitch) Rx(roll), "
+    "ill-conditioned near pitch +-90 deg; correction_from_initial is dT = inv(T_initial) @ T_cam_lidar"
+)
+
+
+def write_extrinsic_yaml(
+    path: str | Path,
+    T: np.ndarray,
+    extra: dict[str, Any] | None = None,
+    T_initial: np.ndarray | None = None,
+) -> Path:
+    """Write ``T_cam_lidar`` (4 x 4), its translation and rotation, and ``extra`` fields.
+
+    The rotation is given as a quaternion, a rotation vector and roll/pitch/yaw; with
+    ``T_initial``, also the correction from it (:func:`correction_fields`).
     :func:`read_extrinsic` reads the file back to the same matrix (17 significant digits).
     """
     path = Path(path)
@@ -139,12 +200,12 @@ def write_extrinsic_yaml(path: str | Path, T: np.ndarray, extra: dict[str, Any] 
     doc: dict[str, Any] = {
         "T_cam_lidar": [[float(v) for v in row] for row in np.asarray(T, dtype=np.float64)],
         "translation_m": translation,
+        **rotation_fields(T),
         "rotation_rpy_deg": rpy,
-        "convention": (
-            "T_cam_lidar maps LiDAR points into the camera frame (x_cam = R x_lidar + t); "
-            "roll/pitch/yaw are intrinsic Z-Y-X Euler angles, R = Rz(yaw) Ry(pitch) Rx(roll)"
-        ),
     }
+    if T_initial is not None:
+        doc["correction_from_initial"] = correction_fields(T_initial, T)
+    doc["convention"] = CONVENTION
     doc.update(extra or {})
     path.write_text(yaml.safe_dump(doc, sort_keys=False, width=120))
     return path
@@ -165,8 +226,10 @@ def write_kitti_tr(path: str | Path, T: np.ndarray) -> Path:
 
 __all__ = [
     "as_rigid_transform",
+    "correction_fields",
     "kitti_tr_line",
     "read_extrinsic",
+    "rotation_fields",
     "translation_and_rpy",
     "write_extrinsic_yaml",
     "write_kitti_tr",

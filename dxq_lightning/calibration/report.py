@@ -201,8 +201,10 @@ def write_report(
     Args:
         out_dir: the output folder.
         summary: what ``dxq calibrate`` computed: ``command``, ``checkpoint``, ``data``,
-            ``image_size``, ``initial`` / ``final`` (``{"T", "translation_m", "rotation_rpy_deg"}``),
-            ``rounds`` (list of per-round dicts), ``has_truth``, and with ground truth
+            ``image_size``, ``initial`` / ``final`` (``{"T", "translation_m",
+            "rotation_quaternion_wxyz", "rotation_vector_deg"}``), ``correction`` (from
+            :func:`~dxq_lightning.calibration.extrinsic_io.correction_fields`), ``rounds`` (list of
+            per-round dicts with ``correction_from_initial``), ``has_truth``, and with ground truth
             ``initial_errors`` / ``final_errors`` (``E_t`` cm, ``E_r`` deg ...).
         rows: the ``frames.csv`` rows (every round).
         overlays: ``(title, views)`` of the frames to draw.
@@ -241,9 +243,18 @@ def write_report(
     body = []
     for name in ("initial", "final"):
         e = summary[name]
-        body.append([name, *e["translation_m"], *e["rotation_rpy_deg"]])
+        body.append([name, *e["translation_m"], *e["rotation_quaternion_wxyz"]])
+    parts.append(_table(["extrinsic", "x (m)", "y (m)", "z (m)", "qw", "qx", "qy", "qz"], body))
+    c = summary["correction"]
     parts.append(
-        _table(["extrinsic", "x (m)", "y (m)", "z (m)", "roll (deg)", "pitch (deg)", "yaw (deg)"], body)
+        "<p>Correction <code>inv(initial) @ final</code> (small angles, well conditioned whatever the "
+        "rig's orientation; the 4x4 matrix in <code>extrinsic.yaml</code> is the source of truth):</p>"
+    )
+    parts.append(
+        _table(
+            ["", "x (m)", "y (m)", "z (m)", "roll (deg)", "pitch (deg)", "yaw (deg)", "angle (deg)"],
+            [["correction", *c["translation_m"], *c["rotation_rpy_deg"], c["angle_deg"]]],
+        )
     )
     check = summary.get("image_check")
     if check is not None:
@@ -260,7 +271,7 @@ def write_report(
         parts.append(_table(["", *keys], body))
     body = [
         [r["round"], r["frames_used"], r["inliers"], f"{r['threshold_cm']:.3g}",
-         *r["translation_m"], *r["rotation_rpy_deg"],
+         *r["correction_from_initial"]["translation_m"], *r["correction_from_initial"]["rotation_rpy_deg"],
          *([r["errors"]["E_t"], r["errors"]["E_r"]] if summary.get("has_truth") else [])]
         for r in rounds
     ]  # fmt: skip
@@ -269,14 +280,15 @@ def write_report(
         "frames",
         "inliers",
         "threshold (cm)",
-        "x (m)",
-        "y (m)",
-        "z (m)",
-        "roll",
-        "pitch",
-        "yaw",
+        "dx (m)",
+        "dy (m)",
+        "dz (m)",
+        "droll (deg)",
+        "dpitch (deg)",
+        "dyaw (deg)",
     ]
     parts.append("<h3>Rounds</h3>")
+    parts.append("<p class='note'>Each round's aggregate as a correction of the initial extrinsic.</p>")
     parts.append(_table(header + (["E_t (cm)", "E_r (deg)"] if summary.get("has_truth") else []), body))
 
     if overlays:

@@ -2,7 +2,7 @@
 
 The sample keeps the scan as points; the sparse depth image and the ground-truth flow are
 rendered later, batched on the device, at the network resolution with the adjusted K
-(never by resizing a rendered depth image, NOTES §3).
+(never by resizing a rendered depth image, docs/design.md §3).
 """
 
 from __future__ import annotations

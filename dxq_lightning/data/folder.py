@@ -28,7 +28,14 @@ import yaml
 
 from dxq_lightning.data.errors import DataError
 from dxq_lightning.data.frame import Frame
-from dxq_lightning.data.io import homogeneous, read_image_rgb, read_velodyne_bin, require_dir, require_file
+from dxq_lightning.data.io import (
+    as_rigid_transform,
+    read_image_rgb,
+    read_text,
+    read_velodyne_bin,
+    require_dir,
+    require_file,
+)
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 POINT_SUFFIXES = (".bin", ".npy", ".pcd")
@@ -143,46 +150,6 @@ class RigFolder:
 
 
 # -- calib.yaml ----------------------------------------------------------------------------
-ORTHONORMAL_TOLERANCE = 1e-3
-"""Largest ``|R^T R - I|`` accepted in an extrinsic (which is then snapped to the nearest rotation)."""
-
-
-def as_rigid_transform(values: Any, path: str | Path, what: str = "extrinsic") -> np.ndarray:
-    """Turn 16/12 numbers, a 4 x 4 or a 3 x 4 into a checked ``(4, 4)`` float64 rigid transform.
-
-    Raises:
-        DataError: wrong count, non-numeric or non-finite values, or not a rotation + translation.
-    """
-    try:
-        M = np.asarray(values, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise DataError(path, f"{what}: expected numbers, got {str(values)[:80]!r}") from None
-    if M.size == 16:
-        M = M.reshape(4, 4)
-    elif M.size == 12:
-        M = homogeneous(M.reshape(3, 4))
-    else:
-        raise DataError(
-            path, f"{what}: expected a 4x4 or 3x4 matrix (16 or 12 numbers), got {M.size} numbers"
-        )
-    if not np.isfinite(M).all():
-        raise DataError(path, f"{what}: holds a non-finite value")
-    if not np.allclose(M[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
-        raise DataError(path, f"{what}: last row must be 0 0 0 1, got {M[3].tolist()}")
-    R = M[:3, :3]
-    deviation = float(np.abs(R.T @ R - np.eye(3)).max())
-    if deviation > ORTHONORMAL_TOLERANCE or np.linalg.det(R) <= 0:
-        raise DataError(
-            path,
-            f"{what}: the 3x3 block is not a rotation (|R^T R - I| = {deviation:.2g}, "
-            f"det = {np.linalg.det(R):.3g}); expected a rigid LiDAR -> camera transform",
-        )
-    if deviation > 1e-12:  # nearest rotation: removes the rounding of 7-digit KITTI files
-        U, _, Vt = np.linalg.svd(R)
-        M[:3, :3] = U @ Vt
-    return M
-
-
 def _first_key(calib: dict[str, Any], names: tuple[str, ...]) -> Any:
     for name in names:
         if name in calib:
@@ -213,7 +180,7 @@ def read_rig_calibration(path: str | Path) -> dict[str, Any]:
     """
     path = Path(path)
     try:
-        calib = yaml.safe_load(path.read_text())
+        calib = yaml.safe_load(read_text(path, "a calib.yaml"))
     except yaml.YAMLError as err:
         raise DataError(path, f"not valid YAML: {str(err).splitlines()[0]}") from None
     if not isinstance(calib, dict):

@@ -8,6 +8,8 @@ that names the path and the problem, instead of a bare NumPy or OpenCV traceback
 - :func:`read_calib_text` / :func:`calib_values`: ``key: v1 v2 ...`` calibration text.
 - :func:`read_matrix_text`: a file holding one bare matrix (KITTI-360 ``calib_cam_to_velo.txt``).
 - :func:`split_projection`: ``P = K [I | t]`` into ``K`` and the camera offset transform.
+- :func:`as_rigid_transform`: numbers into a checked rigid ``(4, 4)`` (every reader's extrinsic).
+- :func:`read_text`: a text file, or a ``DataError`` when it is binary or unreadable.
 - :class:`PairedFrameReader`: the lazy "scan + image + calibration" sequence the readers share.
 """
 
@@ -15,6 +17,7 @@ from __future__ import annotations
 
 import warnings
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -47,6 +50,17 @@ def require_file(path: str | Path, what: str) -> Path:
     return path
 
 
+def read_text(path: str | Path, what: str) -> str:
+    """The UTF-8 text of ``path``; a ``DataError`` (not a ``UnicodeDecodeError``) for a binary file."""
+    path = Path(path)
+    try:
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as err:
+        raise DataError(path, f"not a text file (byte {err.start} is not UTF-8); expected {what}") from None
+    except OSError as err:
+        raise DataError(path, f"cannot be read ({err.strerror or err}); expected {what}") from None
+
+
 def list_stems(folder: Path, suffix: str) -> dict[str, Path]:
     """Files ``folder/*<suffix>`` keyed by stem (name without the suffix), sorted by stem."""
     return {p.stem: p for p in sorted(folder.glob(f"*{suffix}")) if p.is_file()}
@@ -69,6 +83,8 @@ def read_velodyne_bin(path: str | Path) -> np.ndarray:
     """
     path = require_file(path, "Velodyne scan (.bin)")
     size = path.stat().st_size
+    if size == 0:
+        warnings.warn(f"{path}: empty scan (0 bytes), the frame has no points", stacklevel=2)
     if size % POINT_BYTES != 0:
         raise DataError(
             path,
@@ -123,7 +139,7 @@ def read_calib_text(path: str | Path) -> dict[str, str]:
     """
     path = require_file(path, "calibration file")
     entries: dict[str, str] = {}
-    for number, line in enumerate(path.read_text().splitlines(), start=1):
+    for number, line in enumerate(read_text(path, "a 'key: values' calibration file").splitlines(), start=1):
         if not line.strip():
             continue
         key, sep, value = line.partition(":")
@@ -171,7 +187,8 @@ def read_matrix_text(path: str | Path, shape: tuple[int, ...]) -> np.ndarray:
         DataError: the file is missing or holds the wrong number of values.
     """
     path = require_file(path, "calibration file")
-    return _parse_floats(path.read_text(), int(np.prod(shape)), path, "the file").reshape(shape)
+    text = read_text(path, "a calibration matrix")
+    return _parse_floats(text, int(np.prod(shape)), path, "the file").reshape(shape)
 
 
 def homogeneous(M: np.ndarray) -> np.ndarray:
@@ -181,7 +198,9 @@ def homogeneous(M: np.ndarray) -> np.ndarray:
     return T
 
 
-def split_projection(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def split_projection(
+    P: np.ndarray, path: str | Path = "projection matrix", key: str = "P"
+) -> tuple[np.ndarray, np.ndarray]:
     """Split a rectified projection ``P = K [I | t]`` into ``K`` and ``[[I, t], [0, 1]]``.
 
     ``t = K^-1 p4`` is the camera's offset from the rectified reference camera (the
@@ -190,14 +209,69 @@ def split_projection(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
     Args:
         P: ``(3, 4)`` with an upper-triangular, invertible left block.
+        path, key: the file and entry ``P`` came from, for the message.
 
     Returns:
         ``K`` ``(3, 3)`` and the offset ``(4, 4)``, both float64.
+
+    Raises:
+        DataError: ``K`` is not a pinhole matrix (focal lengths > 0, last row ``0 0 1``).
     """
     K = np.array(P[:, :3], dtype=np.float64)
+    if not (K[0, 0] > 0 and K[1, 1] > 0 and np.allclose(K[2], [0.0, 0.0, 1.0], atol=1e-6)):
+        raise DataError(
+            path,
+            f"key {key!r}: the left 3x3 block is not a camera matrix (need fx, fy > 0 and a last row "
+            f"0 0 1; got {np.round(K, 4).tolist()})",
+        )
     offset = np.eye(4)
     offset[:3, 3] = np.linalg.solve(K, P[:, 3])
     return K, offset
+
+
+ORTHONORMAL_TOLERANCE = 1e-3
+"""Largest ``|R^T R - I|`` accepted in an extrinsic (which is then snapped to the nearest rotation)."""
+
+
+def as_rigid_transform(
+    values: Any, path: str | Path, what: str = "extrinsic", snap: bool = True
+) -> np.ndarray:
+    """Turn 16/12 numbers, a 4 x 4 or a 3 x 4 into a checked ``(4, 4)`` float64 rigid transform.
+
+    ``snap=True`` replaces the 3x3 block by the nearest rotation (removing the rounding of
+    7-digit files); the dataset readers pass ``False`` to keep the published values exactly.
+
+    Raises:
+        DataError: wrong count, non-numeric or non-finite values, or not a rotation + translation.
+    """
+    try:
+        M = np.asarray(values, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise DataError(path, f"{what}: expected numbers, got {str(values)[:80]!r}") from None
+    if M.size == 16:
+        M = M.reshape(4, 4)
+    elif M.size == 12:
+        M = homogeneous(M.reshape(3, 4))
+    else:
+        raise DataError(
+            path, f"{what}: expected a 4x4 or 3x4 matrix (16 or 12 numbers), got {M.size} numbers"
+        )
+    if not np.isfinite(M).all():
+        raise DataError(path, f"{what}: holds a non-finite value")
+    if not np.allclose(M[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
+        raise DataError(path, f"{what}: last row must be 0 0 0 1, got {M[3].tolist()}")
+    R = M[:3, :3]
+    deviation = float(np.abs(R.T @ R - np.eye(3)).max())
+    if deviation > ORTHONORMAL_TOLERANCE or np.linalg.det(R) <= 0:
+        raise DataError(
+            path,
+            f"{what}: the 3x3 block is not a rotation (|R^T R - I| = {deviation:.2g}, "
+            f"det = {np.linalg.det(R):.3g}); expected a rigid LiDAR -> camera transform",
+        )
+    if snap and deviation > 1e-12:  # nearest rotation: removes the rounding of 7-digit KITTI files
+        U, _, Vt = np.linalg.svd(R)
+        M[:3, :3] = U @ Vt
+    return M
 
 
 class PairedFrameReader:

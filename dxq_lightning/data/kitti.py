@@ -25,6 +25,7 @@ import numpy as np
 
 from dxq_lightning.data.io import (
     PairedFrameReader,
+    as_rigid_transform,
     calib_values,
     check_image_size,
     check_principal_point,
@@ -47,6 +48,11 @@ KITTI_CAMERAS = ("image_0", "image_1", "image_2", "image_3")
 
 KITTI_RAW_CAMERAS = ("image_00", "image_01", "image_02", "image_03")
 """Raw camera folders; ``image_0N`` uses ``P_rect_0N`` and ``S_rect_0N``. 02 and 03 are colour."""
+
+
+def _rotation(R: np.ndarray, path: Path, key: str) -> np.ndarray:
+    """A rectifying rotation ``(3, 3)`` as a checked ``(4, 4)`` (a scaled or sheared one is refused)."""
+    return as_rigid_transform(homogeneous(R), path, f"key {key!r}", snap=False)
 
 
 def _check_camera(camera: str, allowed: Sequence[str]) -> None:
@@ -94,8 +100,9 @@ class KittiOdometry(PairedFrameReader):
             folder = require_dir(base / seq, f"odometry sequence {seq}")
             calib_path = folder / "calib.txt"
             calib = read_calib_text(calib_path)
-            K, offset = split_projection(calib_values(calib, key, (3, 4), calib_path))
-            Tr = homogeneous(calib_values(calib, "Tr", (3, 4), calib_path))
+            K, offset = split_projection(calib_values(calib, key, (3, 4), calib_path), calib_path, key)
+            Tr = calib_values(calib, "Tr", (3, 4), calib_path)
+            Tr = as_rigid_transform(Tr, calib_path, "key 'Tr'", snap=False)
             self._calib[seq] = (K, offset @ Tr, calib_path)
             seq_scans = list_stems(require_dir(folder / "velodyne", "Velodyne folder"), ".bin")
             seq_images = list_stems(require_dir(folder / camera, f"{camera} folder"), ".png")
@@ -159,9 +166,11 @@ class KittiObject(PairedFrameReader):
     def _calibration(self, index, image_size, image_path):
         calib_path = self._calib_dir / f"{self._stems[index]}.txt"
         calib = read_calib_text(calib_path)
-        K, offset = split_projection(calib_values(calib, self._key, (3, 4), calib_path))
-        R0 = homogeneous(calib_values(calib, "R0_rect", (3, 3), calib_path))
-        Tr = homogeneous(calib_values(calib, "Tr_velo_to_cam", (3, 4), calib_path))
+        P = calib_values(calib, self._key, (3, 4), calib_path)
+        K, offset = split_projection(P, calib_path, self._key)
+        R0 = _rotation(calib_values(calib, "R0_rect", (3, 3), calib_path), calib_path, "R0_rect")
+        Tr = calib_values(calib, "Tr_velo_to_cam", (3, 4), calib_path)
+        Tr = as_rigid_transform(Tr, calib_path, "key 'Tr_velo_to_cam'", snap=False)
         check_principal_point(K, image_size, image_path, calib_path)
         return K, offset @ R0 @ Tr
 
@@ -200,15 +209,20 @@ class KittiRaw(PairedFrameReader):
         cam_calib = read_calib_text(cam_path)
         velo_calib = read_calib_text(velo_path)
         n = camera[-2:]
-        K, offset = split_projection(calib_values(cam_calib, f"P_rect_{n}", (3, 4), cam_path))
-        R_rect = homogeneous(calib_values(cam_calib, "R_rect_00", (3, 3), cam_path))
-        velo_to_cam = homogeneous(
+        K, offset = split_projection(
+            calib_values(cam_calib, f"P_rect_{n}", (3, 4), cam_path), cam_path, f"P_rect_{n}"
+        )
+        R_rect = _rotation(calib_values(cam_calib, "R_rect_00", (3, 3), cam_path), cam_path, "R_rect_00")
+        velo_to_cam = as_rigid_transform(
             np.hstack(
                 [
                     calib_values(velo_calib, "R", (3, 3), velo_path),
                     calib_values(velo_calib, "T", (3, 1), velo_path),
                 ]
-            )
+            ),
+            velo_path,
+            "keys 'R' + 'T'",
+            snap=False,
         )
         self._K = K
         self._T = offset @ R_rect @ velo_to_cam

@@ -15,6 +15,7 @@ import numpy as np
 from dxq_lightning.data.errors import DataError
 from dxq_lightning.data.io import (
     PairedFrameReader,
+    as_rigid_transform,
     calib_values,
     check_image_size,
     homogeneous,
@@ -98,11 +99,21 @@ class Kitti360(PairedFrameReader):
         n = camera[-2:]
         self._persp_path = calib_dir / "perspective.txt"
         persp = read_calib_text(self._persp_path)
-        K, offset = split_projection(calib_values(persp, f"P_rect_{n}", (3, 4), self._persp_path))
-        R_rect = homogeneous(calib_values(persp, f"R_rect_{n}", (3, 3), self._persp_path))
+        K, offset = split_projection(
+            calib_values(persp, f"P_rect_{n}", (3, 4), self._persp_path), self._persp_path, f"P_rect_{n}"
+        )
+        R_rect = as_rigid_transform(
+            homogeneous(calib_values(persp, f"R_rect_{n}", (3, 3), self._persp_path)),
+            self._persp_path,
+            f"key 'R_rect_{n}'",
+            snap=False,
+        )
         self._size_key = f"S_rect_{n}"
         self._size_wh = calib_values(persp, self._size_key, (2,), self._persp_path)
-        cam0_to_velo = homogeneous(read_matrix_text(calib_dir / "calib_cam_to_velo.txt", (3, 4)))
+        velo_path = calib_dir / "calib_cam_to_velo.txt"
+        cam0_to_velo = as_rigid_transform(
+            read_matrix_text(velo_path, (3, 4)), velo_path, "the matrix", snap=False
+        )
         if camera == "image_00":
             return K, offset @ R_rect @ np.linalg.inv(cam0_to_velo)
 
@@ -114,8 +125,12 @@ class Kitti360(PairedFrameReader):
                 "image_00 -> Velodyne (calib_cam_to_velo.txt only covers image_00)",
             )
         to_pose = read_calib_text(pose_path)
-        cam0_to_pose = homogeneous(calib_values(to_pose, "image_00", (3, 4), pose_path))
-        cam1_to_pose = homogeneous(calib_values(to_pose, "image_01", (3, 4), pose_path))
+        cam0_to_pose = as_rigid_transform(
+            calib_values(to_pose, "image_00", (3, 4), pose_path), pose_path, "key 'image_00'", snap=False
+        )
+        cam1_to_pose = as_rigid_transform(
+            calib_values(to_pose, "image_01", (3, 4), pose_path), pose_path, "key 'image_01'", snap=False
+        )
         cam1_to_velo = cam0_to_velo @ np.linalg.inv(cam0_to_pose) @ cam1_to_pose
         return K, R_rect @ np.linalg.inv(cam1_to_velo)
 

@@ -1,0 +1,41 @@
+"""A released checkpoint (weights + hyper-parameters) tests exactly like the training checkpoint."""
+
+from __future__ import annotations
+
+import csv
+
+import pytest
+import torch
+
+from dxq_lightning.checkpoints import export_release_checkpoint
+from dxq_lightning.cli import main
+
+
+def _test_rows(cfg, ckpt, root, capsys):
+    assert main(["test", "--config", str(cfg), "--ckpt_path", str(ckpt), "--trainer.default_root_dir", str(root)]) == 0
+    capsys.readouterr()
+    frames = next(root.rglob("test_frames.csv"))
+    return list(csv.DictReader(frames.open()))
+
+
+def test_release_checkpoint_is_small_safe_and_tests_identically(tiny_trained_run, tmp_path, capsys):
+    cfg, ckpt = tiny_trained_run
+    released_path = tmp_path / "release" / "model.ckpt"
+    export_release_checkpoint(ckpt, released_path, {"gate_threshold": 0.4})
+    released = torch.load(released_path, map_location="cpu", weights_only=True)
+    assert "optimizer_states" not in released and "loops" not in released
+    assert released_path.stat().st_size < ckpt.stat().st_size
+    assert released["hyper_parameters"]["gate_threshold"] == 0.4
+    original = torch.load(ckpt, map_location="cpu", weights_only=True)
+    for key, value in original["state_dict"].items():
+        assert torch.equal(released["state_dict"][key], value)
+
+    # With the training run's gate, the release reproduces the original's test rows exactly.
+    same_gate = tmp_path / "same.ckpt"
+    export_release_checkpoint(ckpt, same_gate)
+    rows_original = _test_rows(cfg, ckpt, tmp_path / "a", capsys)
+    rows_released = _test_rows(cfg, same_gate, tmp_path / "b", capsys)
+    assert [r["calibrated_E_r"] for r in rows_released] == [r["calibrated_E_r"] for r in rows_original]
+
+    with pytest.raises(ValueError, match="no hyper-parameters named"):
+        export_release_checkpoint(ckpt, tmp_path / "x.ckpt", {"not_an_option": 1})
