@@ -139,7 +139,7 @@ def main() -> None:
     if not args.ckpt.is_file():
         parser.error(f"--ckpt {args.ckpt}: no such file")
     torch.set_num_threads(args.threads)
-    module = DXQNetModule.load_from_checkpoint(args.ckpt, map_location="cpu").eval()
+    module = DXQNetModule.load_from_checkpoint(args.ckpt, map_location="cpu", weights_only=True).eval()
     size = tuple(args.image_size)
 
     print(f"checkpoint: {args.ckpt}")

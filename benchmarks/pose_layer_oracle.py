@@ -178,7 +178,7 @@ def main() -> None:
     generator = torch.Generator().manual_seed(0)
     module = None
     if args.ckpt is not None:
-        module = DXQNetModule.load_from_checkpoint(args.ckpt, map_location="cpu").eval()
+        module = DXQNetModule.load_from_checkpoint(args.ckpt, map_location="cpu", weights_only=True).eval()
     size = tuple(args.image_size)
     batches = test_batches(args.frames, size, args.batch_size, module, args.max_points or None)
     gn_iterations = args.gn_iterations or (module.pose_layer.iterations if module is not None else 10)

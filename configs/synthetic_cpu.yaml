@@ -1,28 +1,32 @@
-# The embedded default and the README's main job: no dataset, no GPU, no download.
-# Generates procedural LiDAR-camera street scenes (dxq_lightning.data.synthetic), trains the
-# small DXQ-Net on the CPU, tests it on held-out scenes and prints the paper-format table.
+# The embedded default: procedural LiDAR-camera street scenes (dxq_lightning.data.synthetic), the
+# small DXQ-Net at 128 x 416, and a held-out test set. No dataset, no GPU, no download.
 #
-#   dxq fit --config configs/synthetic_cpu.yaml
+# The README's main job tests the shipped model on the held-out scenes (about a minute):
 #
-# The training scenes are generated once (~30 s) and cached under runs/synthetic_cpu/data;
-# validation and test scenes are generated on the fly from their own seeds (held out).
-# The test report (table, per-frame CSV, CDF plots) lands in the run's log folder.
+#   dxq test --config configs/synthetic_cpu.yaml --ckpt_path checkpoints/dxq_small_synthetic.ckpt
 #
-# Differences from the paper's recipe, all for a short CPU run (README, "Status"):
+# The shipped model was trained from scratch by the recipe in checkpoints/README.md, which stacks a
+# stage config on this file (configs/recipe/stage*.yaml, hours on 2 CPU cores). On its own,
+# `dxq fit --config configs/synthetic_cpu.yaml` is a short from-scratch run (5 epochs of the 256
+# scenes cached under runs/synthetic_cpu/data; ~20-25 min), too short to learn the horizontal flow.
+#
+# Differences from the paper's recipe, all for CPU-scale training (docs/design.md §8):
 #   - the small network (1.5 M parameters) at 128 x 416 with 6 GRU iterations;
+#   - every LiDAR point in view (max_points: null) and a 3 x 3 depth max filter (depth_dilation):
+#     a random subset of a few thousand points makes the depth image speckle;
 #   - beta-NLL (nll_beta: 1) so the flow gets the plain L1 gradient while sigma is learnt;
-#   - a Gaussian prior on the pose correction in the Gauss-Newton layer (pose_prior_strength):
-#     the flow of a few minutes of CPU training is too noisy to observe the translation,
-#     and without the prior its errors leak into the translation estimate. At strength 1 the prior
-#     also caps the translation correction at about a third, even for perfect flow
-#     (benchmarks/pose_layer_oracle.py); a model with good flow should use 0 to 0.1;
-#   - learning rate 4e-4 instead of 3e-5 (hundreds of steps, not 80 epochs).
+#   - an auxiliary cross-entropy on the correlation (feature_loss_weight), which teaches the
+#     encoders to match directly;
+#   - a weak Gaussian prior on the pose correction (pose_prior_strength: 0.1): it steadies the
+#     translation of noisy flow; at 1 it would cap the translation correction at about a third
+#     even for perfect flow (benchmarks/pose_layer_oracle.py);
+#   - learning rate 4e-4 instead of 3e-5 (thousands of steps, not 80 epochs).
 #
 # Every scene's true camera is turned by N(0, 3 deg) per axis about the nominal rig
 # (rig_rotation_deg: 3). With a nearly fixed rig (the generator's default 0.6 deg, like KITTI) the
 # network learns that one extrinsic and reads roll and pitch errors off the LiDAR's scan pattern,
-# without looking at the image (README, "Status"; benchmarks/image_swap_control.py). The test scenes
-# vary the same way, so the table measures matching against the image, not memory of a rig.
+# without looking at the image (docs/experiments.md; benchmarks/image_swap_control.py). The test
+# scenes vary the same way, so the table measures matching against the image, not memory of a rig.
 seed_everything: 0
 test_after_fit: true
 trainer:
@@ -41,7 +45,9 @@ model:
   nll_beta: 1.0
   pose_loss: true
   pose_weight: 10.0
-  pose_prior_strength: 1.0
+  pose_prior_strength: 0.1
+  depth_dilation: 3
+  feature_loss_weight: 0.5
   gn_iterations: 10
   gate_threshold: 0.5
   lr: 4.0e-4
@@ -75,6 +81,6 @@ data:
   max_translation: 0.10
   max_rotation_deg: 5.0
   test_seed: 0
-  max_points: 6000
+  max_points: null
   batch_size: 4
   num_workers: 0

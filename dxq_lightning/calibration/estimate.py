@@ -49,7 +49,7 @@ def load_model(path: str | Path, device: str | torch.device = "cpu"):
 
     checkpoint = read_checkpoint(path)
     try:
-        module = DXQNetModule.load_from_checkpoint(path, map_location="cpu")
+        module = DXQNetModule.load_from_checkpoint(path, map_location="cpu", weights_only=True)
     except Exception as err:  # noqa: BLE001 - e.g. hyper-parameters of another version
         raise ValueError(f"{path}: DXQ-Net checkpoint does not load ({type(err).__name__}: {err})") from None
     return module.to(device).eval(), checkpoint

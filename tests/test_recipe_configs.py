@@ -1,0 +1,73 @@
+"""The CPU training recipe (checkpoints/README.md) as shipped, only made tiny: stage 1 trains the
+encoders alone, stage 2 starts from its weights and trains everything, both log CSV curves."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import torch
+
+from dxq_lightning.cli import main
+
+TINY = "[64, 208]"
+
+
+def _loggers(root):
+    return json.dumps(
+        [
+            {"class_path": "lightning.pytorch.loggers.TensorBoardLogger", "init_args": {"save_dir": str(root)}},
+            {"class_path": "lightning.pytorch.loggers.CSVLogger", "init_args": {"save_dir": str(root), "name": "csv"}},
+        ]
+    )
+
+
+def _shrunk(stage_config, root, cache, steps):
+    return [
+        "fit",
+        "--config", "configs/synthetic_cpu.yaml",
+        "--config", stage_config,
+        "--trainer.max_steps", str(steps),
+        "--trainer.val_check_interval", "2",
+        "--trainer.default_root_dir", str(root),
+        "--trainer.logger", _loggers(root),
+        "--trainer.enable_progress_bar", "false",
+        "--trainer.log_every_n_steps", "1",
+        "--model.iterations", "2",
+        "--data.train.num_frames", "4",
+        "--data.train.render_size", TINY,
+        "--data.train.root", str(cache),
+        "--data.val.num_frames", "2",
+        "--data.val.render_size", TINY,
+        "--data.test.num_frames", "2",
+        "--data.test.render_size", TINY,
+        "--data.image_size", TINY,
+        "--data.batch_size", "2",
+    ]  # fmt: skip
+
+
+def test_recipe_stages_chain_through_init_from(tmp_path, capsys):
+    stage1, stage2, cache = tmp_path / "stage1", tmp_path / "stage2", tmp_path / "cache"
+    assert main(_shrunk("configs/recipe/stage1_encoders.yaml", stage1, cache, 2)) == 0
+    first = torch.load(next(stage1.rglob("last.ckpt")), map_location="cpu", weights_only=True)
+    assert first["hyper_parameters"]["feature_warmup_steps"] > 0
+    rows = list(csv.DictReader(next(stage1.rglob("metrics.csv")).open()))
+    assert any(r.get("val_match_u_err") for r in rows) and any(r.get("train_feature_loss") for r in rows)
+    # stage 1 moved only the encoders: the GRU is still at its initialisation in stage 2's start
+    assert any(k.startswith("net.update_block") for k in first["state_dict"])
+
+    argv = _shrunk("configs/recipe/stage2_full.yaml", stage2, cache, 2)
+    argv += ["--model.init_from", str(next(stage1.rglob("last.ckpt")))]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "| calibrated | Mean |" in out  # stage 2 ends with the test table
+    second = torch.load(next(stage2.rglob("last.ckpt")), map_location="cpu", weights_only=True)
+    hp = second["hyper_parameters"]
+    assert hp["feature_warmup_steps"] == 0 and hp["feature_loss_weight"] > 0 and hp["depth_dilation"] == 3
+    # the run started from stage 1's encoders: after 2 small steps they are still close to them
+    key = "net.rgb_encoder.stem.0.weight"
+    delta = (second["state_dict"][key] - first["state_dict"][key]).abs().max()
+    fresh = torch.load(next(stage1.rglob("last.ckpt")), map_location="cpu", weights_only=True)["state_dict"][key]
+    assert delta < 0.1 * fresh.abs().max()
+    rows = list(csv.DictReader(next(stage2.rglob("metrics.csv")).open()))
+    assert any(r.get("val_flow_u_corr") for r in rows) and any(r.get("train_flow_loss") for r in rows)
