@@ -100,3 +100,38 @@ def export_release_checkpoint(
     target.parent.mkdir(parents=True, exist_ok=True)
     torch.save(released, target)
     return released
+
+
+def export_main(argv: list[str] | None = None) -> int:
+    """``dxq export-checkpoint SRC DST [--set NAME=VALUE ...]``: see :func:`export_release_checkpoint`."""
+    import argparse
+    import sys
+
+    import yaml
+
+    parser = argparse.ArgumentParser(
+        prog="dxq export-checkpoint",
+        description="Write the weights and hyper-parameters of a training checkpoint (no optimizer state): "
+        "small, loadable with torch.load(weights_only=True), for dxq test / calibrate and --model.init_from.",
+    )
+    parser.add_argument("source", type=Path, help="a checkpoint written by dxq fit")
+    parser.add_argument("target", type=Path, help="the file to write")
+    parser.add_argument(
+        "--set", action="append", default=[], metavar="NAME=VALUE",
+        help="set an (inference) hyper-parameter in the copy, e.g. --set gate_per_axis=true (YAML value)",
+    )  # fmt: skip
+    args = parser.parse_args(argv)
+    updates = {}
+    for item in args.set:
+        name, sep, value = item.partition("=")
+        if not sep or not name:
+            parser.error(f"--set {item!r}: expected NAME=VALUE")
+        updates[name.strip()] = yaml.safe_load(value)
+    try:
+        released = export_release_checkpoint(args.source, args.target, updates)
+    except (ValueError, OSError) as err:
+        sys.stderr.write(f"dxq export-checkpoint: error: {err}\n")
+        return 2
+    size_mb = args.target.stat().st_size / 1e6
+    sys.stdout.write(f"wrote {args.target} ({size_mb:.1f} MB, step {released.get('global_step', '?')})\n")
+    return 0

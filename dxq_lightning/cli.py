@@ -6,6 +6,7 @@
     dxq predict   --config ... --ckpt_path CKPT              per-frame T_pred -> predictions.csv
     dxq make-synthetic --out DIR --frames N ...              procedural scenes in the KITTI object layout
     dxq calibrate --ckpt CKPT --data DIR --initial T --out DIR   calibrate a rig from a trained model
+    dxq export-checkpoint SRC DST                            weights + hyper-parameters only (a release)
 
 ``dxq <command> --help`` shows every option; ``--print_config`` shows the resolved YAML.
 """
@@ -25,6 +26,7 @@ from dxq_lightning.data.errors import DataError
 TOOLS = {
     "make-synthetic": ("dxq_lightning.data.synthetic.cli", "make_synthetic_main"),
     "calibrate": ("dxq_lightning.calibrate", "calibrate_main"),
+    "export-checkpoint": ("dxq_lightning.checkpoints", "export_main"),
 }
 
 WEIGHT_OPTIONS = ("size", "size_config", "radius", "context_input", "encoder_init", "depth_dilation")

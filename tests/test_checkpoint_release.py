@@ -39,3 +39,16 @@ def test_release_checkpoint_is_small_safe_and_tests_identically(tiny_trained_run
 
     with pytest.raises(ValueError, match="no hyper-parameters named"):
         export_release_checkpoint(ckpt, tmp_path / "x.ckpt", {"not_an_option": 1})
+
+
+def test_export_checkpoint_command(tiny_trained_run, tmp_path, capsys):
+    _, ckpt = tiny_trained_run
+    target = tmp_path / "out" / "release.ckpt"
+    assert main(["export-checkpoint", str(ckpt), str(target), "--set", "gate_per_axis=true"]) == 0
+    assert "wrote" in capsys.readouterr().out
+    assert torch.load(target, weights_only=True)["hyper_parameters"]["gate_per_axis"] is True
+    assert main(["export-checkpoint", str(tmp_path / "missing.ckpt"), str(target)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "missing.ckpt" in err[0]
+    assert main(["export-checkpoint", str(ckpt), str(target), "--set", "no_such=1"]) == 2
+    assert "no hyper-parameters named" in capsys.readouterr().err
