@@ -26,7 +26,7 @@ import torch
 
 from dxq_lightning.calibration.image_check import swapped_samples
 from dxq_lightning.data.datamodule import DXQDataModule
-from dxq_lightning.data.dataset import collate_calibration
+from dxq_lightning.data.dataset import collate_calibration, render_batch_targets
 from dxq_lightning.data.sources import SourceConfig
 from dxq_lightning.geometry import calibration_error, gather_pixels
 from dxq_lightning.module import DXQNetModule
@@ -93,7 +93,7 @@ def run_condition(
     errors = {k: [] for k in COLUMNS}
     flow_err = []
     for start in range(0, len(samples), batch_size):
-        batch = module.on_after_batch_transfer(collate_calibration(shown[start : start + batch_size]), 0)
+        batch = render_batch_targets(collate_calibration(shown[start : start + batch_size]))
         flows, sigmas = module.net(batch["image"], batch["targets"].depth)
         T_pred, _, _, _ = module.solve_pose(batch, flows[-1], sigmas[-1], mode="gated")
         e = calibration_error(T_pred.double(), batch["T_gt"].double())

@@ -30,6 +30,7 @@ from pathlib import Path
 import torch
 
 from dxq_lightning.data.datamodule import DXQDataModule
+from dxq_lightning.data.dataset import render_batch_targets
 from dxq_lightning.data.sources import SourceConfig
 from dxq_lightning.geometry import calibration_error, gather_pixels
 from dxq_lightning.model import GaussNewtonPose, weights_from_uncertainty
@@ -41,13 +42,19 @@ NOISE_SCALES_PX = (1.0, 3.0, 10.0)
 
 
 def test_batches(
-    frames: int, image_size: tuple[int, int], batch_size: int, module=None, max_points: int | None = 6000
+    frames: int,
+    image_size: tuple[int, int],
+    batch_size: int,
+    module=None,
+    max_points: int | None = 6000,
+    seed: int = 300,
 ) -> list[dict]:
-    """The main job's test frames as device-ready batches (targets rendered; ``max_points`` None: all)."""
+    """The main job's test frames (scene ``seed`` 300) as device-ready batches (targets rendered;
+    ``max_points`` None: all points in view)."""
     source = SourceConfig(
         kind="synthetic",
         num_frames=frames,
-        seed=300,
+        seed=seed,
         render_size=list(image_size),
         scan="fov",
         rig_rotation_deg=3.0,
@@ -56,8 +63,7 @@ def test_batches(
         test=source, image_size=image_size, batch_size=batch_size, max_points=max_points, test_seed=0
     )
     dm.setup("test")
-    render = (module or DXQNetModule(size="small")).on_after_batch_transfer
-    return [render(batch, 0) for batch in dm.test_dataloader()]
+    return [render_batch_targets(batch) for batch in dm.test_dataloader()]
 
 
 def correspondence_sets(
@@ -168,6 +174,7 @@ def main() -> None:
     parser.add_argument(
         "--max-points", type=int, default=6000, help="LiDAR points per frame (0: all in view, as the recipe)"
     )
+    parser.add_argument("--seed", type=int, default=300, help="scene seed (300: the main job's test set; 200: its validation set)")
     args = parser.parse_args()
     if args.ckpt is not None and not args.ckpt.is_file():
         parser.error(f"--ckpt {args.ckpt}: no such file")
@@ -180,7 +187,7 @@ def main() -> None:
     if args.ckpt is not None:
         module = DXQNetModule.load_from_checkpoint(args.ckpt, map_location="cpu", weights_only=True).eval()
     size = tuple(args.image_size)
-    batches = test_batches(args.frames, size, args.batch_size, module, args.max_points or None)
+    batches = test_batches(args.frames, size, args.batch_size, module, args.max_points or None, args.seed)
     gn_iterations = args.gn_iterations or (module.pose_layer.iterations if module is not None else 10)
 
     errors, initial = run_oracle(batches, module, NOISE_SCALES_PX, PRIOR_STRENGTHS, gn_iterations, generator)
@@ -189,7 +196,7 @@ def main() -> None:
     print(
         f"machine: {platform.machine()}, torch {torch.__version__}, threads {torch.get_num_threads()}, {date.today()}"
     )
-    print(f"\n{args.frames} synthetic test frames (seed 300, rig spread 3 deg), {size[0]}x{size[1]}\n")
+    print(f"\n{args.frames} synthetic test frames (seed {args.seed}, rig spread 3 deg), {size[0]}x{size[1]}\n")
     print("| correspondences | prior strength | E_t (cm) | E_r (deg) | E_yaw (deg) |")
     print("|---|---:|---:|---:|---:|")
     print(

@@ -14,10 +14,13 @@
 from __future__ import annotations
 
 import json
+import logging
 import re
 import sys
 import warnings
 from argparse import ArgumentError
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -90,7 +93,13 @@ def _lightning_cli_class():
         """
 
         def parse_arguments(self, parser, args) -> None:
-            super().parse_arguments(parser, args)
+            if isinstance(args, (list, tuple)):
+                # main() always hands over the whole command line (the console script's sys.argv
+                # or a list from Python); Lightning's own parse_arguments does the same parse but
+                # warns whenever sys.argv is set too, which under the console script it always is.
+                self.config = parser.parse_args(args)
+            else:
+                super().parse_arguments(parser, args)
             # What the user gave (command line and configs), without the defaults.
             self.explicit_model: dict[str, Any] = {}
             subcommand = self.config.get("subcommand")
@@ -209,16 +218,55 @@ def run_lightning_cli(args: list[str] | None = None, run: bool = True) -> Any:
     from dxq_lightning.module import DXQNetModule
 
     cli_class = _lightning_cli_class()
-    return cli_class(
-        DXQNetModule,
-        DXQDataModule,
-        args=args,
-        run=run,
-        seed_everything_default=0,
-        save_config_kwargs={"overwrite": True},
-        auto_configure_optimizers=False,
-        parser_kwargs={"prog": "dxq", "exit_on_error": False},
-    )
+    with _quiet_lightning():
+        return cli_class(
+            DXQNetModule,
+            DXQDataModule,
+            args=args,
+            run=run,
+            seed_everything_default=0,
+            save_config_kwargs={"overwrite": True},
+            auto_configure_optimizers=False,
+            parser_kwargs={"prog": "dxq", "exit_on_error": False},
+        )
+
+
+LITLOGGER_TIP = "💡 Tip: For seamless cloud logging"
+"""Start of the advert Lightning logs at INFO every time a Trainer sets up its loggers."""
+
+PYTREE_DEPRECATION = r"`isinstance\(treespec, LeafSpec\)` is deprecated"
+"""The FutureWarning recent torch (2.13 here) raises when Lightning's own ``_pytree`` builds a ``LeafSpec``."""
+
+
+class _DropLitLoggerTip(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not str(record.msg).startswith(LITLOGGER_TIP)
+
+
+@contextmanager
+def _quiet_lightning() -> Iterator[None]:
+    """Silence the two messages of Lightning's own making that no option of ours can avoid, for one run.
+
+    Both come from inside Lightning 2.6 and nothing a user or this project passes turns them off:
+    the litlogger tip is logged whenever no ``LitLogger`` is among the loggers, and the pytree
+    deprecation comes from Lightning wrapping every dataloader in a tree with torch's deprecated
+    ``LeafSpec``. Exactly these two are dropped, on the one logger and the one module that emit
+    them, while the CLI runs; every other message and warning still shows.
+    """
+    tip_logger = logging.getLogger("lightning.pytorch.utilities.rank_zero")
+    tip_filter = _DropLitLoggerTip()
+    tip_logger.addFilter(tip_filter)
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings(
+                "ignore",
+                message=PYTREE_DEPRECATION,
+                category=FutureWarning,
+                module=r"lightning\.pytorch\.utilities\._pytree",
+            )
+            yield
+    finally:
+        tip_logger.removeFilter(tip_filter)
 
 
 PARSER_KEY = re.compile(r'Parser key "([^"]+)":(.*)')
@@ -292,10 +340,7 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.write(f"dxq {subcommand}: error: {err}\n")
         return 2
     try:
-        with warnings.catch_warnings():
-            # LightningCLI warns when args are passed while sys.argv is set: that is how main works.
-            warnings.filterwarnings("ignore", message="LightningCLI's args parameter")
-            run_lightning_cli(argv)
+        run_lightning_cli(argv)
     except ArgumentError as err:  # a bad option or config: one line, no usage text
         message = one_line_error(str(err))
         sys.stderr.write(f"dxq {subcommand}: error: {message} (dxq {subcommand} --help lists the options)\n")

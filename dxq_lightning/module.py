@@ -18,7 +18,7 @@ import torch
 from torchmetrics import CatMetric
 
 from dxq_lightning.flow_metrics import FlowAxisMetrics, cell_mean_flow, correlation_peak_flow
-from dxq_lightning.geometry import gather_pixels, project_points, render_calibration_targets
+from dxq_lightning.geometry import gather_pixels, project_points
 from dxq_lightning.losses import feature_matching_loss, flow_loss, geodesic_loss
 from dxq_lightning.metrics import CalibrationMetrics, UncertaintyErrorCorrelation
 from dxq_lightning.model import DXQNet, GaussNewtonPose, weights_from_uncertainty
@@ -94,6 +94,10 @@ class DXQNetModule(L.LightningModule):
             which gates points): the pose layer then takes ``u`` from the points most certain in
             ``u`` and ``v`` from those most certain in ``v``; see
             :func:`~dxq_lightning.model.weights_from_uncertainty`.
+        inference_weighting: the Gauss-Newton weights at evaluation and in ``dxq calibrate``:
+            ``"gated"`` (the paper: the gate keeps the more certain points, weight 1) or
+            ``"weighted"`` (``1 / sigma^2`` per component, exactly as in training, so the pose
+            layer sees at inference what the pose loss trained it on).
         ransac_reprojection_px: EPnP-RANSAC inlier threshold in pixels.
         lr: peak learning rate of AdamW + OneCycle (paper: 3e-5).
         weight_decay: AdamW weight decay (paper: 4e-4).
@@ -128,6 +132,7 @@ class DXQNetModule(L.LightningModule):
         gate_threshold: float = 0.5,
         gate_normalisation: Literal["rank", "minmax"] = "rank",
         gate_per_axis: bool = False,
+        inference_weighting: Literal["gated", "weighted"] = "gated",
         ransac_reprojection_px: float = 3.0,
         lr: float = 3e-5,
         weight_decay: float = 4e-4,
@@ -184,20 +189,9 @@ class DXQNetModule(L.LightningModule):
             restore_rng_states(checkpoint["dxq_rng_states"])
 
     # -- the shared forward pass -------------------------------------------------------------
-    def on_after_batch_transfer(self, batch: dict[str, Any], dataloader_idx: int) -> dict[str, Any]:
-        """Render depth image and ground-truth flow on the device, batched."""
-        H, W = batch["image"].shape[-2:]
-        batch["targets"] = render_calibration_targets(
-            batch["points"].float(),
-            batch["K"].float(),
-            batch["T_gt"].float(),
-            batch["T_init"].float(),
-            H,
-            W,
-            point_mask=batch["point_mask"],
-        )
-        return batch
-
+    # Every batch arrives with ``batch["targets"]`` (depth image and ground-truth flow), rendered
+    # on the device by DXQDataModule.on_after_batch_transfer (dxq_lightning.data.dataset.
+    # render_batch_targets, which callers without a Trainer use directly).
     def forward(self, image: torch.Tensor, depth: torch.Tensor, iterations: int | None = None):
         """Network only: ``(flows, sigmas)``, lists of N ``(B, 2, H, W)`` tensors."""
         return self.net(image, depth, iterations)
@@ -224,6 +218,8 @@ class DXQNetModule(L.LightningModule):
                 "ok": info["ok"],
             }
             return T_pred, diagnostics, sigma_pts, visible
+        if mode == "gated" and hp.get("inference_weighting", "gated") == "weighted":
+            mode = "weighted"
         if hp.uncertainty == "none":
             weights = visible.to(targets.dtype)
         else:

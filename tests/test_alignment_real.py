@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 import torch
 
-from dxq_lightning.data.alignment import (
+from dxq_lightning.baselines.alignment import (
     axis_rotation,
     depth_discontinuities,
     edge_alignment_score,

@@ -7,7 +7,7 @@ import torch
 from cli_helpers import load_benchmark
 
 from dxq_lightning.data.datamodule import DXQDataModule
-from dxq_lightning.data.dataset import collate_calibration
+from dxq_lightning.data.dataset import collate_calibration, render_batch_targets
 from dxq_lightning.data.sources import SourceConfig
 from dxq_lightning.geometry import calibration_error
 from dxq_lightning.module import DXQNetModule
@@ -33,7 +33,7 @@ def test_control_conditions_use_the_modules_own_path():
 
     own = control.run_condition(module, samples, 0, batch_size=2)
     with torch.no_grad():
-        batch = module.on_after_batch_transfer(collate_calibration(samples), 0)
+        batch = render_batch_targets(collate_calibration(samples))
         T_pred = module.predict_step(batch, 0)["T_pred"]
     reference = calibration_error(T_pred.double(), batch["T_gt"].double())
     for key in control.COLUMNS:

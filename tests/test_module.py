@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from dxq_lightning.data.dataset import CalibrationDataset, collate_calibration
+from dxq_lightning.data.dataset import CalibrationDataset, collate_calibration, render_batch_targets
 from dxq_lightning.data.synthetic import SyntheticScenes
 from dxq_lightning.geometry import calibration_error
 from dxq_lightning.losses import geodesic_loss
@@ -22,7 +22,7 @@ def batch():
 
 
 def _prepared(module, batch):
-    return module.on_after_batch_transfer(dict(batch), 0)
+    return render_batch_targets(dict(batch))
 
 
 def test_ground_truth_flow_recovers_the_true_extrinsic(batch):
@@ -66,6 +66,33 @@ def test_gating_follows_the_uncertainty_option(batch):
         _, diagnostics, _, visible = m.solve_pose(b, t.flow, sigma, mode="gated")
         kept = diagnostics["effective_points"] / visible.sum(1)
         assert torch.allclose(kept.float(), torch.full_like(kept.float(), expected_fraction), atol=0.01)
+
+
+def test_inference_weighting_options(batch):
+    """Per-axis gate and 1/sigma^2 weights at inference, against corrupted ground-truth flow."""
+    torch.manual_seed(0)
+    b = _prepared(DXQNetModule(size="small", iterations=2), batch)
+    t = b["targets"]
+    g = torch.Generator().manual_seed(4)
+    bad_u = torch.rand(t.mask.shape, generator=g) < 0.4
+    bad_v = ~bad_u & (torch.rand(t.mask.shape, generator=g) < 0.6)
+    flow = t.flow.clone()
+    flow[:, :1] += 20.0 * bad_u  # u wrong where sigma_u says so, v wrong elsewhere
+    flow[:, 1:] -= 20.0 * bad_v
+    sigma = torch.cat((torch.where(bad_u, 8.0, 0.5), torch.where(bad_v, 8.0, 0.5)), dim=1)
+
+    def error(module, mode="gated"):
+        T_pred, _, _, _ = module.solve_pose(b, flow, sigma, mode=mode)
+        return calibration_error(T_pred.double(), b["T_gt"].double())["E_r"].max().item()
+
+    per_axis = DXQNetModule(size="small", iterations=2, gate_per_axis=True)
+    joint = DXQNetModule(size="small", iterations=2)
+    assert error(per_axis) < 0.05 < error(joint)
+    weighted = DXQNetModule(size="small", iterations=2, inference_weighting="weighted")
+    T_a, _, _, _ = weighted.solve_pose(b, flow, sigma, mode="gated")  # evaluation asks for "gated"
+    T_b, _, _, _ = weighted.solve_pose(b, flow, sigma, mode="weighted")
+    assert torch.equal(T_a, T_b)  # ... and gets the training weights
+    assert error(weighted) < 0.05
 
 
 @pytest.mark.parametrize(

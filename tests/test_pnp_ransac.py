@@ -2,42 +2,11 @@
 
 from __future__ import annotations
 
-import math
-
 import torch
+from pose_scenes import F64, make_scene
 
-from dxq_lightning.geometry import (
-    calibration_error,
-    euler_to_matrix,
-    inverse_transform,
-    make_transform,
-    project_points,
-    sample_perturbation,
-)
+from dxq_lightning.geometry import calibration_error
 from dxq_lightning.model.pnp_ransac import solve_pnp_ransac
-
-F64 = torch.float64
-K_KITTI = torch.tensor([[721.0, 0.0, 609.0], [0.0, 721.0, 172.0], [0.0, 0.0, 1.0]], dtype=F64)
-R_KITTI = torch.tensor([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]], dtype=F64)
-
-
-def make_scene(batch: int, n: int, seed: int = 0):
-    """Points at 5-50 m inside a 375x1242 KITTI-like image; returns points, targets, K, T_gt, T_init."""
-    g = torch.Generator().manual_seed(seed)
-    R_gt = R_KITTI @ euler_to_matrix(
-        (torch.rand(batch, 3, generator=g, dtype=F64) * 2 - 1) * math.radians(2.0)
-    )
-    t_gt = torch.tensor([0.06, -0.08, -0.27], dtype=F64).expand(batch, 3)
-    T_gt = make_transform(R_gt, t_gt.clone())
-    u = torch.rand(batch, n, generator=g, dtype=F64) * 1241
-    v = torch.rand(batch, n, generator=g, dtype=F64) * 374
-    z = 5.0 + torch.rand(batch, n, generator=g, dtype=F64) * 45.0
-    cam = torch.stack([(u - 609.0) / 721.0 * z, (v - 172.0) / 721.0 * z, z], dim=-1)
-    points = (cam - t_gt[:, None]) @ R_gt
-    K = K_KITTI.expand(batch, 3, 3).clone()
-    targets, _, _ = project_points(points, T_gt, K)
-    T_init = T_gt @ inverse_transform(sample_perturbation(batch, generator=g))
-    return points, targets, K, T_gt, T_init
 
 
 def test_recovers_perturbation_on_clean_data():

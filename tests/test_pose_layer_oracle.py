@@ -7,7 +7,7 @@ import torch
 from cli_helpers import load_benchmark
 
 from dxq_lightning.data.datamodule import DXQDataModule
-from dxq_lightning.data.dataset import collate_calibration
+from dxq_lightning.data.dataset import collate_calibration, render_batch_targets
 from dxq_lightning.data.sources import SourceConfig
 from dxq_lightning.geometry import calibration_error
 from dxq_lightning.module import DXQNetModule
@@ -22,7 +22,7 @@ def _batch(module: DXQNetModule, n: int = 3) -> dict:
     )
     dm.setup("test")
     samples = [dm.dataset("test")[i] for i in range(n)]
-    return module.on_after_batch_transfer(collate_calibration(samples), 0)
+    return render_batch_targets(collate_calibration(samples))
 
 
 def test_network_row_is_the_modules_gated_solve_and_exact_flow_is_recovered():

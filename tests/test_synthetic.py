@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
-from dxq_lightning.data.alignment import edge_alignment_score, project_lidar, rotated_extrinsics
+from dxq_lightning.baselines.alignment import edge_alignment_score, project_lidar, rotated_extrinsics
 from dxq_lightning.data.kitti import KittiObject
 from dxq_lightning.data.synthetic import SyntheticScenes, generate_sample, write_kitti_object
 from dxq_lightning.data.synthetic import materials as mat

@@ -4,7 +4,7 @@ Each frame goes through the project's own machinery, unchanged: a
 :class:`~dxq_lightning.data.dataset.CalibrationDataset` with no perturbation (the frame's
 ``T_cam_lidar`` *is* the extrinsic to start from) resizes it to the network size,
 :func:`~dxq_lightning.data.dataset.collate_calibration` batches it,
-``DXQNetModule.on_after_batch_transfer`` renders the depth image through the starting
+:func:`~dxq_lightning.data.dataset.render_batch_targets` renders the depth image through the starting
 extrinsic and ``DXQNetModule.predict_step`` runs the network and the gated pose layer.
 """
 
@@ -22,7 +22,12 @@ import torch
 import yaml
 from tqdm.auto import tqdm
 
-from dxq_lightning.data.dataset import CalibrationDataset, collate_calibration, points_in_image
+from dxq_lightning.data.dataset import (
+    CalibrationDataset,
+    collate_calibration,
+    points_in_image,
+    render_batch_targets,
+)
 from dxq_lightning.data.errors import DataError
 from dxq_lightning.data.frame import Frame
 from dxq_lightning.geometry import project_points
@@ -189,7 +194,7 @@ def run_batch(module, samples: list[dict[str, Any]]) -> dict[str, Any]:
     """``predict_step`` on samples: collate, move to the module's device, render, predict."""
     batch = collate_calibration(samples)
     batch = module.transfer_batch_to_device(batch, module.device, 0)
-    batch = module.on_after_batch_transfer(batch, 0)
+    batch = render_batch_targets(batch)
     return module.predict_step(batch, 0)
 
 
@@ -263,7 +268,7 @@ def frame_views(
     """
     batch = collate_calibration([sample])
     batch = module.transfer_batch_to_device(batch, module.device, 0)
-    batch = module.on_after_batch_transfer(batch, 0)
+    batch = render_batch_targets(batch)
     flows, sigmas = module.net(batch["image"], batch["targets"].depth)
     _, _, sigma_pts, visible = module.solve_pose(batch, flows[-1], sigmas[-1], mode="gated")
     hp = module.hparams

@@ -3,8 +3,8 @@
 A model that matches the LiDAR scan to the camera image corrects the extrinsic only with the right
 image. Shown the image of another frame, it should move somewhere else. A model that has learnt
 a prior instead (for example the extrinsic of its training rig, read against the LiDAR's own scan
-pattern in the depth image) gives about the same correction with any image. The CPU-scale model of the main job does exactly that (README,
-"Status"). Such a model can agree with itself on every frame and still be wrong, and the per-frame
+pattern in the depth image) gives about the same correction with any image. The first CPU-scale
+model of this project did exactly that (docs/experiments.md). Such a model can agree with itself on every frame and still be wrong, and the per-frame
 quality numbers cannot tell. This check can.
 
 For up to ``max_frames`` frames that gave an estimate, frame ``i`` is run again with the image of
@@ -97,7 +97,7 @@ def compare_estimates(
         message = (
             f"the correction hardly depends on the camera image. Shown another frame's image, {detail} "
             f"(median over {n} frames). The model has probably learnt a prior (such as its training rig's extrinsic), not matching the "
-            "scan to this image: do not trust this extrinsic (README, 'Status')"
+            "scan to this image: do not trust this extrinsic (docs/calibrate.md, 'Reading the quality numbers')"
         )
         return ImageCheck(n, rot_fix, trans_fix, rot_change, trans_change, False, message)
     message = f"the correction depends on the camera image: shown another frame's image, {detail} (median over {n} frames)"

@@ -5,11 +5,12 @@ from __future__ import annotations
 import logging
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import lightning as L
 from torch.utils.data import DataLoader
 
-from dxq_lightning.data.dataset import CalibrationDataset, collate_calibration
+from dxq_lightning.data.dataset import CalibrationDataset, collate_calibration, render_batch_targets
 from dxq_lightning.data.sources import SourceConfig, build_sources, check_source_config
 
 logger = logging.getLogger(__name__)
@@ -144,6 +145,11 @@ class DXQDataModule(L.LightningDataModule):
             collate_fn=collate_calibration,
             persistent_workers=self.num_workers > 0,
         )
+
+    def on_after_batch_transfer(self, batch: dict[str, Any], dataloader_idx: int) -> dict[str, Any]:
+        # Depth image and ground-truth flow are rendered here, on the device and batched; the
+        # module has no batch hook of its own (Lightning warns when both could apply).
+        return render_batch_targets(batch)
 
     def train_dataloader(self) -> DataLoader:
         return self._loader("train", shuffle=True)

@@ -23,6 +23,7 @@ from dxq_lightning.geometry import (
     inverse_transform,
     matrix_to_euler,
     perturbation_from_parameters,
+    render_calibration_targets,
     scale_unit_parameters,
 )
 
@@ -333,4 +334,32 @@ def collate_calibration(samples: list[dict[str, Any]]) -> dict[str, Any]:
         batch[key] = torch.stack([s[key] for s in samples])
     batch["frame_id"] = [s["frame_id"] for s in samples]
     batch["index"] = torch.tensor([s["index"] for s in samples])
+    return batch
+
+
+def render_batch_targets(batch: dict[str, Any]) -> dict[str, Any]:
+    """Add ``batch["targets"]``: the depth image through ``T_init`` and the ground-truth flow.
+
+    Rendered batched, on the device the batch is on (the datamodule calls this after the
+    transfer), at the image's resolution.
+
+    Args:
+        batch: a :func:`collate_calibration` batch: ``image`` ``(B, 3, H, W)``, ``points``
+            ``(B, N, 3)``, ``point_mask`` ``(B, N)``, ``K`` ``(B, 3, 3)``, ``T_gt`` and
+            ``T_init`` ``(B, 4, 4)``.
+
+    Returns:
+        ``batch`` itself with ``"targets"``, a
+        :class:`~dxq_lightning.geometry.CalibrationTargets` of float32 tensors.
+    """
+    H, W = batch["image"].shape[-2:]
+    batch["targets"] = render_calibration_targets(
+        batch["points"].float(),
+        batch["K"].float(),
+        batch["T_gt"].float(),
+        batch["T_init"].float(),
+        H,
+        W,
+        point_mask=batch["point_mask"],
+    )
     return batch

@@ -27,10 +27,9 @@ import numpy as np
 import yaml
 
 from dxq_lightning.data.errors import DataError
-from dxq_lightning.data.frame import Frame
 from dxq_lightning.data.io import (
+    PairedFrameReader,
     as_rigid_transform,
-    read_image_rgb,
     read_text,
     read_velodyne_bin,
     require_dir,
@@ -44,7 +43,7 @@ DISTORTION_COUNTS = (4, 5, 8, 12, 14)
 """Lengths OpenCV accepts for distortion coefficients ``(k1, k2, p1, p2[, k3[, k4, k5, k6 ...]])``."""
 
 
-class RigFolder:
+class RigFolder(PairedFrameReader):
     """Frames of an own LiDAR-camera rig, read lazily from a plain folder.
 
     ``calib.yaml`` (keys; ``#`` comments are fine)::
@@ -92,7 +91,6 @@ class RigFolder:
 
     def __init__(self, root: str | Path, camera_name: str = "camera", allow_unmatched: bool = False) -> None:
         self.root = require_dir(root, "rig folder (holding images/, points/ and calib.yaml)")
-        self.camera = camera_name
         self.calib_path = require_file(self.root / "calib.yaml", "rig calibration calib.yaml")
         calib = read_rig_calibration(self.calib_path)
         self.image_size: tuple[int, int] = calib["image_size"]
@@ -110,43 +108,27 @@ class RigFolder:
         if not scans:
             raise DataError(self.root / "points", f"no point cloud files ({', '.join(POINT_SUFFIXES)})")
         stems = _pair(images, scans, self.root, allow_unmatched)
-        self.frame_ids = stems
-        self._images = [images[s] for s in stems]
-        self._scans = [scans[s] for s in stems]
+        super().__init__(stems, [scans[s] for s in stems], [images[s] for s in stems], camera_name, self.root)
 
-    def __len__(self) -> int:
-        return len(self.frame_ids)
-
-    def paths(self, index: int) -> tuple[Path, Path]:
-        """``(image path, point cloud path)`` of frame ``index``."""
-        return self._images[index], self._scans[index]
-
-    def __getitem__(self, index: int) -> Frame:
-        if not isinstance(index, (int, np.integer)):
-            raise TypeError(f"frame index must be an int, got {type(index).__name__}")
-        n = len(self)
-        if not -n <= index < n:
-            raise IndexError(f"frame index {index} out of range for {n} frames")
-        index = int(index) % n
-        image_path, scan_path = self.paths(index)
-        image = read_image_rgb(image_path)
+    def _calibration(
+        self, index: int, image_size: tuple[int, int], image_path: Path
+    ) -> tuple[np.ndarray, np.ndarray]:
         H, W = self.image_size
-        if image.shape[:2] != (H, W):
+        if tuple(image_size) != (H, W):
             raise DataError(
                 image_path,
-                f"image is {image.shape[1]}x{image.shape[0]} but {self.calib_path} says "
+                f"image is {image_size[1]}x{image_size[0]} but {self.calib_path} says "
                 f"image_width x image_height = {W}x{H}",
             )
-        if self._maps is not None:
-            image = cv2.remap(image, self._maps[0], self._maps[1], interpolation=cv2.INTER_LINEAR)
-        return Frame(
-            image=image,
-            points=read_points(scan_path),
-            K=self.K.copy(),
-            T_cam_lidar=self.T_cam_lidar.copy(),
-            frame_id=self.frame_ids[index],
-            camera=self.camera,
-        )
+        return self.K.copy(), self.T_cam_lidar.copy()
+
+    def _read_scan(self, path: Path) -> np.ndarray:
+        return read_points(path)
+
+    def _rectify(self, image: np.ndarray) -> np.ndarray:
+        if self._maps is None:
+            return image
+        return cv2.remap(image, self._maps[0], self._maps[1], interpolation=cv2.INTER_LINEAR)
 
 
 # -- calib.yaml ----------------------------------------------------------------------------

@@ -278,8 +278,9 @@ class PairedFrameReader:
     """A lazy sequence of :class:`Frame` built from paired scan and image files.
 
     Subclasses list the files at construction and implement :meth:`_calibration`
-    (``K``, ``T_cam_lidar`` and a check of the image against the calibration).
-    Nothing is read from a scan or image until a frame is indexed.
+    (``K``, ``T_cam_lidar`` and a check of the image against the calibration); a reader
+    of other scan formats or of distorted images overrides :meth:`_read_scan` or
+    :meth:`_rectify`. Nothing is read from a scan or image until a frame is indexed.
 
     Attributes:
         frame_ids: one id per frame, in index order.
@@ -304,6 +305,10 @@ class PairedFrameReader:
     def __len__(self) -> int:
         return len(self.frame_ids)
 
+    def paths(self, index: int) -> tuple[Path, Path]:
+        """``(image path, scan path)`` of frame ``index``."""
+        return self._image_paths[index], self._scan_paths[index]
+
     def __getitem__(self, index: int) -> Frame:
         if not isinstance(index, (int, np.integer)):
             raise TypeError(f"frame index must be an int, got {type(index).__name__}")
@@ -311,16 +316,25 @@ class PairedFrameReader:
         if not -n <= index < n:
             raise IndexError(f"frame index {index} out of range for {n} frames")
         index = int(index) % n
-        image = read_image_rgb(self._image_paths[index])
-        K, T_cam_lidar = self._calibration(index, image.shape[:2], self._image_paths[index])
+        image_path, scan_path = self.paths(index)
+        image = read_image_rgb(image_path)
+        K, T_cam_lidar = self._calibration(index, image.shape[:2], image_path)
         return Frame(
-            image=image,
-            points=read_velodyne_bin(self._scan_paths[index]),
+            image=self._rectify(image),
+            points=self._read_scan(scan_path),
             K=K,
             T_cam_lidar=T_cam_lidar,
             frame_id=self.frame_ids[index],
             camera=self.camera,
         )
+
+    def _read_scan(self, path: Path) -> np.ndarray:
+        """``(N, 4)`` float32 ``x y z intensity`` of one scan file (KITTI ``.bin`` here)."""
+        return read_velodyne_bin(path)
+
+    def _rectify(self, image: np.ndarray) -> np.ndarray:
+        """The image the frame carries, ``(H, W, 3)`` uint8; as read unless overridden."""
+        return image
 
     def _calibration(
         self, index: int, image_size: tuple[int, int], image_path: Path

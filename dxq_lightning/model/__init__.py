@@ -1,8 +1,8 @@
 """The network and the pose layer: plain ``nn.Module``s, testable without a Trainer.
 
 ``extractor`` (encoders) -> ``corr`` (correlation pyramid) -> ``update`` (GRU and heads)
--> ``upsample`` (convex upsampling) -> ``dxqnet`` (the composition); ``gauss_newton`` and
-``pnp_ransac`` turn the flow into a pose.
+-> ``upsample`` (convex upsampling) -> ``dxqnet`` (the composition); ``gate`` turns the
+per-point uncertainty into weights, ``gauss_newton`` and ``pnp_ransac`` turn the flow into a pose.
 """
 
 from dxq_lightning.model.corr import (
@@ -45,5 +45,6 @@ __all__ = [
     "weights_from_uncertainty",
 ]
 
-from dxq_lightning.model.gauss_newton import GaussNewtonPose, weights_from_uncertainty
+from dxq_lightning.model.gate import weights_from_uncertainty
+from dxq_lightning.model.gauss_newton import GaussNewtonPose
 from dxq_lightning.model.pnp_ransac import solve_pnp_ransac

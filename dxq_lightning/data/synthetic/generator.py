@@ -12,7 +12,8 @@ from dxq_lightning.data.frame import Frame
 from dxq_lightning.data.synthetic.camera import CAMERA_IMAGES, CameraRender, depth_shaded_image, render_camera
 from dxq_lightning.data.synthetic.lidar import Scan, camera_view_rays, scan_lidar
 from dxq_lightning.data.synthetic.rig import RIG_ROTATION_DEG, kitti_extrinsic, kitti_intrinsics
-from dxq_lightning.data.synthetic.scene import Scene, generate_scene
+from dxq_lightning.data.synthetic.scene import Scene
+from dxq_lightning.data.synthetic.street import generate_scene
 
 CAMERA = "image_2"
 
@@ -102,7 +103,7 @@ class SyntheticScenes(Sequence):
             camera rotation about the nominal KITTI rig. The default, 0.6, is KITTI-like: the true
             extrinsic is nearly the same in every frame. A model can then learn that extrinsic and
             read a perturbation off the LiDAR's own scan pattern in the depth image, without
-            looking at the camera image (README, "Status"; ``benchmarks/image_swap_control.py``).
+            looking at the camera image (docs/experiments.md; ``benchmarks/image_swap_control.py``).
             A few degrees takes that shortcut away.
         camera_image: ``"photo"`` (default) or ``"depth"``: the camera's own depth as a grey image
             (:func:`~dxq_lightning.data.synthetic.camera.depth_shaded_image`), a diagnostic that

@@ -287,7 +287,7 @@ def _foliage(scene, s, idx, fine, seed, out) -> None:
     prim = s.prim[idx]
     scale = np.maximum(scene.params[prim, 0], 1.0).astype(np.float32)
     p = s.point[idx] * scale[:, None]
-    # the same field that cuts the holes of porous crowns (raycast.sphere_hole)
+    # the same field that cuts the holes of porous crowns (intersect.sphere_hole)
     clumps = fbm3(p[:, 0], p[:, 1], p[:, 2], seed + HOLE_SEED)
     leaves = value_noise3(p[:, 0] * 4.0, p[:, 1] * 4.0, p[:, 2] * 4.0, seed + 42)
     porosity = np.zeros(idx.size, np.float32)
