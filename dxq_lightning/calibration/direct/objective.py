@@ -1,0 +1,169 @@
+"""The joint objective: information distance between LiDAR intensity and grey level over all frames.
+
+A correction ``D(p)`` in the LiDAR frame, ``p = [tx, ty, tz]`` (metres) ``+ [roll, pitch,
+yaw]`` (radians, ``Rz Ry Rx`` as :func:`~dxq_lightning.geometry.euler_to_matrix`), moves
+every frame's start to ``T_i = T_start_i @ D(p)``. Every frame's points are projected
+through ``T_i``, the image of one pyramid level is sampled bilinearly at them, and all
+frames' ``(intensity, grey)`` pairs go into one soft joint histogram. The depth-edge term
+(:mod:`~dxq_lightning.calibration.direct.edges`) adds ``edge_weight * (1 - mean edge score)``
+of the depth-discontinuity points.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from dxq_lightning.calibration.direct.histogram import (
+    mutual_information,
+    normalized_information_distance,
+    soft_joint_histogram,
+)
+from dxq_lightning.calibration.direct.edges import edge_score_map
+from dxq_lightning.calibration.direct.views import MIN_DEPTH_M, FrameView
+
+MEASURES = ("nid", "mi")
+BACKGROUND_STEP = 8
+"""Every 8th non-edge point is enough for the background edge score."""
+
+
+def correction_matrix(p: np.ndarray) -> np.ndarray:
+    """``(4, 4)`` ``D = [[Rz(yaw) Ry(pitch) Rx(roll), t], [0, 1]]`` from ``p (6,)`` (m, rad)."""
+    (cr, cp, cy), (sr, sp, sy) = np.cos(p[3:]), np.sin(p[3:])
+    D = np.eye(4)
+    D[:3, :3] = [
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ]
+    D[:3, 3] = p[:3]
+    return D
+
+
+def sample_bilinear(image: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bilinear samples of ``image (H, W)`` at ``uv (N, 2)`` (pixel centres at integers).
+
+    Returns:
+        ``(values (M,), inside (N,) bool)``: values of the points inside the image.
+    """
+    H, W = image.shape
+    u, v = uv[:, 0], uv[:, 1]
+    inside = (u >= 0) & (u < W - 1) & (v >= 0) & (v < H - 1)
+    u, v = u[inside], v[inside]
+    u0, v0 = u.astype(np.int64), v.astype(np.int64)
+    fu, fv = (u - u0).astype(np.float32), (v - v0).astype(np.float32)
+    flat = image.ravel()
+    i = v0 * W + u0
+    top = flat[i] * (1 - fu) + flat[i + 1] * fu
+    bottom = flat[i + W] * (1 - fu) + flat[i + W + 1] * fu
+    return top * (1 - fv) + bottom * fv, inside
+
+
+class JointObjective:
+    """``f(p)``: the information measure of all frames at one pyramid level (lower is better).
+
+    Args:
+        views: the prepared frames.
+        level: pyramid level (0: full resolution).
+        bins: histogram bins per variable.
+        smoothing: Gaussian sigma of the histogram, in bins.
+        measure: ``"nid"`` (normalised information distance, minimised) or ``"mi"``
+            (mutual information, returned negated so that lower is better too).
+        point_step: use every ``point_step``-th point (coarse levels need fewer).
+        info_weight: weight of the information term.
+        edge_weight: weight of the depth-edge term (0: off).
+        edge_tau: fall-off of the edge score, pixels at this level.
+    """
+
+    def __init__(
+        self,
+        views: Sequence[FrameView],
+        level: int = 0,
+        bins: int = 32,
+        smoothing: float = 1.0,
+        measure: str = "nid",
+        point_step: int = 1,
+        info_weight: float = 1.0,
+        edge_weight: float = 0.0,
+        edge_tau: float = 3.0,
+    ) -> None:
+        if measure not in MEASURES:
+            raise ValueError(f"measure {measure!r}: must be one of {MEASURES}")
+        self.level, self.bins, self.smoothing, self.measure = level, bins, smoothing, measure
+        self.info_weight, self.edge_weight = info_weight, edge_weight
+        step = point_step
+        self.frames = [
+            (v.points[::step], v.intensity[::step], v.T_start, v.intrinsics(level), v.pyramid[level])
+            for v in views
+        ]
+        self.edges = [
+            (v.points[v.edge], v.points[~v.edge][::BACKGROUND_STEP], v.T_start, v.intrinsics(level),
+             edge_score_map(v.pyramid[level], edge_tau))
+            for v in views
+            if edge_weight > 0
+        ]  # fmt: skip
+        self.evaluations = 0
+
+    def samples(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(intensity (M,), grey (M,))`` of all frames' points in view under ``D(p)``."""
+        D = correction_matrix(np.asarray(p, dtype=np.float64))
+        a, b = [], []
+        for points, intensity, T_start, K, image in self.frames:
+            grey, front, inside = _sample(points, T_start @ D, K, image)
+            a.append(intensity[front][inside])
+            b.append(grey)
+        return np.concatenate(a), np.concatenate(b)
+
+    def edge_score(self, p: np.ndarray) -> float:
+        """Edge contrast under ``D(p)``: mean edge score of the depth-discontinuity points minus that of
+        the other points (in ``[-1, 1]``).
+
+        Subtracting the other points' score removes the pull towards image regions that are full of
+        edges anyway (foliage): only the depth edges landing on image edges *more than points in
+        general do* counts.
+        """
+        D = correction_matrix(np.asarray(p, dtype=np.float64))
+        edge, background = [], []
+        for points, others, T_start, K, score in self.edges:
+            edge.append(_sample(points, T_start @ D, K, score)[0])
+            background.append(_sample(others, T_start @ D, K, score)[0])
+        e, b = (np.concatenate(v) if v else np.zeros(0) for v in (edge, background))
+        return (float(e.mean()) if e.size else 0.0) - (float(b.mean()) if b.size else 0.0)
+
+    def histogram(self, p: np.ndarray) -> np.ndarray:
+        """``(bins, bins)`` soft joint histogram (intensity rows, grey columns) under ``D(p)``."""
+        a, b = self.samples(p)
+        return soft_joint_histogram(a, b, self.bins, smoothing=self.smoothing)
+
+    def information(self, p: np.ndarray) -> float:
+        """The information term alone: NID, or minus the MI (lower is better)."""
+        hist = self.histogram(p)
+        if hist.sum() <= 0:
+            return 1.0 if self.measure == "nid" else 0.0
+        if self.measure == "nid":
+            return normalized_information_distance(hist)
+        return -mutual_information(hist)
+
+    def __call__(self, p: np.ndarray) -> float:
+        self.evaluations += 1
+        value = self.info_weight * self.information(p) if self.info_weight > 0 else 0.0
+        if self.edge_weight > 0:
+            value += self.edge_weight * (1.0 - self.edge_score(p))
+        return value
+
+
+def _sample(points: np.ndarray, T: np.ndarray, K: np.ndarray, image: np.ndarray):
+    """Project ``points (N, 3)`` through ``T``/``K`` and sample ``image`` bilinearly.
+
+    Returns:
+        ``(values (M,), front (N,) bool, inside (F,) bool)``: values of the points in front
+        of the camera (``front``) that land inside the image (``inside``, among the front ones).
+    """
+    P = K @ T[:3]  # (3, 4) projection matrix
+    h = points @ P[:, :3].T + P[:, 3]
+    z = h[:, 2]
+    front = z > MIN_DEPTH_M
+    uv = h[front, :2] / z[front, None]
+    values, inside = sample_bilinear(image, uv)
+    return values, front, inside

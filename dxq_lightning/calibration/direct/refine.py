@@ -1,0 +1,256 @@
+"""``refine_extrinsic``: coarse-to-fine derivative-free search of the joint information objective.
+
+Why Powell (SciPy): the objective is a sum over ~10^5 bilinearly sampled points through a
+soft histogram, cheap to evaluate (tens of milliseconds) but only piecewise smooth, and its
+slope along the weakly observed axes is of the order of the sampling noise. Powell's
+line searches along conjugate directions need no gradient, take bounds, and with per-axis
+initial steps they move each axis on its own scale; gradients through a differentiable
+histogram would add autograd cost and still see the same bilinear kinks.
+
+Coarse to fine: the rotation is searched first on a half-size, blurred level of the image
+pyramid (a grid of rotations, then Powell from the best), and the search ends at full resolution
+with small steps; every stage stays within a few of its steps of where it began.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import minimize
+
+from dxq_lightning.calibration.direct.curvature import AxisConfidence, axis_confidence
+from dxq_lightning.calibration.direct.objective import JointObjective, correction_matrix
+from dxq_lightning.calibration.direct.views import FrameView, prepare_view
+from dxq_lightning.data.frame import Frame
+
+logger = logging.getLogger(__name__)
+
+ESTIMATES = ("all", "rotation")
+AXES = ("tx", "ty", "tz", "roll", "pitch", "yaw")
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One step of the schedule.
+
+    Attributes:
+        level: image pyramid level (0: full resolution, each level halves the size).
+        point_step: use every ``point_step``-th point.
+        step_m, step_deg: initial Powell steps for translation and rotation.
+        translation: whether this stage moves the translation (``--estimate all`` only).
+        radius: the stage searches within ``radius`` steps of where it starts (a trust region:
+            a coarse level may move far, a fine one only refines).
+        grid_deg: when > 0, the stage first evaluates the 125 rotations ``{-2g .. 2g}^3`` degrees
+            around where it starts and searches from the best one (Powell alone, from a start
+            several degrees off, can settle in a local minimum).
+        info_weight, edge_weight, edge_tau: the objective's terms
+            (:class:`~dxq_lightning.calibration.direct.objective.JointObjective`).
+    """
+
+    level: int
+    point_step: int
+    step_m: float
+    step_deg: float
+    translation: bool
+    radius: float = 4.0
+    grid_deg: float = 0.0
+    info_weight: float = 1.0
+    edge_weight: float = 0.0
+    edge_tau: float = 3.0
+
+
+W_INFO = 20.0
+"""NID moves about 20 times less per degree than the edge contrast; this puts them on one scale."""
+DEFAULT_SCHEDULE = (
+    # rotation first, on a half-size image: a 1.5-degree grid over +-3, then Powell within +-2.25 of its best
+    Stage(1, point_step=4, step_m=0.02, step_deg=0.75, translation=False, grid_deg=1.5, radius=3.0,
+          info_weight=W_INFO, edge_weight=1.0),
+    Stage(1, point_step=2, step_m=0.02, step_deg=0.4, translation=False, radius=3.0, info_weight=W_INFO,
+          edge_weight=1.0),
+    # then the translation, within a degree and a few centimetres
+    Stage(1, point_step=2, step_m=0.02, step_deg=0.25, translation=True, info_weight=W_INFO, edge_weight=0.5),
+    Stage(0, point_step=1, step_m=0.01, step_deg=0.1, translation=True, radius=3.0, info_weight=W_INFO,
+          edge_weight=0.5),
+)  # fmt: skip
+
+
+@dataclass
+class DirectResult:
+    """What :func:`refine_extrinsic` found.
+
+    Attributes:
+        T: ``(4, 4)`` the refined extrinsic of the first frame (``T_start[0] @ correction``).
+        correction: ``(4, 4)`` ``D`` in the LiDAR frame; frame ``i``'s result is ``T_start_i @ D``.
+        parameters: ``(6,)`` ``D`` as ``tx, ty, tz`` (m), ``roll, pitch, yaw`` (deg).
+        objective_start, objective_final: the objective at full resolution before and after.
+        measure: ``"nid"`` or ``"mi"``.
+        estimate: ``"all"`` or ``"rotation"``.
+        confidence: per-axis curvature analysis at the optimum.
+        frames: number of frames used; points: their points near the view.
+        evaluations: objective evaluations in all.
+        warnings: what the result cannot be trusted for (unobservable axes ...).
+    """
+
+    T: np.ndarray
+    correction: np.ndarray
+    parameters: np.ndarray
+    objective_start: float
+    objective_final: float
+    measure: str
+    estimate: str
+    confidence: AxisConfidence
+    frames: int
+    points: int
+    evaluations: int
+    warnings: list[str] = field(default_factory=list)
+
+    def transforms(self, T_starts: Sequence[np.ndarray]) -> list[np.ndarray]:
+        """Every frame's refined extrinsic ``T_start_i @ D``."""
+        return [np.asarray(T) @ self.correction for T in T_starts]
+
+
+def _powell(
+    objective: JointObjective, p0: np.ndarray, free: np.ndarray, stage: Stage, bounds: np.ndarray
+) -> np.ndarray:
+    """Minimise over the ``free`` axes of ``p`` (m, rad) with per-axis steps; returns the full ``p``.
+
+    Returns the best point evaluated, not SciPy's ``res.x``: with bounds, SciPy's Powell can
+    end on a point worse than its start on a rough objective.
+    """
+    steps = np.array([stage.step_m] * 3 + [np.deg2rad(stage.step_deg)] * 3)[free]
+    p = p0.copy()
+    best = [objective(p0), p0.copy()]
+
+    def f(x: np.ndarray) -> float:
+        p[free] = x * steps
+        value = objective(p)
+        if value < best[0]:
+            best[0], best[1] = value, p.copy()
+        return value
+
+    lo = np.maximum(bounds[0][free], p0[free] - stage.radius * steps) / steps
+    hi = np.minimum(bounds[1][free], p0[free] + stage.radius * steps) / steps
+    options = {"xtol": 0.05, "ftol": 1e-7, "maxfev": 600}
+    minimize(f, p0[free] / steps, method="Powell", bounds=list(zip(lo, hi)), options=options)
+    return best[1]
+
+
+def viewing_axis(T_start: np.ndarray, min_cosine: float = 0.9) -> int | None:
+    """The LiDAR translation axis (0, 1, 2) within ~25 degrees of the camera's optical axis, if any."""
+    optical = np.asarray(T_start)[:3, :3].T @ np.array([0.0, 0.0, 1.0])  # camera z in LiDAR coordinates
+    axis = int(np.argmax(np.abs(optical)))
+    return axis if abs(optical[axis]) >= min_cosine else None
+
+
+def _best_of_grid(objective: JointObjective, p: np.ndarray, grid_deg: float) -> np.ndarray:
+    """The best of the 125 rotation offsets ``{-2g, -g, 0, g, 2g}^3`` degrees around ``p`` (ties: ``p``)."""
+    steps = [0.0, -1.0, 1.0, -2.0, 2.0]
+    grid = np.stack(np.meshgrid(steps, steps, steps, indexing="ij"), -1).reshape(-1, 3)
+    offsets = np.deg2rad(grid_deg) * grid
+    candidates = [np.concatenate([p[:3], p[3:] + o]) for o in offsets]
+    return min(candidates, key=objective)
+
+
+def _objective(views: Sequence[FrameView], stage: Stage, bins: int, measure: str) -> JointObjective:
+    return JointObjective(
+        views, stage.level, bins, measure=measure, point_step=stage.point_step,
+        info_weight=stage.info_weight, edge_weight=stage.edge_weight, edge_tau=stage.edge_tau,
+    )  # fmt: skip
+
+
+def refine_views(
+    views: Sequence[FrameView],
+    estimate: str = "all",
+    measure: str = "nid",
+    bins: int = 32,
+    schedule: Sequence[Stage] = DEFAULT_SCHEDULE,
+    max_rotation_deg: float = 10.0,
+    max_translation_m: float = 0.3,
+    hold_viewing_axis: bool = True,
+) -> DirectResult:
+    """:func:`refine_extrinsic` on frames already prepared with :func:`prepare_view`."""
+    if estimate not in ESTIMATES:
+        raise ValueError(f"estimate {estimate!r}: must be one of {ESTIMATES}")
+    if not views:
+        raise ValueError("refine_extrinsic: no frames")
+    limit = np.array([max_translation_m] * 3 + [np.deg2rad(max_rotation_deg)] * 3)
+    bounds = np.stack([-limit, limit])
+    held = viewing_axis(views[0].T_start) if hold_viewing_axis and estimate == "all" else None
+    moves = np.array([estimate == "all" and i != held for i in range(3)] + [True] * 3)
+    evaluations = [0]
+
+    def run(stages: Sequence[Stage], p: np.ndarray) -> np.ndarray:
+        for stage in stages:
+            free = moves & np.array([stage.translation] * 3 + [True] * 3)
+            objective = _objective(views, stage, bins, measure)
+            if stage.grid_deg > 0:
+                p = _best_of_grid(objective, p, stage.grid_deg)
+            p = _powell(objective, p, free, stage, bounds)
+            evaluations[0] += objective.evaluations
+            logger.info("level %d: p = %s, %d evaluations", stage.level, p.round(5), objective.evaluations)
+        return p
+
+    p = run(schedule, np.zeros(6))
+    evaluations = evaluations[0]
+    final = _objective(views, schedule[-1], bins, measure)
+    confidence = axis_confidence(final, p, moves)
+    evaluations += final.evaluations
+    if held is not None:
+        confidence.warnings.insert(
+            0,
+            f"{AXES[held]} (the LiDAR axis along the camera's viewing direction) was held at the start: "
+            "a shift along the line of sight barely moves distant points in the image, so neither term "
+            "can fix it; measure it (tape, CAD), or pass hold_viewing_axis=False",
+        )
+    D = correction_matrix(p)
+    return DirectResult(
+        T=views[0].T_start @ D,
+        correction=D,
+        parameters=np.concatenate([p[:3], np.rad2deg(p[3:])]),
+        objective_start=final(np.zeros(6)),
+        objective_final=final(p),
+        measure=measure,
+        estimate=estimate,
+        confidence=confidence,
+        frames=len(views),
+        points=int(sum(len(v.points) for v in views)),
+        evaluations=evaluations,
+        warnings=list(confidence.warnings),
+    )
+
+
+def refine_extrinsic(
+    frames: Sequence[Frame],
+    T_start: np.ndarray | Sequence[np.ndarray],
+    estimate: str = "all",
+    measure: str = "nid",
+    bins: int = 32,
+    schedule: Sequence[Stage] = DEFAULT_SCHEDULE,
+    hold_viewing_axis: bool = True,
+) -> DirectResult:
+    """Refine a LiDAR-camera extrinsic by maximising the agreement of LiDAR intensity and grey level.
+
+    Args:
+        frames: the frames (all of one rig).
+        T_start: ``(4, 4)`` the extrinsic to start from, or one per frame.
+        estimate: ``"all"`` (rotation and translation; the translation along the camera's viewing
+            direction is held at the start unless ``hold_viewing_axis=False``, see
+            :func:`refine_views`) or ``"rotation"`` (the start's translation is kept).
+        measure: ``"nid"`` (normalised information distance) or ``"mi"`` (mutual information).
+        bins: histogram bins per variable.
+        schedule: the coarse-to-fine stages.
+        hold_viewing_axis: with ``estimate="all"``, keep the start's translation along the LiDAR
+            axis that points where the camera looks (it is barely observable; see the warning).
+
+    Raises:
+        DirectInputError: a frame has no points in view, a constant image or constant intensities.
+    """
+    starts = [np.asarray(T_start, dtype=np.float64)] * len(frames) if np.ndim(T_start) == 2 else list(T_start)
+    if len(starts) != len(frames):
+        raise ValueError(f"T_start: {len(starts)} extrinsics for {len(frames)} frames")
+    levels = 1 + max(s.level for s in schedule)
+    views = [prepare_view(f, T, levels) for f, T in zip(frames, starts)]
+    return refine_views(views, estimate, measure, bins, schedule, hold_viewing_axis=hold_viewing_axis)
