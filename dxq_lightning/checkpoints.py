@@ -62,8 +62,39 @@ def read_network_state(path: str | Path) -> dict[str, torch.Tensor]:
     return {k[len(NETWORK_PREFIX) :]: v for k, v in state.items() if k.startswith(NETWORK_PREFIX)}
 
 
-RELEASE_KEYS = ("state_dict", "hyper_parameters", "hparams_name", "pytorch-lightning_version", "epoch", "global_step")
+RELEASE_KEYS = (
+    "state_dict",
+    "hyper_parameters",
+    "hparams_name",
+    "datamodule_hyper_parameters",
+    "pytorch-lightning_version",
+    "epoch",
+    "global_step",
+)
 """What a released checkpoint keeps: the weights and what ``dxq test`` / ``calibrate`` need."""
+
+RELEASE_DATA_KEYS = ("image_size", "max_points", "max_translation", "max_rotation_deg")
+"""The training data settings a release records (``dxq calibrate`` runs the model at ``image_size``)."""
+
+
+def run_data_config(checkpoint_path: str | Path) -> dict[str, Any]:
+    """The ``data`` block of the ``config.yaml`` that ``dxq fit`` saved beside a checkpoint.
+
+    Looks next to the checkpoint and one folder up (``version_0/{config.yaml, checkpoints/x.ckpt}``);
+    an empty dict when there is none or it does not parse.
+    """
+    import yaml
+
+    path = Path(checkpoint_path).resolve()
+    for folder in (path.parent, path.parent.parent):
+        config = folder / "config.yaml"
+        if config.is_file():
+            try:
+                data = (yaml.safe_load(config.read_text()) or {}).get("data") or {}
+            except yaml.YAMLError:
+                return {}
+            return data if isinstance(data, dict) else {}
+    return {}
 
 
 def export_release_checkpoint(
@@ -72,7 +103,9 @@ def export_release_checkpoint(
     """Write the inference part of a training checkpoint: weights and hyper-parameters only.
 
     The optimizer state (twice the weights for AdamW), the loops, callbacks and random-generator
-    states are dropped, so the file is about the size of the weights and loads with
+    states are dropped; the training data's image size (and point cap, perturbation ranges) are
+    copied from the run's ``config.yaml`` into ``datamodule_hyper_parameters``, where ``dxq
+    calibrate`` reads the size to run the model at. So the file is about the size of the weights and loads with
     ``torch.load(weights_only=True)``. It works with ``dxq test / validate / predict
     --ckpt_path``, ``dxq calibrate --ckpt`` and ``--model.init_from`` (training continues as a new
     stage with a fresh optimizer), not with ``dxq fit --ckpt_path`` (an exact resume needs the
@@ -89,6 +122,13 @@ def export_release_checkpoint(
     """
     checkpoint = read_checkpoint(source)
     released = {k: checkpoint[k] for k in RELEASE_KEYS if k in checkpoint}
+    if "datamodule_hyper_parameters" not in released:
+        # Lightning stores no datamodule settings here; the run's config.yaml has them, and a
+        # release travels without its run folder.
+        data = run_data_config(source)
+        recorded = {k: data[k] for k in RELEASE_DATA_KEYS if k in data}
+        if recorded:
+            released["datamodule_hyper_parameters"] = recorded
     hparams = dict(released.get("hyper_parameters", {}))
     unknown = sorted(set(hparam_updates or {}) - set(hparams))
     if unknown:

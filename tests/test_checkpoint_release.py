@@ -26,6 +26,11 @@ def test_release_checkpoint_is_small_safe_and_tests_identically(tiny_trained_run
     assert "optimizer_states" not in released and "loops" not in released
     assert released_path.stat().st_size < ckpt.stat().st_size
     assert released["hyper_parameters"]["gate_threshold"] == 0.4
+    # the training size travels with the release (dxq calibrate runs the model at it)
+    assert list(released["datamodule_hyper_parameters"]["image_size"]) == [64, 208]
+    from dxq_lightning.calibration.estimate import training_image_size
+
+    assert training_image_size(released, released_path) == (64, 208)
     original = torch.load(ckpt, map_location="cpu", weights_only=True)
     for key, value in original["state_dict"].items():
         assert torch.equal(released["state_dict"][key], value)
