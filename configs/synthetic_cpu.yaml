@@ -17,9 +17,12 @@
 #   - beta-NLL (nll_beta: 1) so the flow gets the plain L1 gradient while sigma is learnt;
 #   - an auxiliary cross-entropy on the correlation (feature_loss_weight), which teaches the
 #     encoders to match directly;
-#   - a weak Gaussian prior on the pose correction (pose_prior_strength: 0.1): it steadies the
-#     translation of noisy flow; at 1 it would cap the translation correction at about a third
-#     even for perfect flow (benchmarks/pose_layer_oracle.py);
+#   - a weak Gaussian prior on the pose correction (pose_prior_strength; stage 2 trains with 0.1,
+#     inference uses 0.3, chosen on the validation scenes with benchmarks/pose_layer_oracle.py):
+#     it steadies the translation of noisy flow; at 1 it would cap the translation correction at
+#     about a third even for perfect flow;
+#   - inference_weighting: weighted: the pose layer weights the points by 1/sigma^2 at inference
+#     too, as in training, instead of the paper's 0.5 gate (better on the validation scenes);
 #   - learning rate 4e-4 instead of 3e-5 (thousands of steps, not 80 epochs).
 #
 # Every scene's true camera is turned by N(0, 3 deg) per axis about the nominal rig
@@ -45,7 +48,8 @@ model:
   nll_beta: 1.0
   pose_loss: true
   pose_weight: 10.0
-  pose_prior_strength: 0.1
+  pose_prior_strength: 0.3        # the shipped model's inference setting (stage 2 trains with 0.1)
+  inference_weighting: weighted   # GN weights 1/sigma^2 at inference too, as in training
   depth_dilation: 3
   feature_loss_weight: 0.5
   gn_iterations: 10

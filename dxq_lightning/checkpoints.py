@@ -130,9 +130,15 @@ def export_release_checkpoint(
         if recorded:
             released["datamodule_hyper_parameters"] = recorded
     hparams = dict(released.get("hyper_parameters", {}))
-    unknown = sorted(set(hparam_updates or {}) - set(hparams))
+    # A run may predate an option: its module's constructor still defines what may be set.
+    import inspect
+
+    from dxq_lightning.module import DXQNetModule
+
+    known = set(hparams) | (set(inspect.signature(DXQNetModule.__init__).parameters) - {"self"})
+    unknown = sorted(set(hparam_updates or {}) - known)
     if unknown:
-        raise ValueError(f"{source}: no hyper-parameters named {unknown}; known: {sorted(hparams)}")
+        raise ValueError(f"{source}: no hyper-parameters named {unknown}; known: {sorted(known - {'_instantiator'})}")
     hparams.update(hparam_updates or {})
     hparams["init_from"] = None  # the weights are in the file; the training run's source may not exist
     released["hyper_parameters"] = hparams

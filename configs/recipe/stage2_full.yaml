@@ -22,6 +22,7 @@ model:
   depth_dilation: 3
   feature_loss_weight: 0.5
   pose_prior_strength: 0.1
+  inference_weighting: gated   # validation as in the run that made the shipped model (its release sets weighted)
   lr: 4.0e-4
   panel_every_n_steps: 200
 data:
