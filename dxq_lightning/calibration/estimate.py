@@ -19,9 +19,9 @@ from typing import Any
 
 import numpy as np
 import torch
-import yaml
 from tqdm.auto import tqdm
 
+from dxq_lightning.checkpoints import run_data_config
 from dxq_lightning.data.dataset import (
     CalibrationDataset,
     collate_calibration,
@@ -69,16 +69,7 @@ def training_image_size(checkpoint: dict[str, Any], path: str | Path) -> tuple[i
     """
     size = (checkpoint.get("datamodule_hyper_parameters") or {}).get("image_size")
     if size is None:
-        path = Path(path).resolve()
-        for folder in (path.parent, path.parent.parent):
-            config = folder / "config.yaml"
-            if config.is_file():
-                try:
-                    size = ((yaml.safe_load(config.read_text()) or {}).get("data") or {}).get("image_size")
-                except yaml.YAMLError:
-                    size = None
-                if size is not None:
-                    break
+        size = run_data_config(path).get("image_size")
     try:
         H, W = (int(v) for v in size)  # type: ignore[union-attr]
     except (TypeError, ValueError):

@@ -340,7 +340,7 @@ class PairedFrameReader:
         self, index: int, image_size: tuple[int, int], image_path: Path
     ) -> tuple[np.ndarray, np.ndarray]:
         """``K (3, 3)`` and ``T_cam_lidar (4, 4)`` of frame ``index``, checked against its image."""
-        raise NotImplementedError
+        raise NotImplementedError(f"{type(self).__name__} must implement _calibration (each reader reads its own)")
 
 
 def pair_by_stem(scans: dict[str, Path], images: dict[str, Path], where: Path) -> list[str]:

@@ -102,7 +102,7 @@ class RayGrid:
             ``(M, 5)`` int64 ``[primitive, row0, row1, col0, col1]`` (half-open ranges),
             possibly several rectangles per primitive, none for a primitive no ray can hit.
         """
-        raise NotImplementedError
+        raise NotImplementedError(f"{type(self).__name__} must implement cover (each ray grid has its own)")
 
     def origins_of(self, rays: np.ndarray) -> np.ndarray:
         """``(3, M)`` origins of the given rays, or ``(3, 1)`` when shared."""
