@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from torchmetrics import CatMetric
 
+from dxq_lightning.data.dataset import render_batch_targets
 from dxq_lightning.flow_metrics import FlowAxisMetrics, cell_mean_flow, correlation_peak_flow
 from dxq_lightning.geometry import gather_pixels, project_points
 from dxq_lightning.losses import feature_matching_loss, flow_loss, geodesic_loss
@@ -98,6 +99,10 @@ class DXQNetModule(L.LightningModule):
             ``"gated"`` (the paper: the gate keeps the more certain points, weight 1) or
             ``"weighted"`` (``1 / sigma^2`` per component, exactly as in training, so the pose
             layer sees at inference what the pose loss trained it on).
+        refinement_rounds: rounds at evaluation (``validate``/``test``/``predict``; not in the
+            paper, which runs once): round ``k > 1`` re-renders the depth image through round
+            ``k - 1``'s estimate and runs the network and the pose layer again from there. Train
+            with ``data.residual_fraction`` so the network has seen the small errors of later rounds.
         ransac_reprojection_px: EPnP-RANSAC inlier threshold in pixels.
         lr: peak learning rate of AdamW + OneCycle (paper: 3e-5).
         weight_decay: AdamW weight decay (paper: 4e-4).
@@ -133,6 +138,7 @@ class DXQNetModule(L.LightningModule):
         gate_normalisation: Literal["rank", "minmax"] = "rank",
         gate_per_axis: bool = False,
         inference_weighting: Literal["gated", "weighted"] = "gated",
+        refinement_rounds: int = 1,
         ransac_reprojection_px: float = 3.0,
         lr: float = 3e-5,
         weight_decay: float = 4e-4,
@@ -143,6 +149,8 @@ class DXQNetModule(L.LightningModule):
         super().__init__()
         if int(feature_warmup_steps) < 0:
             raise ValueError(f"model.feature_warmup_steps must be >= 0, got {feature_warmup_steps}")
+        if int(refinement_rounds) < 1:
+            raise ValueError(f"model.refinement_rounds must be >= 1, got {refinement_rounds}")
         self.save_hyperparameters()
         self.net = DXQNet(
             size=size,
@@ -234,6 +242,19 @@ class DXQNetModule(L.LightningModule):
         T_pred, diagnostics = self.pose_layer(points, targets, weights, visible, K, T_init)
         return T_pred, diagnostics, sigma_pts, visible
 
+    def refine(self, batch, T_pred: torch.Tensor, diagnostics: dict):
+        """Rounds 2..``refinement_rounds``: re-render through the last estimate, solve again.
+
+        Returns the last round's ``(T_pred (B, 4, 4), diagnostics)``; round 1's when
+        ``refinement_rounds`` is 1. The flow metrics stay those of round 1 (they are measured
+        against the batch's own ``T_init``).
+        """
+        for _ in range(int(self.hparams.get("refinement_rounds", 1)) - 1):
+            again = render_batch_targets({**batch, "T_init": T_pred.to(batch["T_init"].dtype)})
+            flows, sigmas = self.net(again["image"], again["targets"].depth)
+            T_pred, diagnostics, _, _ = self.solve_pose(again, flows[-1], sigmas[-1], mode="gated")
+        return T_pred, diagnostics
+
     # -- training ----------------------------------------------------------------------------
     def training_step(self, batch, batch_idx):
         hp = self.hparams
@@ -297,6 +318,7 @@ class DXQNetModule(L.LightningModule):
         t = batch["targets"]
         flows, sigmas, (f_depth, f_rgb) = self.net(batch["image"], t.depth, return_features=True)
         T_pred, diagnostics, sigma_pts, visible = self.solve_pose(batch, flows[-1], sigmas[-1], mode="gated")
+        T_pred, diagnostics = self.refine(batch, T_pred, diagnostics)
         getattr(self, f"{stage}_calibrated").update(T_pred.double(), batch["T_gt"].double())
         getattr(self, f"{stage}_initial").update(batch["T_init"].double(), batch["T_gt"].double())
         flow_err = (gather_pixels(flows[-1], t.pixel) - gather_pixels(t.flow, t.pixel)).norm(dim=-1)
@@ -400,6 +422,7 @@ class DXQNetModule(L.LightningModule):
         t = batch["targets"]
         flows, sigmas = self.net(batch["image"], t.depth)
         T_pred, diagnostics, sigma_pts, visible = self.solve_pose(batch, flows[-1], sigmas[-1], mode="gated")
+        T_pred, diagnostics = self.refine(batch, T_pred, diagnostics)
         kept = (
             weights_from_uncertainty(
                 sigma_pts,

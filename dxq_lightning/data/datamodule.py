@@ -12,6 +12,7 @@ from torch.utils.data import DataLoader
 
 from dxq_lightning.data.dataset import CalibrationDataset, collate_calibration, render_batch_targets
 from dxq_lightning.data.sources import SourceConfig, build_sources, check_source_config
+from dxq_lightning.geometry import axis_ranges
 
 logger = logging.getLogger(__name__)
 
@@ -33,8 +34,14 @@ class DXQDataModule(L.LightningDataModule):
         root: dataset root used by every source that does not set its own ``root``
             (so ``--data.root /datasets/kitti`` points a whole config at your copy).
         image_size: network input ``[H, W]``, both divisible by 8.
-        max_translation: perturbation half-range per axis in metres (paper: 0.10).
-        max_rotation_deg: perturbation half-range per Euler angle in degrees (paper: 5).
+        max_translation: perturbation half-range per axis in metres (paper: 0.10), or one per
+            axis ``[tx, ty, tz]`` (``[0, 0, 0]``: a translation known from CAD is not perturbed).
+        max_rotation_deg: perturbation half-range per Euler angle in degrees (paper: 5), or
+            ``[roll, pitch, yaw]``.
+        residual_fraction: fraction of *training* samples perturbed within the narrower
+            ``residual_max_translation`` / ``residual_max_rotation_deg`` instead: the error left
+            after a first pass, which ``model.refinement_rounds > 1`` feeds the network again.
+        residual_max_translation, residual_max_rotation_deg: those ranges (default: the main ones).
         test_seed: seed of the fixed validation/test perturbations.
         test_perturbations_csv: CSV of test perturbations (overrides ``test_seed`` for ``test``).
         predict_perturbed: if False, ``predict`` starts from each frame's own calibration
@@ -52,8 +59,11 @@ class DXQDataModule(L.LightningDataModule):
         predict: SourceConfig | list[SourceConfig] | None = None,
         root: str | None = None,
         image_size: tuple[int, int] = (256, 832),
-        max_translation: float = 0.10,
-        max_rotation_deg: float = 5.0,
+        max_translation: float | list[float] = 0.10,
+        max_rotation_deg: float | list[float] = 5.0,
+        residual_fraction: float = 0.0,
+        residual_max_translation: float | list[float] | None = None,
+        residual_max_rotation_deg: float | list[float] | None = None,
         test_seed: int = 0,
         test_perturbations_csv: str | None = None,
         predict_perturbed: bool = True,
@@ -86,8 +96,19 @@ class DXQDataModule(L.LightningDataModule):
         if test_perturbations_csv is not None and not Path(test_perturbations_csv).is_file():
             raise ValueError(f"data.test_perturbations_csv: file does not exist: {test_perturbations_csv}")
         self.image_size = (H, W)
-        self.max_translation = max_translation
-        self.max_rotation_deg = max_rotation_deg
+        self.max_translation = axis_ranges(max_translation, "data.max_translation")
+        self.max_rotation_deg = axis_ranges(max_rotation_deg, "data.max_rotation_deg")
+        if not 0.0 <= residual_fraction <= 1.0:
+            raise ValueError(f"data.residual_fraction: must be in [0, 1], got {residual_fraction}")
+        self.residual_fraction = float(residual_fraction)
+        self.residual_max_translation = axis_ranges(
+            self.max_translation if residual_max_translation is None else residual_max_translation,
+            "data.residual_max_translation",
+        )
+        self.residual_max_rotation_deg = axis_ranges(
+            self.max_rotation_deg if residual_max_rotation_deg is None else residual_max_rotation_deg,
+            "data.residual_max_rotation_deg",
+        )
         self.test_seed = test_seed
         self.test_perturbations_csv = test_perturbations_csv
         self.predict_perturbed = predict_perturbed
@@ -126,6 +147,9 @@ class DXQDataModule(L.LightningDataModule):
             seed=self.test_seed,
             perturbations_csv=self.test_perturbations_csv if name == "test" else None,
             max_points=self.max_points,
+            residual_fraction=self.residual_fraction if name == "train" else 0.0,
+            residual_max_translation=self.residual_max_translation,
+            residual_max_rotation_deg=self.residual_max_rotation_deg,
         )
 
     def dataset(self, name: str) -> CalibrationDataset:

@@ -20,6 +20,8 @@ import torch
 from dxq_lightning.data.errors import DataError
 from dxq_lightning.data.frame import Frame
 from dxq_lightning.geometry import (
+    AxisRange,
+    axis_ranges,
     inverse_transform,
     matrix_to_euler,
     perturbation_from_parameters,
@@ -124,8 +126,13 @@ class CalibrationDataset(torch.utils.data.Dataset):
     Args:
         source: a sequence of :class:`Frame` (any reader, or synthetic scenes).
         image_size: network input ``(H, W)``; both must be divisible by 8.
-        max_translation: perturbation half-range per axis, metres.
-        max_rotation_deg: perturbation half-range per Euler angle, degrees.
+        max_translation: perturbation half-range per axis, metres: one value or ``[tx, ty, tz]``.
+        max_rotation_deg: perturbation half-range per Euler angle, degrees: one value or
+            ``[roll, pitch, yaw]``.
+        residual_fraction: in the ``"train"`` split, the fraction of samples whose perturbation is
+            drawn from the narrower ``residual_max_*`` ranges instead: the error a first pass
+            leaves, which a model evaluated with ``refinement_rounds > 1`` sees in its later rounds.
+        residual_max_translation, residual_max_rotation_deg: those ranges (default: the main ones).
         split: ``"train"`` or ``"test"``.
         seed: seed of the fixed test perturbations.
         perturbations_csv: optional CSV of test perturbations (columns :data:`PERTURBATION_COLUMNS`).
@@ -138,14 +145,17 @@ class CalibrationDataset(torch.utils.data.Dataset):
         self,
         source: Sequence[Frame],
         image_size: tuple[int, int] = (256, 832),
-        max_translation: float = 0.10,
-        max_rotation_deg: float = 5.0,
+        max_translation: AxisRange = 0.10,
+        max_rotation_deg: AxisRange = 5.0,
         split: str = "train",
         seed: int = 0,
         perturbations_csv: str | Path | None = None,
         max_points: int | None = None,
         view_margin: float = 0.25,
         min_points: int = 500,
+        residual_fraction: float = 0.0,
+        residual_max_translation: AxisRange | None = None,
+        residual_max_rotation_deg: AxisRange | None = None,
     ) -> None:
         if split not in ("train", "test"):
             raise ValueError(f"split must be 'train' or 'test', got {split!r}")
@@ -154,11 +164,21 @@ class CalibrationDataset(torch.utils.data.Dataset):
             raise ValueError(f"image_size must be positive and divisible by 8, got {tuple(image_size)}")
         if max_points is not None and max_points < 1:
             raise ValueError(f"max_points must be >= 1 or None, got {max_points}")
-        scale_unit_parameters(torch.zeros(1, 6), max_translation, max_rotation_deg)  # validates ranges
+        if not 0.0 <= residual_fraction <= 1.0:
+            raise ValueError(f"residual_fraction must be in [0, 1], got {residual_fraction}")
         self.source = source
         self.image_size = (H, W)
-        self.max_translation = float(max_translation)
-        self.max_rotation_deg = float(max_rotation_deg)
+        self.max_translation = axis_ranges(max_translation, "max_translation")
+        self.max_rotation_deg = axis_ranges(max_rotation_deg, "max_rotation_deg")
+        self.residual_fraction = float(residual_fraction)
+        self.residual_max_translation = axis_ranges(
+            self.max_translation if residual_max_translation is None else residual_max_translation,
+            "residual_max_translation",
+        )
+        self.residual_max_rotation_deg = axis_ranges(
+            self.max_rotation_deg if residual_max_rotation_deg is None else residual_max_rotation_deg,
+            "residual_max_rotation_deg",
+        )
         self.split = split
         self.seed = int(seed)
         self.max_points = max_points
@@ -200,7 +220,10 @@ class CalibrationDataset(torch.utils.data.Dataset):
             params = torch.from_numpy(np.asarray(self.perturbation_parameters(index), dtype=np.float64))
         else:
             unit = torch.rand(6, dtype=torch.float64) * 2.0 - 1.0
-            params = scale_unit_parameters(unit[None], self.max_translation, self.max_rotation_deg)[0]
+            ranges = (self.max_translation, self.max_rotation_deg)
+            if self.residual_fraction and torch.rand(()).item() < self.residual_fraction:
+                ranges = (self.residual_max_translation, self.residual_max_rotation_deg)
+            params = scale_unit_parameters(unit[None], *ranges)[0]
         return perturbation_from_parameters(params[None])[0]
 
     # -- items ----------------------------------------------------------------------------

@@ -6,6 +6,8 @@ any device and dtype, keeps autograd intact, and imports nothing else of ours.
 
 from dxq_lightning.geometry.errors import ERROR_KEYS, calibration_error, geodesic_angle
 from dxq_lightning.geometry.perturbation import (
+    AxisRange,
+    axis_ranges,
     perturbation_from_parameters,
     sample_perturbation,
     scale_unit_parameters,
@@ -42,6 +44,8 @@ __all__ = [
     "inverse_transform",
     "make_transform",
     "matrix_to_euler",
+    "AxisRange",
+    "axis_ranges",
     "perturbation_from_parameters",
     "pixel_indices",
     "project_points",

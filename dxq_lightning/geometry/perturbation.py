@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 
 from dxq_lightning.geometry._checks import check_shape
@@ -21,33 +23,54 @@ def perturbation_from_parameters(params: torch.Tensor) -> torch.Tensor:
     return make_transform(euler_to_matrix(torch.deg2rad(params[:, 3:])), params[:, :3])
 
 
+AxisRange = float | Sequence[float]
+"""A perturbation half-range: one value for all three axes, or one per axis."""
+
+
+def axis_ranges(value: AxisRange, name: str) -> tuple[float, float, float]:
+    """``value`` as three per-axis half-ranges, checked (finite, ``>= 0``, one or three values).
+
+    ``name`` is the option the value came from, for the error message.
+    """
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        values = [float(value)] * 3
+    else:
+        try:
+            values = [float(v) for v in value]  # type: ignore[union-attr]
+        except (TypeError, ValueError):
+            raise ValueError(f"{name}: expected a number or three numbers, got {value!r}") from None
+        if len(values) != 3:
+            raise ValueError(f"{name}: expected a number or three numbers (one per axis), got {len(values)}")
+    if not all(v >= 0 and v < float("inf") for v in values):  # also refuses NaN
+        raise ValueError(f"{name}: perturbation ranges must be finite and >= 0, got {value!r}")
+    return values[0], values[1], values[2]
+
+
 def scale_unit_parameters(
-    unit: torch.Tensor, max_translation: float, max_rotation_deg: float
+    unit: torch.Tensor, max_translation: AxisRange, max_rotation_deg: AxisRange
 ) -> torch.Tensor:
     """Map uniform draws in ``[-1, 1]`` to perturbation parameters.
 
     Args:
         unit: ``(n, 6)`` values in ``[-1, 1]``.
-        max_translation: half-range of each translation component in metres.
-        max_rotation_deg: half-range of each Euler angle in degrees.
+        max_translation: half-range of each translation component in metres: one value, or
+            ``[tx, ty, tz]`` (e.g. ``[0, 0, 0]`` when the translation is known from CAD).
+        max_rotation_deg: half-range of each Euler angle in degrees: one value, or
+            ``[roll, pitch, yaw]``.
 
     Returns:
         ``(n, 6)`` parameters as accepted by :func:`perturbation_from_parameters`.
     """
-    if max_translation < 0 or max_rotation_deg < 0:
-        raise ValueError(
-            f"perturbation ranges must be >= 0, got max_translation={max_translation}, "
-            f"max_rotation_deg={max_rotation_deg}"
-        )
+    t = axis_ranges(max_translation, "max_translation")
+    r = axis_ranges(max_rotation_deg, "max_rotation_deg")
     check_shape("unit", unit, "n", 6)
-    scale = unit.new_tensor([max_translation] * 3 + [max_rotation_deg] * 3)
-    return unit * scale
+    return unit * unit.new_tensor(t + r)
 
 
 def sample_perturbation(
     n: int,
-    max_translation: float = 0.10,
-    max_rotation_deg: float = 5.0,
+    max_translation: AxisRange = 0.10,
+    max_rotation_deg: AxisRange = 5.0,
     generator: torch.Generator | None = None,
     dtype: torch.dtype = torch.float64,
 ) -> torch.Tensor:
@@ -60,8 +83,8 @@ def sample_perturbation(
 
     Args:
         n: number of perturbations.
-        max_translation: half-range of each translation component in metres.
-        max_rotation_deg: half-range of each Euler angle in degrees.
+        max_translation: half-range of each translation component in metres (one or three values).
+        max_rotation_deg: half-range of each Euler angle in degrees (one or three values).
         generator: optional ``torch.Generator`` (CPU) for reproducible draws.
         dtype: floating dtype of the result.
 

@@ -1,0 +1,48 @@
+# Stage 3 of the CPU training recipe (checkpoints/README.md): the whole network again, with half
+# of the training samples perturbed within the small residual a first pass leaves (rotation
+# within +-1 deg per axis, translation still +-10 cm), and two rounds at evaluation.
+#
+#   dxq fit --config configs/synthetic_cpu.yaml --config configs/recipe/stage3_residual.yaml \
+#       --model.init_from STAGE2.ckpt
+#
+# Why: after stage 2 the flow's errors are spatially structured, not noise: the network
+# under-predicts the depth-dependent part of the flow (parallax), which is what carries the
+# translation, and a second round from the first round's estimate already lowers E_t a little.
+# In the residual samples the parallax is most of the flow, so the flow loss is about it.
+trainer:
+  max_epochs: -1
+  max_steps: 1536
+  val_check_interval: 256
+  default_root_dir: runs/recipe/stage3
+  logger:
+    - class_path: lightning.pytorch.loggers.TensorBoardLogger
+      init_args: {save_dir: runs/recipe/stage3}
+    - class_path: lightning.pytorch.loggers.CSVLogger
+      init_args: {save_dir: runs/recipe/stage3, name: csv}
+test_after_fit: true
+checkpoint:
+  monitor: val_E_t_mean
+  filename: best-step{step:06d}-Et{val_E_t_mean:.2f}
+last_checkpoint:
+  every_n_train_steps: 128
+model:
+  depth_dilation: 3
+  feature_loss_weight: 0.5
+  pose_prior_strength: 0.1
+  inference_weighting: weighted
+  refinement_rounds: 2
+  lr: 2.0e-4
+  panel_every_n_steps: 256
+data:
+  train:
+    kind: synthetic
+    num_frames: 2048
+    seed: 100
+    render_size: [128, 416]
+    scan: fov
+    rig_rotation_deg: 3.0
+    root: runs/recipe/data/train
+  max_points: null
+  residual_fraction: 0.5
+  residual_max_rotation_deg: 1.0
+  residual_max_translation: 0.10
