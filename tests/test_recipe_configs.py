@@ -1,5 +1,6 @@
 """The CPU training recipe (checkpoints/README.md) as shipped, only made tiny: stage 1 trains the
-encoders alone, stage 2 starts from its weights and trains everything, both log CSV curves."""
+encoders alone, stage 2 starts from its weights and trains everything, stage 3 adds residual-range
+samples and two evaluation rounds; all log CSV curves."""
 
 from __future__ import annotations
 
@@ -71,3 +72,17 @@ def test_recipe_stages_chain_through_init_from(tmp_path, capsys):
     assert delta < 0.1 * fresh.abs().max()
     rows = list(csv.DictReader(next(stage2.rglob("metrics.csv")).open()))
     assert any(r.get("val_flow_u_corr") for r in rows) and any(r.get("train_flow_loss") for r in rows)
+
+    # stage 3 continues from stage 2: residual-range samples in training, two rounds at evaluation
+    stage3 = tmp_path / "stage3"
+    argv = _shrunk("configs/recipe/stage3_residual.yaml", stage3, cache, 2)
+    argv += ["--model.init_from", str(next(stage2.rglob("last.ckpt"))), "--data.max_rotation_deg", "[5, 5, 4]"]
+    argv += ["--last_checkpoint.every_n_train_steps", "1"]  # the config saves every 128 steps
+    assert main(argv) == 0
+    third = torch.load(next(stage3.rglob("last.ckpt")), map_location="cpu", weights_only=True)
+    assert third["hyper_parameters"]["refinement_rounds"] == 2
+    import yaml
+
+    data = yaml.safe_load(next(stage3.rglob("config.yaml")).read_text())["data"]
+    assert data["residual_fraction"] == 0.5 and data["residual_max_rotation_deg"] == 1.0
+    assert data["max_rotation_deg"] == [5.0, 5.0, 4.0]

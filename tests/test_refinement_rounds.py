@@ -1,0 +1,79 @@
+"""``model.refinement_rounds``: round k re-renders through round k-1's estimate and solves again.
+
+Reference: an oracle network that returns a known fraction of the true flow of whatever depth
+image it is given. With the whole flow the first round is exact and later rounds keep it; with
+half of it every round halves the remaining error (the flow-to-pose map is close to linear at
+these angles), so two rounds leave about a quarter.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+import dxq_lightning.module as module_file
+from dxq_lightning.data.dataset import CalibrationDataset, collate_calibration, render_batch_targets
+from dxq_lightning.data.synthetic import SyntheticScenes
+from dxq_lightning.geometry import calibration_error
+from dxq_lightning.module import DXQNetModule
+
+
+class OracleNet(torch.nn.Module):
+    """``scale`` times the true flow of the last rendered targets; sigma 1 everywhere."""
+
+    def __init__(self, scale: float):
+        super().__init__()
+        self.scale, self.targets, self.calls = scale, None, 0
+
+    def forward(self, image, depth, iterations=None):
+        self.calls += 1
+        assert torch.equal(depth, self.targets.depth)  # the network sees the re-rendered depth image
+        flow = self.scale * self.targets.flow
+        return [flow], [torch.ones_like(flow)]
+
+
+@pytest.fixture(scope="module")
+def batch():
+    frames = SyntheticScenes(2, seed=11, image_size=(64, 208), scan="fov")
+    ds = CalibrationDataset(frames, image_size=(64, 208), split="test", seed=3, max_points=4000)
+    return render_batch_targets(collate_calibration([ds[0], ds[1]]))
+
+
+def _rounds(batch, monkeypatch, scale: float, rounds: int):
+    m = DXQNetModule(size="small", iterations=2, refinement_rounds=rounds, pose_prior_strength=0.0)
+    oracle = OracleNet(scale)
+    m.net = oracle
+
+    def recording(b):
+        out = render_batch_targets(b)
+        oracle.targets = out["targets"]
+        return out
+
+    monkeypatch.setattr(module_file, "render_batch_targets", recording)
+    oracle.targets = batch["targets"]
+    flows, sigmas = oracle(batch["image"], batch["targets"].depth)
+    T_pred, diagnostics, _, _ = m.solve_pose(batch, flows[-1], sigmas[-1], mode="gated")
+    T_pred, diagnostics = m.refine(batch, T_pred, diagnostics)
+    assert oracle.calls == rounds and diagnostics["ok"].all()
+    return calibration_error(T_pred.double(), batch["T_gt"].double())
+
+
+def test_exact_flow_stays_exact_over_rounds(batch, monkeypatch):
+    for rounds in (1, 3):
+        err = _rounds(batch, monkeypatch, 1.0, rounds)
+        assert err["E_r"].max() < 1e-3 and err["E_t"].max() < 1e-2
+
+
+def test_each_round_removes_its_share_of_the_remaining_error(batch, monkeypatch):
+    start = calibration_error(batch["T_init"].double(), batch["T_gt"].double())["E_r"]
+    one = _rounds(batch, monkeypatch, 0.5, 1)["E_r"]
+    two = _rounds(batch, monkeypatch, 0.5, 2)["E_r"]
+    assert start.min() > 1.0
+    ratio_one, ratio_two = (one / start), (two / start)
+    assert torch.all((ratio_one > 0.35) & (ratio_one < 0.65)), ratio_one
+    assert torch.all((ratio_two > 0.12) & (ratio_two < 0.4)), ratio_two
+
+
+def test_rounds_must_be_positive():
+    with pytest.raises(ValueError, match="refinement_rounds"):
+        DXQNetModule(size="small", refinement_rounds=0)
