@@ -40,7 +40,7 @@ import torch
 
 from dxq_lightning.data.datamodule import DXQDataModule
 from dxq_lightning.data.sources import SourceConfig
-from dxq_lightning.module import DXQNetModule
+from dxq_lightning.training.module import DXQNetModule
 
 VARIANTS = {
     "base": {"pose_loss": False, "uncertainty": "none", "pose_solver": "epnp_ransac"},

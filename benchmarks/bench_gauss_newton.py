@@ -12,7 +12,8 @@ B frames x N correspondences on a synthetic KITTI-like rig (points at 5-50 m ins
 
 Methods, timed interleaved in the same run (median over ``--repeats``):
 ``GN default`` (``GaussNewtonPose()`` as constructed by default: at most 10 steps, stopping
-once converged since no gradient is needed), ``GN f64`` (float64 everywhere, a fixed count), ``GN f32-J`` (float32 Jacobian,
+once the correction still to come is below 1e-4 m / rad, float32 Jacobian, since no gradient
+is needed), ``GN f64`` (float64 everywhere, a fixed count), ``GN f32-J`` (float32 Jacobian,
 float64 residuals and solve), ``cv2.solvePnP`` (SOLVEPNP_ITERATIVE, extrinsic guess from
 T_init) and ``cv2.solvePnPRansac`` (EPnP, via ``solve_pnp_ransac``), plus the GN forward +
 backward time (training). Both libraries run on ``--threads`` threads.
@@ -115,15 +116,15 @@ def run_case(name, scene, args):
     p, t, K, T_init = scene["points"], scene["targets"], scene["K"], scene["T_init"]
     methods = {}
     for it in args.iterations:
-        gn64 = GaussNewtonPose(iterations=it)
+        gn64 = GaussNewtonPose(iterations=it, jacobian_dtype=F64)
         gn32 = GaussNewtonPose(iterations=it, jacobian_dtype=torch.float32)
         methods[f"GN f64 ({it} it)"] = lambda gn=gn64: gn(p, t, w_flag, all_points, K, T_init)[0]
         methods[f"GN f32-J ({it} it)"] = lambda gn=gn32: gn(p, t, w_flag, all_points, K, T_init)[0]
     # The layer as constructed by default: 10 steps at most, stopping on convergence (no grad).
     gn_default = GaussNewtonPose()
-    methods["GN default (<= 10 it)"] = lambda: gn_default(p, t, w_flag, all_points, K, T_init)[0]
+    methods["GN default"] = lambda: gn_default(p, t, w_flag, all_points, K, T_init)[0]
     it = args.iterations[0]
-    gn64 = GaussNewtonPose(iterations=it)
+    gn64 = GaussNewtonPose(iterations=it, jacobian_dtype=F64)
     if scene["outlier"].any():
         methods[f"GN f64 gated ({it} it)"] = lambda: gn64(
             p, t, weights_from_uncertainty(scene["sigma"], all_points, mode="gated"), all_points, K, T_init

@@ -14,6 +14,16 @@ in the same run; the table gives the ratios.
 
     python benchmarks/bench_model.py                 # full table (several minutes)
     python benchmarks/bench_model.py --quick         # 256x832 forward, 128x416 train, 1 repeat
+    python benchmarks/bench_model.py --peer raft     # against torchvision's RAFT (bench venv)
+
+``--peer raft`` times, in one process with the runs interleaved, (a) the forward pass at
+376 x 1248 with 12 iterations: ``paper`` against ``raft_large`` and ``small`` against
+``raft_small`` (``weights=None``), plus each of ours with every iteration upsampled
+(``all_iterations=True``, what inference did before) to show what upsampling only the last
+iteration saves; (b) a training step (forward + backward of the sequence flow loss) at
+128 x 416, batch 4: ``small`` against ``raft_small``. torchvision lives in the ``bench`` extra
+and must not go into the test venv (its PyPI build breaks beside the CPU torch wheel); make a
+separate venv, see BENCHMARKS.md.
 """
 
 from __future__ import annotations
@@ -110,6 +120,140 @@ def worker(spec: dict) -> dict:
     return {"seconds": medians, "threads": torch.get_num_threads()}
 
 
+BENCH_VENV_HINT = (
+    "torchvision is missing: python3 -m venv /tmp/benchvenv && /tmp/benchvenv/bin/pip install "
+    "torch==2.14.1 torchvision==0.29.1 && /tmp/benchvenv/bin/pip install -e '.[bench]', then run "
+    "this script with /tmp/benchvenv/bin/python (never install torchvision into the test venv)"
+)
+
+
+def _median(values: list[float]) -> float:
+    return sorted(values)[len(values) // 2]
+
+
+def _sequence_loss(flows, target, sigmas=None, gamma: float = 0.8):
+    """RAFT's gamma-weighted sequence loss; the Laplace NLL when sigmas are given (ours)."""
+    total = 0.0
+    for i, flow in enumerate(flows):
+        error = (flow - target).abs()
+        if sigmas is not None:
+            error = error / sigmas[i] + sigmas[i].log()
+        total = total + gamma ** (len(flows) - 1 - i) * error.mean()
+    return total
+
+
+def raft_peer(args) -> None:
+    """Our sizes against torchvision's RAFT in one process, interleaved (see the module doc)."""
+    try:
+        from torchvision.models.optical_flow import raft_large, raft_small
+    except Exception:  # ImportError, or torchvision's compiled ops failing to load
+        print(BENCH_VENV_HINT)
+        sys.exit(2)
+    import platform
+
+    import torch
+    import torchvision
+
+    from dxq_lightning.model import DXQNet, count_parameters
+
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    print(
+        f"torch {torch.__version__}, torchvision {torchvision.__version__}, {platform.machine()}, "
+        f"threads {torch.get_num_threads()}, {args.iterations} iterations, repeats {args.repeats}, "
+        "load average at start {:.2f}".format(os.getloadavg()[0]),
+        flush=True,
+    )
+    nets = {
+        "paper": DXQNet("paper", iterations=args.iterations),
+        "small": DXQNet("small", iterations=args.iterations),
+        "raft_large": raft_large(weights=None),
+        "raft_small": raft_small(weights=None),
+    }
+    for name, net in nets.items():
+        print(f"parameters {name}: {count_parameters(net):,}")
+
+    def inputs(batch, height, width):
+        g = torch.Generator().manual_seed(0)
+        image = torch.rand(batch, 3, height, width, generator=g)
+        keep = torch.rand(batch, 1, height, width, generator=g) < 0.05
+        depth = torch.rand(batch, 1, height, width, generator=g) * 0.3 * keep
+        # RAFT sees two RGB frames in [-1, 1]; ours an RGB image and a sparse depth image.
+        return image, depth, image * 2 - 1, torch.roll(image, 3, dims=-1) * 2 - 1
+
+    def forward_step(name, image, depth, rgb1, rgb2, **kw):
+        net = nets[name]
+        if name.startswith("raft"):
+            return lambda: net(rgb1, rgb2, num_flow_updates=args.iterations)
+        return lambda: net(image, depth, **kw)
+
+    def run(steps: dict, grad: bool) -> dict[str, float]:
+        times = {k: [] for k in steps}
+        for _ in range(args.repeats + 1):  # the first round is the warm-up
+            for name, step in steps.items():
+                with torch.enable_grad() if grad else torch.no_grad():
+                    start = time.perf_counter()
+                    step()
+                    times[name].append(time.perf_counter() - start)
+        return {k: _median(v[1:]) for k, v in times.items()}
+
+    # (a) forward, batch 1, eval mode
+    height, width = args.peer_forward_shape
+    image, depth, rgb1, rgb2 = inputs(1, height, width)
+    for net in nets.values():
+        net.eval()
+    steps = {
+        "paper": forward_step("paper", image, depth, rgb1, rgb2),
+        "paper (every iteration upsampled)": forward_step(
+            "paper", image, depth, rgb1, rgb2, all_iterations=True
+        ),
+        "raft_large": forward_step("raft_large", image, depth, rgb1, rgb2),
+        "small": forward_step("small", image, depth, rgb1, rgb2),
+        "small (every iteration upsampled)": forward_step(
+            "small", image, depth, rgb1, rgb2, all_iterations=True
+        ),
+        "raft_small": forward_step("raft_small", image, depth, rgb1, rgb2),
+    }
+    forward = run(steps, grad=False)
+    print(f"\n## forward, {height}x{width}, batch 1, {args.iterations} iterations, no_grad, eval mode")
+    for name, seconds in forward.items():
+        print(f"{name:38s} {seconds:8.2f} s")
+    print(f"ratio paper / raft_large: {forward['paper'] / forward['raft_large']:.2f}  (goal <= 0.6)")
+    print(f"ratio small / raft_small: {forward['small'] / forward['raft_small']:.2f}  (goal <= 1.0)")
+    for size in ("paper", "small"):
+        saved = forward[f"{size} (every iteration upsampled)"] / forward[size]
+        print(f"speed-up of upsampling only the last iteration, {size}: {saved:.2f}x")
+
+    # (b) training step, batch 4, train mode
+    height, width = args.peer_train_shape
+    batch = args.peer_train_batch
+    image, depth, rgb1, rgb2 = inputs(batch, height, width)
+    target = torch.randn(batch, 2, height, width, generator=torch.Generator().manual_seed(1))
+
+    def train_step(name):
+        net = nets[name]
+
+        def step():
+            if name.startswith("raft"):
+                loss = _sequence_loss(net(rgb1, rgb2, num_flow_updates=args.iterations), target)
+            else:
+                flows, sigmas = net(image, depth)
+                loss = _sequence_loss(flows, target, sigmas)
+            net.zero_grad(set_to_none=True)
+            loss.backward()
+
+        return step
+
+    nets["small"].train()
+    nets["raft_small"].train()
+    train = run({"small": train_step("small"), "raft_small": train_step("raft_small")}, grad=True)
+    print(f"\n## training step, {height}x{width}, batch {batch}, {args.iterations} iterations")
+    for name, seconds in train.items():
+        print(f"{name:38s} {seconds:8.2f} s")
+    print(f"ratio small / raft_small: {train['small'] / train['raft_small']:.2f}  (goal <= 1.0)")
+    print("load average at end {:.2f}".format(os.getloadavg()[0]))
+
+
 def run_isolated(spec: dict, env: dict[str, str] | None = None) -> dict:
     out = subprocess.run(
         [sys.executable, __file__, "--worker", json.dumps(spec)],
@@ -154,9 +298,16 @@ def main() -> None:
         help="torch threads per worker (1: a shared machine's load cannot stall OpenMP barriers)",
     )
     parser.add_argument("--worker", help=argparse.SUPPRESS)
+    parser.add_argument("--peer", choices=["raft"], help="compare against torchvision's RAFT instead")
+    parser.add_argument("--peer-forward-shape", type=int, nargs=2, default=[376, 1248])
+    parser.add_argument("--peer-train-shape", type=int, nargs=2, default=[128, 416])
+    parser.add_argument("--peer-train-batch", type=int, default=4)
     args = parser.parse_args()
     if args.worker:
         print(json.dumps(worker(json.loads(args.worker))))
+        return
+    if args.peer == "raft":
+        raft_peer(args)
         return
 
     repeats = 1 if args.quick else args.repeats

@@ -67,7 +67,7 @@ def main() -> None:
         H, W, batch, corr = int(args.one[0]), int(args.one[1]), int(args.one[2]), args.one[3]
         print(json.dumps(measure(H, W, batch, corr, args.size, args.iterations)))
         return
-    from dxq_lightning.calibrate import estimate_peak_bytes
+    from dxq_lightning.calibration.memory import estimate_peak_bytes
 
     print(f"model size {args.size}, {args.iterations} GRU iterations, CPU, fresh process per row")
     print(f"{'H x W':>11} {'batch':>5} {'corr':>10} {'measured MiB':>13} {'estimate MiB':>13} {'ratio':>6}")

@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 import torch
 
-from dxq_lightning.losses import flow_loss
+from dxq_lightning.training.losses import flow_loss
 from dxq_lightning.model.dxqnet import DXQNet
 
 HEIGHT, WIDTH, MARGIN = 64, 192, 16

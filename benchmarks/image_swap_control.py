@@ -29,7 +29,7 @@ from dxq_lightning.data.datamodule import DXQDataModule
 from dxq_lightning.data.dataset import collate_calibration, render_batch_targets
 from dxq_lightning.data.sources import SourceConfig
 from dxq_lightning.geometry import calibration_error, gather_pixels
-from dxq_lightning.module import DXQNetModule
+from dxq_lightning.model import DXQCalibrator
 
 COLUMNS = ("E_t", "E_r", "E_roll", "E_pitch", "E_yaw")
 
@@ -82,7 +82,7 @@ def test_sets(
 
 @torch.no_grad()
 def run_condition(
-    module: DXQNetModule, samples: list[dict], shift: int | None, batch_size: int
+    calibrator: DXQCalibrator, samples: list[dict], shift: int | None, batch_size: int
 ) -> dict[str, float]:
     """Mean errors over ``samples`` when sample ``i`` is shown the image of sample ``i + shift``
     (modulo the set size), or a uniform grey image where ``shift`` is None."""
@@ -93,14 +93,13 @@ def run_condition(
     errors = {k: [] for k in COLUMNS}
     flow_err = []
     for start in range(0, len(samples), batch_size):
-        batch = render_batch_targets(collate_calibration(shown[start : start + batch_size]))
-        flows, sigmas = module.net(batch["image"], batch["targets"].depth)
-        T_pred, _, _, _ = module.solve_pose(batch, flows[-1], sigmas[-1], mode="gated")
-        e = calibration_error(T_pred.double(), batch["T_gt"].double())
+        batch = collate_calibration(shown[start : start + batch_size])
+        result = calibrator.calibrate_batch(batch)
+        e = calibration_error(result.T_pred.double(), batch["T_gt"].double())
         for k in COLUMNS:
             errors[k].append(e[k])
-        t = batch["targets"]
-        diff = gather_pixels(flows[-1], t.pixel) - gather_pixels(t.flow, t.pixel)
+        t = render_batch_targets(batch)["targets"]  # the ground-truth flow, for the flow error
+        diff = result.flow - gather_pixels(t.flow, t.pixel)
         flow_err.append(diff[t.visible].abs())
     out = {k: torch.cat(v).mean().item() for k, v in errors.items()}
     u, v = torch.cat(flow_err).mean(0).tolist()
@@ -117,7 +116,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--ckpt", type=Path, required=True, help="a DXQNetModule checkpoint")
+    parser.add_argument("--ckpt", type=Path, required=True, help="a DXQ-Net checkpoint")
     parser.add_argument("--data", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "data")
     parser.add_argument("--frames", type=int, default=32, help="synthetic test frames")
     parser.add_argument("--seed", type=int, default=300, help="synthetic scene seed (300: the main job's test set)")
@@ -139,7 +138,7 @@ def main() -> None:
     if not args.ckpt.is_file():
         parser.error(f"--ckpt {args.ckpt}: no such file")
     torch.set_num_threads(args.threads)
-    module = DXQNetModule.load_from_checkpoint(args.ckpt, map_location="cpu", weights_only=True).eval()
+    calibrator = DXQCalibrator.from_checkpoint(args.ckpt)
     size = tuple(args.image_size)
 
     print(f"checkpoint: {args.ckpt}")
@@ -162,7 +161,7 @@ def main() -> None:
         r = initial_errors(samples)
         print("| initial (no correction) | " + " | ".join(f"{r[k]:.2f}" for k in COLUMNS) + " | | |")
         for label, shift in conditions.items():
-            r = run_condition(module, samples, shift, args.batch_size)
+            r = run_condition(calibrator, samples, shift, args.batch_size)
             cells = " | ".join(f"{r[k]:.2f}" for k in (*COLUMNS, "flow_u", "flow_v"))
             print(f"| {label} | {cells} |")
 

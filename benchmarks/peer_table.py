@@ -105,6 +105,8 @@ def main() -> None:
 
 def load_rows_model(ckpt: str):
     """``calibrate(source, starts, solver) -> T``: one round of ``dxq calibrate``'s model path."""
+    import dataclasses
+
     import numpy as np
     import torch
 
@@ -116,14 +118,14 @@ def load_rows_model(ckpt: str):
         training_image_size,
     )
 
-    module, checkpoint = load_model(ckpt, "cpu")
+    calibrator, checkpoint = load_model(ckpt, "cpu")
     size = training_image_size(checkpoint, ckpt)
 
     def calibrate(source, starts, solver: str) -> np.ndarray:
-        module.hparams.pose_solver = solver
+        calibrator.settings = dataclasses.replace(calibrator.settings, pose_solver=solver)
         H, W = size or tuple(s // 8 * 8 for s in source[0].image_size)
         start = lambda i, frame: starts[i]  # noqa: E731
-        estimates = estimate_frames(module, source, range(len(source)), start, (H, W), progress=False)
+        estimates = estimate_frames(calibrator, source, range(len(source)), start, (H, W), progress=False)
         done = [e for e in estimates if e.T_pred is not None]
         keys = ("mean_sigma_px", "rms_px", "kept_points", "ok")
         w = quality_weights(*(torch.tensor([getattr(e, k) for e in done]) for k in keys))

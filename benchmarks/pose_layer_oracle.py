@@ -33,9 +33,8 @@ from dxq_lightning.data.datamodule import DXQDataModule
 from dxq_lightning.data.dataset import render_batch_targets
 from dxq_lightning.data.sources import SourceConfig
 from dxq_lightning.geometry import calibration_error, gather_pixels
-from dxq_lightning.model import GaussNewtonPose, weights_from_uncertainty
+from dxq_lightning.model import DXQCalibrator, GaussNewtonPose, weights_from_uncertainty
 from dxq_lightning.model.gauss_newton import DEFAULT_PRIOR_SIGMAS
-from dxq_lightning.module import DXQNetModule
 
 PRIOR_STRENGTHS = (0.0, 0.1, 0.3, 1.0)
 NOISE_SCALES_PX = (1.0, 3.0, 10.0)
@@ -45,7 +44,7 @@ def test_batches(
     frames: int,
     image_size: tuple[int, int],
     batch_size: int,
-    module=None,
+    calibrator=None,
     max_points: int | None = 6000,
     seed: int = 300,
 ) -> list[dict]:
@@ -67,7 +66,7 @@ def test_batches(
 
 
 def correspondence_sets(
-    batch: dict, noise_scales: tuple[float, ...], generator: torch.Generator, module=None
+    batch: dict, noise_scales: tuple[float, ...], generator: torch.Generator, calibrator=None
 ) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
     """``{label: (targets (B, N, 2), weights (B, N))}`` for one batch."""
     t = batch["targets"]
@@ -77,11 +76,11 @@ def correspondence_sets(
     for b in noise_scales:
         noise = torch.distributions.Laplace(0.0, b).sample(t.uv_gt.shape) if b else 0.0
         sets[f"ground truth + Laplace noise b = {b:g} px"] = (t.uv_gt + noise, uniform)
-    if module is None:
+    if calibrator is None:
         return sets
-    hp = module.hparams
+    hp = calibrator.settings
     with torch.no_grad():
-        flows, sigmas = module.net(batch["image"], t.depth)
+        flows, sigmas = calibrator.net(batch["image"], t.depth)
     flow = gather_pixels(flows[-1], t.pixel)  # (B, N, 2)
     sigma = gather_pixels(sigmas[-1], t.pixel)
 
@@ -120,7 +119,7 @@ def correspondence_sets(
 
 def run_oracle(
     batches: list[dict],
-    module: DXQNetModule | None,
+    calibrator: DXQCalibrator | None,
     noise_scales: tuple[float, ...],
     strengths: tuple[float, ...],
     gn_iterations: int,
@@ -130,14 +129,14 @@ def run_oracle(
     strength)``, and those of ``T_init``."""
     errors: dict[tuple[str, float], list[dict]] = {}
     initial = []
-    # the module's own layer settings where there is one, so its rows are what `dxq test` computes
-    sigmas = DEFAULT_PRIOR_SIGMAS if module is None else module.pose_layer.prior_sigmas
+    # the checkpoint's own layer settings where there is one, so its rows are what `dxq test` computes
+    sigmas = DEFAULT_PRIOR_SIGMAS if calibrator is None else calibrator.pose_layer.prior_sigmas
     layers = {
         s: GaussNewtonPose(iterations=gn_iterations, prior_strength=s, prior_sigmas=sigmas) for s in strengths
     }
     for batch in batches:
         initial.append(calibration_error(batch["T_init"].double(), batch["T_gt"].double()))
-        for label, (targets, weights) in correspondence_sets(batch, noise_scales, generator, module).items():
+        for label, (targets, weights) in correspondence_sets(batch, noise_scales, generator, calibrator).items():
             for strength, layer in layers.items():
                 with torch.no_grad():
                     T_pred, _ = layer(
@@ -163,7 +162,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--ckpt", type=Path, help="a DXQNetModule checkpoint (adds the network rows)")
+    parser.add_argument("--ckpt", type=Path, help="a DXQ-Net checkpoint (adds the network rows)")
     parser.add_argument("--frames", type=int, default=32)
     parser.add_argument("--image-size", type=int, nargs=2, default=(128, 416), metavar=("H", "W"))
     parser.add_argument("--batch-size", type=int, default=8)
@@ -183,14 +182,12 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     generator = torch.Generator().manual_seed(0)
-    module = None
-    if args.ckpt is not None:
-        module = DXQNetModule.load_from_checkpoint(args.ckpt, map_location="cpu", weights_only=True).eval()
+    calibrator = None if args.ckpt is None else DXQCalibrator.from_checkpoint(args.ckpt)
     size = tuple(args.image_size)
-    batches = test_batches(args.frames, size, args.batch_size, module, args.max_points or None, args.seed)
-    gn_iterations = args.gn_iterations or (module.pose_layer.iterations if module is not None else 10)
+    batches = test_batches(args.frames, size, args.batch_size, calibrator, args.max_points or None, args.seed)
+    gn_iterations = args.gn_iterations or (calibrator.pose_layer.iterations if calibrator is not None else 10)
 
-    errors, initial = run_oracle(batches, module, NOISE_SCALES_PX, PRIOR_STRENGTHS, gn_iterations, generator)
+    errors, initial = run_oracle(batches, calibrator, NOISE_SCALES_PX, PRIOR_STRENGTHS, gn_iterations, generator)
 
     print(f"checkpoint: {args.ckpt}")
     print(

@@ -28,8 +28,8 @@ from dxq_lightning.data.errors import DataError
 
 TOOLS = {
     "make-synthetic": ("dxq_lightning.data.synthetic.cli", "make_synthetic_main"),
-    "calibrate": ("dxq_lightning.calibrate", "calibrate_main"),
-    "export-checkpoint": ("dxq_lightning.checkpoints", "export_main"),
+    "calibrate": ("dxq_lightning.calibration.cli", "calibrate_main"),
+    "export-checkpoint": ("dxq_lightning.training.checkpoints", "export_main"),
 }
 
 WEIGHT_OPTIONS = ("size", "size_config", "radius", "context_input", "encoder_init", "depth_dilation")
@@ -81,7 +81,7 @@ def _lightning_cli_class():
     from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint
     from lightning.pytorch.cli import LightningCLI
 
-    from dxq_lightning.callbacks import PredictionWriter
+    from dxq_lightning.training.callbacks import PredictionWriter
 
     class DXQLightningCLI(LightningCLI):
         """LightningCLI with DXQ-Net defaults, fail-fast config errors and printed test tables.
@@ -109,7 +109,7 @@ def _lightning_cli_class():
                 self.explicit_model = model.as_dict() if hasattr(model, "as_dict") else dict(model or {})
 
         def _parse_ckpt_path(self) -> None:
-            from dxq_lightning.checkpoints import read_checkpoint
+            from dxq_lightning.model.checkpoint import read_checkpoint
 
             subcommand = self.config.get("subcommand")
             ckpt_path = self.config[subcommand].get("ckpt_path") if subcommand else None
@@ -173,10 +173,9 @@ def _lightning_cli_class():
 
         def _check_model_against_data(self) -> None:
             """Errors that would otherwise end a started run: image size, ``init_from`` weights."""
-            from dxq_lightning.calibration.estimate import smallest_input
-            from dxq_lightning.module import load_network_weights
+            from dxq_lightning.training.checkpoints import load_network_weights
 
-            smallest = smallest_input(self.model)
+            smallest = self.model.net.smallest_input
             size = getattr(self.datamodule, "image_size", None)
             if size is not None and min(size) < smallest:
                 raise ValueError(
@@ -215,7 +214,7 @@ def _lightning_cli_class():
 def run_lightning_cli(args: list[str] | None = None, run: bool = True) -> Any:
     """Run (or, with ``run=False``, only build) the LightningCLI on ``args``."""
     from dxq_lightning.data.datamodule import DXQDataModule
-    from dxq_lightning.module import DXQNetModule
+    from dxq_lightning.training.module import DXQNetModule
 
     cli_class = _lightning_cli_class()
     with _quiet_lightning():

@@ -16,13 +16,13 @@ import torch
 import yaml
 from scipy.spatial.transform import Rotation
 
-from dxq_lightning.calibrate import build_parser, calibrate_main, detect_kind, source_config
+from dxq_lightning.calibration.cli import calibrate_main
 from dxq_lightning.calibration import kitti_tr_line, read_extrinsic, translation_and_rpy, write_extrinsic_yaml
 from dxq_lightning.cli import main as dxq_main
 from dxq_lightning.data.errors import DataError
 from dxq_lightning.data.kitti import KittiObject, KittiOdometry, KittiRaw
 from dxq_lightning.geometry import perturbation_from_parameters
-from dxq_lightning.module import DXQNetModule
+from dxq_lightning.training.module import DXQNetModule
 
 H, W = 80, 256
 K = np.array([[180.0, 0, 127.5], [0, 180.0, 39.5], [0, 0, 1]])
@@ -167,21 +167,6 @@ def test_real_kitti_raw_with_a_known_perturbation(checkpoint, data_root, tmp_pat
     np.testing.assert_allclose(start, T_gt @ np.linalg.inv(dT), atol=1e-12)
     printed = capsys.readouterr().out
     assert "of 20 frames used" in printed and f"E_t {expected_E_t:.2f} ->" in printed
-
-
-@pytest.mark.real_data
-def test_kitti_layouts_are_detected(data_root):
-    assert detect_kind(data_root / "kitti_raw") == "kitti_raw"
-    assert detect_kind(data_root / "kitti_object") == "kitti_object"
-    assert detect_kind(data_root / "kitti360") == "kitti360"
-    assert detect_kind(data_root / "kitti_odometry_from_raw") == "kitti_odometry"
-    args = build_parser().parse_args(["--ckpt", "x", "--data", "x", "--out", "x"])
-    cfg = source_config(args, data_root / "kitti_raw", "kitti_raw")
-    assert (cfg.date, cfg.sequences) == ("2011_09_26", ["unknown"])  # the only date and drive
-    assert source_config(args, data_root / "kitti360", "kitti360").sequences == [
-        "2013_05_28_drive_unknown_sync"
-    ]
-    assert source_config(args, data_root / "kitti_odometry_from_raw", "kitti_odometry").sequences == ["99"]
 
 
 def test_default_image_size_frame_selection_and_progress_bar(checkpoint, tmp_path, capsys):

@@ -6,14 +6,15 @@ import torch
 from test_calibrate_cli import save_checkpoint, write_rig
 from test_image_swap_control import synthetic_samples
 
-from dxq_lightning.calibrate import calibrate_main
+from dxq_lightning.calibration.cli import calibrate_main
 from dxq_lightning.calibration.image_check import (
     MIN_ROTATION_DEG,
     compare_estimates,
     swapped_samples,
 )
 from dxq_lightning.geometry import perturbation_from_parameters
-from dxq_lightning.module import DXQNetModule
+from dxq_lightning.model import DXQCalibrator
+from dxq_lightning.training.module import DXQNetModule
 
 
 def _pose(tx, ty, tz, roll, pitch, yaw):
@@ -116,14 +117,13 @@ class _ImageShiftNet(torch.nn.Module):
 def test_a_model_that_reads_the_image_passes():
     from dxq_lightning.calibration import image_swap_check, run_batch
 
-    module = DXQNetModule(size="small", iterations=2).eval()
-    module.net = _ImageShiftNet()
+    calibrator = DXQCalibrator(_ImageShiftNet()).eval()
     samples = synthetic_samples(4)
     for sample, brightness in zip(samples, (0.2, 0.4, 0.6, 0.8)):  # flows of -30, -10, +10, +30 px
         sample["image"] = torch.full_like(sample["image"], brightness)
     with torch.no_grad():
-        T_own = list(run_batch(module, samples)["T_pred"].double().numpy())
-        check = image_swap_check(module, samples, T_own, batch_size=3)
+        T_own = list(run_batch(calibrator, samples).T_pred.double().numpy())
+        check = image_swap_check(calibrator, samples, T_own, batch_size=3)
     assert check.passed is True, check.message
     assert check.rotation_change_deg > check.rotation_correction_deg  # 40 px changes against 10-30 px fixes
 

@@ -7,7 +7,7 @@ import csv
 import pytest
 import torch
 
-from dxq_lightning.checkpoints import export_release_checkpoint
+from dxq_lightning.training.checkpoints import export_release_checkpoint
 from dxq_lightning.cli import main
 
 

@@ -12,7 +12,7 @@ import yaml
 from cli_helpers import synthetic_data, tiny_config, write_config
 
 from dxq_lightning.cli import main
-from dxq_lightning.metrics import TABLE_KEYS
+from dxq_lightning.training.metrics import TABLE_KEYS
 
 
 def _run(argv, capsys):

@@ -12,11 +12,11 @@ import pytest
 import torch
 import yaml
 
-from dxq_lightning.calibrate import calibrate_main
+from dxq_lightning.calibration.cli import calibrate_main
 from dxq_lightning.calibration.direct import refine_extrinsic
 from dxq_lightning.data.kitti import KittiObject
 from dxq_lightning.data.synthetic import SyntheticScenes, write_kitti_object
-from dxq_lightning.module import DXQNetModule
+from dxq_lightning.training.module import DXQNetModule
 
 PERTURB = ["0.0", "0.0", "0.0", "1.5", "-1.0", "1.0"]
 

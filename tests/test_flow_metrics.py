@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from dxq_lightning.flow_metrics import FlowAxisMetrics, cell_mean_flow, correlation_peak_flow
+from dxq_lightning.training.flow_metrics import FlowAxisMetrics, cell_mean_flow, correlation_peak_flow
 
 
 def test_flow_axis_metrics_match_numpy_over_several_updates():

@@ -11,11 +11,15 @@ from pose_scenes import F64, all_true, make_scene, max_errors
 from dxq_lightning.geometry import calibration_error, inverse_transform, project_points, se3_exp
 from dxq_lightning.model.gauss_newton import GaussNewtonPose
 
+# The exact-algebra tests compare against float64 references to ~1e-12: float64 Jacobian and
+# no early stop (the inference defaults are float32 and a 1e-4 tolerance, tests/test_pose_layer_fast_path.py).
+EXACT = {"tolerance": 0.0, "jacobian_dtype": F64}
+
 
 def test_recovers_perturbation_exactly():
     points, targets, K, T_gt, T_init = make_scene(8, 300, seed=1)
     B, N = points.shape[:2]
-    T_pred, diag = GaussNewtonPose(iterations=10)(
+    T_pred, diag = GaussNewtonPose(iterations=10, **EXACT)(
         points, targets, torch.ones(B, N, dtype=F64), all_true(B, N), K, T_init
     )
     rot_deg, trans_cm = max_errors(T_pred, T_gt)
@@ -103,7 +107,7 @@ def test_one_step_equals_autograd_gauss_newton_step(skew):
     K[:, 0, 1] = skew
     K[:, 1, 1] = 700.0
     weights = 0.5 + torch.rand(3, 40, generator=torch.Generator().manual_seed(6), dtype=F64)
-    layer = GaussNewtonPose(iterations=1, damping=0.0, damping_abs=1e-12)
+    layer = GaussNewtonPose(iterations=1, damping=0.0, damping_abs=1e-12, **EXACT)
     T_one, _ = layer(points, targets, weights, all_true(3, 40), K, T_init)
     torch.testing.assert_close(
         T_one, _reference_gauss_newton_step(points, targets, weights, K, T_init), atol=1e-10, rtol=0
@@ -137,7 +141,7 @@ def test_gradcheck_points_intrinsics_and_per_point_weights_with_huber():
 def _assert_finite_outputs_and_grads(points, targets, weights, mask, K, T_init, expect_ok):
     targets = targets.clone().requires_grad_()
     weights = weights.clone().requires_grad_()
-    T_pred, diag = GaussNewtonPose()(points, targets, weights, mask, K, T_init)
+    T_pred, diag = GaussNewtonPose(**EXACT)(points, targets, weights, mask, K, T_init)
     assert torch.isfinite(T_pred).all()
     assert torch.isfinite(diag["rms_px"]).all() and torch.isfinite(diag["effective_points"]).all()
     assert diag["ok"].tolist() == expect_ok
@@ -217,7 +221,7 @@ def test_batch_equals_per_frame(cpu_chunk_points):
     """Also with the CPU chunking (160 points = 2 frames per chunk)."""
     points, targets, K, _, T_init = make_scene(5, 80, seed=16, noise_px=1.0)
     weights = 0.2 + torch.rand(5, 80, 2, generator=torch.Generator().manual_seed(17), dtype=F64)
-    layer = GaussNewtonPose(iterations=5, cpu_chunk_points=cpu_chunk_points)
+    layer = GaussNewtonPose(iterations=5, cpu_chunk_points=cpu_chunk_points, **EXACT)
     T_batch, diag_batch = layer(points, targets, weights, all_true(5, 80), K, T_init)
     for b in range(5):
         s = slice(b, b + 1)
@@ -229,7 +233,7 @@ def test_batch_equals_per_frame(cpu_chunk_points):
 
 def test_padding_with_garbage_does_not_change_the_result():
     points, targets, K, _, T_init = make_scene(2, 60, seed=18, noise_px=1.0)
-    layer = GaussNewtonPose(iterations=5)
+    layer = GaussNewtonPose(iterations=5, **EXACT)
     weights = torch.ones(2, 60, dtype=F64)
     T_ref, diag_ref = layer(points, targets, weights, all_true(2, 60), K, T_init)
     pad = 25
@@ -254,7 +258,7 @@ def test_padding_with_garbage_does_not_change_the_result():
 def test_weight_scale_does_not_matter_much_and_diagnostics_match_hand_values():
     points, targets, K, _, T_init = make_scene(2, 100, seed=19, noise_px=1.5)
     weights = 0.1 + torch.rand(2, 100, generator=torch.Generator().manual_seed(20), dtype=F64)
-    layer = GaussNewtonPose()
+    layer = GaussNewtonPose(**EXACT)
     T_pred, diag = layer(points, targets, weights, all_true(2, 100), K, T_init)
     T_scaled, _ = layer(points, targets, weights * 1000.0, all_true(2, 100), K, T_init)
     torch.testing.assert_close(T_scaled, T_pred, atol=1e-9, rtol=0)
@@ -334,10 +338,10 @@ def test_inference_stops_on_convergence_with_the_same_result(monkeypatch):
 
     monkeypatch.setattr(GaussNewtonPose, "_normal_equations", counting)
     with torch.no_grad():
-        T_all, _ = GaussNewtonPose(iterations=10, tolerance=0.0)(points, targets, weights, mask, K, T_init)
+        T_all, _ = GaussNewtonPose(iterations=10, tolerance=0.0, jacobian_dtype=F64)(points, targets, weights, mask, K, T_init)
         full = len(calls)
         calls.clear()
-        T_stop, diag = GaussNewtonPose(iterations=10)(points, targets, weights, mask, K, T_init)
+        T_stop, diag = GaussNewtonPose(iterations=10, tolerance=1e-7, jacobian_dtype=F64)(points, targets, weights, mask, K, T_init)
     assert full == 10 and len(calls) < 10
     torch.testing.assert_close(T_stop, T_all, atol=1e-9, rtol=0)
     assert diag["ok"].all()
@@ -389,7 +393,7 @@ def test_prior_solution_is_a_stationary_point_of_the_map_objective(strength):
     # tolerance 0: run all 30 steps (with the prior the iteration converges only linearly, and
     # this test is about the fixed point, not the stopping rule)
     layer = GaussNewtonPose(
-        iterations=30, damping=0.0, prior_strength=strength, prior_sigmas=sigmas, tolerance=0.0
+        iterations=30, damping=0.0, prior_strength=strength, prior_sigmas=sigmas, tolerance=0.0, jacobian_dtype=F64
     )
     T_pred, _ = layer(points, targets, weights, all_true(2, 200), K, T_init)
     precision = torch.tensor([sigmas[0] ** -2] * 3 + [sigmas[1] ** -2] * 3, dtype=F64)

@@ -10,7 +10,7 @@ from dxq_lightning.data.datamodule import DXQDataModule
 from dxq_lightning.data.dataset import collate_calibration, render_batch_targets
 from dxq_lightning.data.sources import SourceConfig
 from dxq_lightning.geometry import calibration_error
-from dxq_lightning.module import DXQNetModule
+from dxq_lightning.training.module import DXQNetModule
 
 
 def synthetic_samples(n: int) -> list[dict]:
@@ -31,7 +31,8 @@ def test_control_conditions_use_the_modules_own_path():
     module = DXQNetModule(size="small", iterations=2).eval()
     samples = synthetic_samples(3)
 
-    own = control.run_condition(module, samples, 0, batch_size=2)
+    calibrator = module.calibrator
+    own = control.run_condition(calibrator, samples, 0, batch_size=2)
     with torch.no_grad():
         batch = render_batch_targets(collate_calibration(samples))
         T_pred = module.predict_step(batch, 0)["T_pred"]
@@ -39,6 +40,6 @@ def test_control_conditions_use_the_modules_own_path():
     for key in control.COLUMNS:
         assert own[key] == pytest.approx(reference[key].mean().item(), rel=1e-5, abs=1e-6)
     # a shift by the set size is the own image again; a shift by one is not
-    assert control.run_condition(module, samples, 3, batch_size=3) == pytest.approx(own, rel=1e-5, abs=1e-6)
-    swapped = control.run_condition(module, samples, 1, batch_size=2)
+    assert control.run_condition(calibrator, samples, 3, batch_size=3) == pytest.approx(own, rel=1e-5, abs=1e-6)
+    swapped = control.run_condition(calibrator, samples, 1, batch_size=2)
     assert swapped["flow_u"] != pytest.approx(own["flow_u"], rel=1e-6)

@@ -9,7 +9,7 @@ import scipy.optimize
 import torch
 
 from dxq_lightning.geometry import euler_to_matrix, make_transform, sample_perturbation, se3_exp
-from dxq_lightning.losses import DXQLoss, flow_loss, geodesic_loss
+from dxq_lightning.training.losses import DXQLoss, flow_loss, geodesic_loss
 
 F64 = torch.float64
 
@@ -197,7 +197,7 @@ def test_beta_nll_gives_the_flow_the_l1_gradient_and_keeps_the_minimiser():
 
 
 def test_feature_matching_loss_matches_a_hand_computed_cross_entropy():
-    from dxq_lightning.losses import feature_matching_loss
+    from dxq_lightning.training.losses import feature_matching_loss
 
     torch.manual_seed(0)
     B, C, h, w, s = 1, 4, 3, 4, 2

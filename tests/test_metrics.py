@@ -14,7 +14,7 @@ from dxq_lightning.geometry import (
     sample_perturbation,
     se3_exp,
 )
-from dxq_lightning.metrics import (
+from dxq_lightning.training.metrics import (
     TABLE_KEYS,
     CalibrationMetrics,
     UncertaintyErrorCorrelation,

@@ -421,7 +421,7 @@ def test_depth_dilation_must_be_an_odd_size():
 
 
 def test_depth_only_context_lets_the_image_in_through_the_correlation_alone():
-    from dxq_lightning.module import DXQNetModule
+    from dxq_lightning.training.module import DXQNetModule
 
     torch.manual_seed(0)
     depth = torch.rand(1, 1, 64, 72) * (torch.rand(1, 1, 64, 72) > 0.7)

@@ -10,8 +10,9 @@ import torch
 from dxq_lightning.data.dataset import CalibrationDataset, collate_calibration, render_batch_targets
 from dxq_lightning.data.synthetic import SyntheticScenes
 from dxq_lightning.geometry import calibration_error
-from dxq_lightning.losses import geodesic_loss
-from dxq_lightning.module import DXQNetModule, load_network_weights, warmup_fraction
+from dxq_lightning.training.losses import geodesic_loss
+from dxq_lightning.training.checkpoints import load_network_weights
+from dxq_lightning.training.module import DXQNetModule, warmup_fraction
 
 
 @pytest.fixture(scope="module")
@@ -219,3 +220,28 @@ def test_feature_warmup_trains_only_the_encoders_then_everything(tmp_path, batch
         assert ("train_geodesic_loss" in trainer.callback_metrics) == (max_steps > 2)
     with pytest.raises(ValueError, match="feature_warmup_steps"):
         DXQNetModule(size="small", feature_warmup_steps=-1)
+
+
+@pytest.mark.parametrize("pose_loss", [True, False])
+def test_training_step_loss_is_the_hand_built_sum_of_its_terms(batch, pose_loss):
+    """``training_step`` goes through ``DXQLoss``; its value is the sum the step used to build by hand."""
+    from dxq_lightning.training.losses import feature_matching_loss, flow_loss, geodesic_loss
+
+    torch.manual_seed(0)
+    m = DXQNetModule(
+        size="small", iterations=2, nll_beta=1.0, feature_loss_weight=0.5, pose_loss=pose_loss,
+        pose_weight=10.0, flow_weight=2.0, panel_every_n_steps=0,
+    )  # fmt: skip
+    b = _prepared(m, batch)
+    with pytest.warns(UserWarning, match="self.log"):  # no Trainer attached: logging is skipped
+        loss = m.training_step(b, 0)
+    t = b["targets"]
+    flows, sigmas, (f_depth, f_rgb) = m.net(b["image"], t.depth, return_features=True)
+    loss_f, _ = flow_loss(flows, sigmas, t.flow, t.mask, gamma=0.8, uncertainty="laplace", nll_beta=1.0)
+    expected = 2.0 * loss_f + 0.5 * feature_matching_loss(f_depth, f_rgb, t.flow, t.mask)
+    if pose_loss:
+        T_pred, _, _, _ = m.solve_pose(b, flows[-1], sigmas[-1], mode="weighted")
+        expected = expected + 10.0 * geodesic_loss(T_pred.double(), b["T_gt"].double()).float()
+    assert torch.equal(loss, expected)
+    loss.backward()  # the step's loss trains the network
+    assert all(p.grad is not None for p in m.net.update_block.parameters())

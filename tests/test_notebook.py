@@ -44,8 +44,9 @@ print({SUMMARY_TAG!r} + json.dumps({{
     "model_label": MODEL_LABEL,
     "use_real": bool(use_real),
     "frame_id": sample["frame_id"],
-    "gru_iterations": int(hp.iterations),
-    "net_sum": float(sum(v.double().sum() for v in module.net.state_dict().values() if v.is_floating_point())),
+    "gru_iterations": int(calibrator.net.iterations),
+    "net_sum": float(sum(v.double().sum() for v in calibrator.net.state_dict().values() if v.is_floating_point())),
+    "default_settings": calibrator.settings == type(calibrator.settings)(),
     "errors": errors,
     "fit": fit,
     "u": u.tolist(),
@@ -123,6 +124,7 @@ def _check_results(summary: dict, stdout: str) -> None:
         "weighted Gauss-Newton",
         "gated Gauss-Newton",
         "oracle (ground-truth flow)",
+        "DXQCalibrator (the model's settings)",
     }
 
     # Initial error against numpy: dT = inv(T_init) T_gt, rotation angle from the trace.
@@ -138,8 +140,11 @@ def _check_results(summary: dict, stdout: str) -> None:
     assert oracle["geodesic_deg"] < 1e-3 and oracle["E_r"] < 1e-3
     assert oracle["E_t"] < 1e-3  # cm
     assert oracle["geodesic_deg"] < 1e-3 * initial["geodesic_deg"]
-    for name in ("weighted Gauss-Newton", "gated Gauss-Newton"):
+    for name in ("weighted Gauss-Newton", "gated Gauss-Newton", "DXQCalibrator (the model's settings)"):
         assert all(math.isfinite(v) for v in errors[name].values()), name
+    if summary["default_settings"]:  # the paper's gate, one round: the calibrator is the gated solve
+        for key, value in errors["gated Gauss-Newton"].items():
+            assert errors["DXQCalibrator (the model's settings)"][key] == pytest.approx(value, rel=1e-6, abs=1e-9)
 
     # The uncertainty fit against scipy on the same per-point pairs.
     u, e, fit = np.array(summary["u"]), np.array(summary["e"]), summary["fit"]

@@ -10,7 +10,7 @@ from dxq_lightning.data.datamodule import DXQDataModule
 from dxq_lightning.data.dataset import collate_calibration, render_batch_targets
 from dxq_lightning.data.sources import SourceConfig
 from dxq_lightning.geometry import calibration_error
-from dxq_lightning.module import DXQNetModule
+from dxq_lightning.training.module import DXQNetModule
 
 
 def _batch(module: DXQNetModule, n: int = 3) -> dict:
@@ -31,7 +31,7 @@ def test_network_row_is_the_modules_gated_solve_and_exact_flow_is_recovered():
     module = DXQNetModule(size="small", iterations=2, pose_prior_strength=0.5, gn_iterations=8).eval()
     batch = _batch(module)
     errors, initial = oracle.run_oracle(
-        [batch], module, (0.0,), (0.0, 0.5), module.pose_layer.iterations, torch.Generator().manual_seed(0)
+        [batch], module.calibrator, (0.0,), (0.0, 0.5), module.pose_layer.iterations, torch.Generator().manual_seed(0)
     )
     with torch.no_grad():
         T_pred = module.predict_step(batch, 0)["T_pred"]
@@ -53,7 +53,7 @@ def test_network_row_is_the_modules_gated_solve_and_exact_flow_is_recovered():
     )
 
     # the shuffled row keeps each frame's error vectors, only their assignment to points changes
-    sets = oracle.correspondence_sets(batch, (), torch.Generator().manual_seed(1), module)
+    sets = oracle.correspondence_sets(batch, (), torch.Generator().manual_seed(1), module.calibrator)
     visible = batch["targets"].visible
     uv_gt = batch["targets"].uv_gt
     own = sets["network flow (gated, as dxq test)"][0] - uv_gt

@@ -11,11 +11,11 @@ from __future__ import annotations
 import pytest
 import torch
 
-import dxq_lightning.module as module_file
-from dxq_lightning.data.dataset import CalibrationDataset, collate_calibration, render_batch_targets
+from dxq_lightning.data.dataset import CalibrationDataset, collate_calibration
 from dxq_lightning.data.synthetic import SyntheticScenes
-from dxq_lightning.geometry import calibration_error
-from dxq_lightning.module import DXQNetModule
+from dxq_lightning.geometry import calibration_error, render_calibration_targets
+from dxq_lightning.model import DXQCalibrator, GaussNewtonPose
+from dxq_lightning.training.module import DXQNetModule
 
 
 class OracleNet(torch.nn.Module):
@@ -36,26 +36,25 @@ class OracleNet(torch.nn.Module):
 def batch():
     frames = SyntheticScenes(2, seed=11, image_size=(64, 208), scan="fov")
     ds = CalibrationDataset(frames, image_size=(64, 208), split="test", seed=3, max_points=4000)
-    return render_batch_targets(collate_calibration([ds[0], ds[1]]))
+    return collate_calibration([ds[0], ds[1]])
 
 
 def _rounds(batch, monkeypatch, scale: float, rounds: int):
-    m = DXQNetModule(size="small", iterations=2, refinement_rounds=rounds, pose_prior_strength=0.0)
     oracle = OracleNet(scale)
-    m.net = oracle
+    calibrator = DXQCalibrator(oracle, GaussNewtonPose(prior_strength=0.0), refinement_rounds=rounds)
+    T_gt = batch["T_gt"].float()
 
-    def recording(b):
-        out = render_batch_targets(b)
-        oracle.targets = out["targets"]
-        return out
+    def rendering_the_truth(points, K, T_init, image_size, point_mask=None):
+        # what the calibrator renders, plus the true flow the oracle returns
+        oracle.targets = render_calibration_targets(
+            points.float(), K.float(), T_gt, T_init.float(), *image_size, point_mask=point_mask
+        )
+        return oracle.targets
 
-    monkeypatch.setattr(module_file, "render_batch_targets", recording)
-    oracle.targets = batch["targets"]
-    flows, sigmas = oracle(batch["image"], batch["targets"].depth)
-    T_pred, diagnostics, _, _ = m.solve_pose(batch, flows[-1], sigmas[-1], mode="gated")
-    T_pred, diagnostics = m.refine(batch, T_pred, diagnostics)
-    assert oracle.calls == rounds and diagnostics["ok"].all()
-    return calibration_error(T_pred.double(), batch["T_gt"].double())
+    monkeypatch.setattr(DXQCalibrator, "render", staticmethod(rendering_the_truth))
+    result = calibrator(batch["image"], batch["points"], batch["K"], batch["T_init"], batch["point_mask"])
+    assert oracle.calls == rounds and result.diagnostics["ok"].all() and len(result.rounds) == rounds
+    return calibration_error(result.T_pred.double(), batch["T_gt"].double())
 
 
 def test_exact_flow_stays_exact_over_rounds(batch, monkeypatch):

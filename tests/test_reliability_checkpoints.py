@@ -19,8 +19,8 @@ import torch
 import yaml
 from cli_helpers import synthetic_data, tiny_config, write_config
 
-from dxq_lightning.calibrate import calibrate_main
-from dxq_lightning.checkpoints import read_checkpoint
+from dxq_lightning.calibration.cli import calibrate_main
+from dxq_lightning.model.checkpoint import read_checkpoint
 from dxq_lightning.cli import WEIGHT_OPTIONS, main, merge_checkpoint_hparams
 
 

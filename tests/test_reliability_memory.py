@@ -12,8 +12,9 @@ import yaml
 from cli_helpers import BENCHMARKS
 from test_calibrate_cli import checkpoint, write_rig  # noqa: F401 -- checkpoint is a fixture
 
-import dxq_lightning.calibrate as calibrate_module
-from dxq_lightning.calibrate import calibrate_main, estimate_peak_bytes, fit_to_memory
+import dxq_lightning.calibration.pipeline as calibrate_module
+from dxq_lightning.calibration.cli import calibrate_main
+from dxq_lightning.calibration.memory import estimate_peak_bytes, fit_to_memory
 from dxq_lightning.calibration import load_model
 
 
@@ -44,19 +45,20 @@ def test_the_correlation_volume_term():
     assert estimate_peak_bytes((H, W), 4, "all_pairs") == pytest.approx(4 * estimate_peak_bytes((H, W), 1, "all_pairs"), rel=1e-9)
 
 
-def test_fit_to_memory_lowers_the_batch_then_switches_correlation(checkpoint, capsys):
+def test_fit_to_memory_lowers_the_batch_then_switches_correlation(checkpoint):
     module, _ = load_model(checkpoint)
     size = (256, 832)
     at = {(b, c): estimate_peak_bytes(size, b, c) for b in (1, 2, 3, 4) for c in ("all_pairs", "on_demand")}
     gib = 2**30
-    assert fit_to_memory(module, size, 4, None, 1.01 * at[4, "all_pairs"] / gib) == 4
-    assert module.net.corr == "all_pairs" and capsys.readouterr().err == ""
-    assert fit_to_memory(module, size, 4, None, 1.01 * at[2, "all_pairs"] / gib) == 2
-    assert module.net.corr == "all_pairs" and "--batch-size 2" in capsys.readouterr().err
+    warnings: list[str] = []
+    assert fit_to_memory(module, size, 4, None, 1.01 * at[4, "all_pairs"] / gib, warnings.append) == 4
+    assert module.net.corr == "all_pairs" and warnings == []
+    assert fit_to_memory(module, size, 4, None, 1.01 * at[2, "all_pairs"] / gib, warnings.append) == 2
+    assert module.net.corr == "all_pairs" and "--batch-size 2" in warnings.pop()
     limit = (at[1, "on_demand"] + at[1, "all_pairs"]) / 2 / gib  # only on_demand fits
     assert at[1, "on_demand"] < at[1, "all_pairs"]
-    assert fit_to_memory(module, size, 4, None, limit) == 1
-    assert module.net.corr == "on_demand" and "corr on_demand" in capsys.readouterr().err
+    assert fit_to_memory(module, size, 4, None, limit, warnings.append) == 1
+    assert module.net.corr == "on_demand" and "corr on_demand" in warnings.pop()
     with pytest.raises(calibrate_module.CalibrateError, match="--image-size 256 832"):
         fit_to_memory(module, size, 4, None, 0.5 * at[1, "on_demand"] / gib)
 

@@ -1,10 +1,11 @@
 """Calibrating a rig with a trained model: per-frame estimates, their robust aggregate, I/O, report.
 
 ``estimate`` (model + gated pose layer per frame) -> ``aggregate`` (quality-weighted robust
-mean on SE(3)) -> ``extrinsic_io`` (read the start, write the result) and ``report``
-(HTML with overlays, uncertainty maps and quality charts); ``image_check`` asks whether the
-correction depends on the camera image at all. ``dxq calibrate``
-(:mod:`dxq_lightning.calibrate`) wires them.
+mean on SE(3)) -> ``extrinsic_io`` (read the start, write the result), ``outputs``
+(``frames.csv``, the summary, the output folder) and ``report`` (HTML with overlays,
+uncertainty maps and quality charts); ``image_check`` asks whether the correction depends on
+the camera image at all; ``memory`` sizes the batches. :func:`calibrate` (``pipeline``) wires
+them and ``dxq calibrate`` (``cli``) is its command line.
 """
 
 from dxq_lightning.calibration.aggregate import (
@@ -22,7 +23,6 @@ from dxq_lightning.calibration.estimate import (
     load_model,
     prepare_sample,
     run_batch,
-    smallest_input,
     training_image_size,
 )
 from dxq_lightning.calibration.extrinsic_io import (
@@ -32,13 +32,19 @@ from dxq_lightning.calibration.extrinsic_io import (
     write_extrinsic_yaml,
     write_kitti_tr,
 )
+from dxq_lightning.calibration.errors import CalibrateError
 from dxq_lightning.calibration.image_check import ImageCheck, image_swap_check
+from dxq_lightning.calibration.pipeline import CalibrateOptions, CalibrationRun, calibrate
 from dxq_lightning.calibration.report import write_report
 
 __all__ = [
+    "CalibrateError",
+    "CalibrateOptions",
+    "CalibrationRun",
     "FrameEstimate",
     "ImageCheck",
     "RobustMean",
+    "calibrate",
     "estimate_frames",
     "frame_distances",
     "frame_file",
@@ -52,7 +58,6 @@ __all__ = [
     "robust_se3_mean",
     "robust_threshold",
     "run_batch",
-    "smallest_input",
     "training_image_size",
     "translation_and_rpy",
     "write_extrinsic_yaml",

@@ -5,7 +5,7 @@ Each frame goes through the project's own machinery, unchanged: a
 ``T_cam_lidar`` *is* the extrinsic to start from) resizes it to the network size,
 :func:`~dxq_lightning.data.dataset.collate_calibration` batches it,
 :func:`~dxq_lightning.data.dataset.render_batch_targets` renders the depth image through the starting
-extrinsic and ``DXQNetModule.predict_step`` runs the network and the gated pose layer.
+extrinsic and :class:`~dxq_lightning.model.DXQCalibrator` runs the network and the gated pose layer.
 """
 
 from __future__ import annotations
@@ -21,18 +21,12 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from dxq_lightning.checkpoints import run_data_config
-from dxq_lightning.data.dataset import (
-    CalibrationDataset,
-    collate_calibration,
-    points_in_image,
-    render_batch_targets,
-)
+from dxq_lightning.model.checkpoint import read_checkpoint, run_data_config
+from dxq_lightning.data.dataset import CalibrationDataset, collate_calibration, points_in_image
 from dxq_lightning.data.errors import DataError
 from dxq_lightning.data.frame import Frame
 from dxq_lightning.geometry import project_points
-from dxq_lightning.model import weights_from_uncertainty
-from dxq_lightning.model.extractor import FEATURE_STRIDE
+from dxq_lightning.model.calibrator import CalibrationResult, DXQCalibrator
 
 logger = logging.getLogger(__name__)
 
@@ -40,24 +34,25 @@ StartFn = Callable[[int, Frame], np.ndarray]
 """``start(index, frame) -> (4, 4)``: the extrinsic a frame starts from (``frame`` as the source reads it)."""
 
 
-def load_model(path: str | Path, device: str | torch.device = "cpu"):
-    """Load a DXQ-Net checkpoint for inference.
+def load_model(
+    path: str | Path, device: str | torch.device = "cpu", **overrides: Any
+) -> tuple[DXQCalibrator, dict[str, Any]]:
+    """Load a DXQ-Net checkpoint for inference (``torch.load(weights_only=True)``, no Lightning).
+
+    Args:
+        path: the ``.ckpt`` file.
+        device: where to put the calibrator.
+        **overrides: inference settings replacing the checkpoint's (:class:`~dxq_lightning.model.CalibratorSettings`).
 
     Returns:
-        ``(module in eval mode on device, checkpoint dict)``.
+        ``(calibrator in eval mode on device, checkpoint dict)``.
 
     Raises:
         ValueError: naming the file, when it is missing, unreadable or not a DXQ-Net checkpoint.
     """
-    from dxq_lightning.checkpoints import read_checkpoint
-    from dxq_lightning.module import DXQNetModule
-
     checkpoint = read_checkpoint(path)
-    try:
-        module = DXQNetModule.load_from_checkpoint(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # noqa: BLE001 - e.g. hyper-parameters of another version
-        raise ValueError(f"{path}: DXQ-Net checkpoint does not load ({type(err).__name__}: {err})") from None
-    return module.to(device).eval(), checkpoint
+    calibrator = DXQCalibrator.from_checkpoint_dict(checkpoint, path, **overrides)
+    return calibrator.to(device).eval(), checkpoint
 
 
 def training_image_size(checkpoint: dict[str, Any], path: str | Path) -> tuple[int, int] | None:
@@ -75,11 +70,6 @@ def training_image_size(checkpoint: dict[str, Any], path: str | Path) -> tuple[i
     except (TypeError, ValueError):
         return None
     return H, W
-
-
-def smallest_input(module) -> int:
-    """Smallest image side the network takes (its correlation pyramid must not vanish)."""
-    return FEATURE_STRIDE * 2 ** (int(module.net.levels) - 1)
 
 
 @dataclass
@@ -181,16 +171,13 @@ def prepare_sample(
 
 
 @torch.no_grad()
-def run_batch(module, samples: list[dict[str, Any]]) -> dict[str, Any]:
-    """``predict_step`` on samples: collate, move to the module's device, render, predict."""
-    batch = collate_calibration(samples)
-    batch = module.transfer_batch_to_device(batch, module.device, 0)
-    batch = render_batch_targets(batch)
-    return module.predict_step(batch, 0)
+def run_batch(calibrator: DXQCalibrator, samples: list[dict[str, Any]]) -> CalibrationResult:
+    """The calibrator on samples of :func:`prepare_sample`: collated, on its device, every round."""
+    return calibrator.calibrate_batch(collate_calibration(samples))
 
 
 def estimate_frames(
-    module,
+    calibrator: DXQCalibrator,
     source: Sequence[Frame],
     indices: Sequence[int],
     start: StartFn,
@@ -215,13 +202,13 @@ def estimate_frames(
     def flush() -> None:
         if not pending:
             return
-        out = run_batch(module, [s for s, _ in pending])
+        out = run_batch(calibrator, [s for s, _ in pending])
         for b, (_, est) in enumerate(pending):
-            est.T_pred = out["T_pred"][b].detach().double().cpu().numpy()
-            est.mean_sigma_px = float(out["mean_sigma_kept"][b])
-            est.rms_px = float(out["rms_px"][b])
-            est.kept_points = int(out["kept_points"][b])
-            est.ok = bool(out["ok"][b])
+            est.T_pred = out.T_pred[b].detach().double().cpu().numpy()
+            est.mean_sigma_px = float(out.mean_sigma_kept[b])
+            est.rms_px = float(out.diagnostics["rms_px"][b])
+            est.kept_points = int(out.kept_points[b])
+            est.ok = bool(out.diagnostics["ok"][b])
         pending.clear()
 
     with tqdm(total=len(indices), desc=description, unit="frame", disable=not progress, leave=False) as bar:
@@ -243,7 +230,7 @@ def estimate_frames(
 
 @torch.no_grad()
 def frame_views(
-    module, sample: dict[str, Any], T_after: np.ndarray, T_truth: np.ndarray | None
+    calibrator: DXQCalibrator, sample: dict[str, Any], T_after: np.ndarray, T_truth: np.ndarray | None
 ) -> dict[str, np.ndarray]:
     """What the report draws for one frame (all at the network size).
 
@@ -258,18 +245,9 @@ def frame_views(
         ``visible (N,)`` and ``kept (N,)`` bool, and ``sigma_map (H, W)``.
     """
     batch = collate_calibration([sample])
-    batch = module.transfer_batch_to_device(batch, module.device, 0)
-    batch = render_batch_targets(batch)
-    flows, sigmas = module.net(batch["image"], batch["targets"].depth)
-    _, _, sigma_pts, visible = module.solve_pose(batch, flows[-1], sigmas[-1], mode="gated")
-    hp = module.hparams
-    kept = (
-        weights_from_uncertainty(
-            sigma_pts, visible, mode="gated", threshold=hp.gate_threshold, normalisation=hp.gate_normalisation
-        )
-        > 0
-    )
-    points, K = batch["points"][:1].double(), batch["K"][:1].double()
+    result = calibrator.calibrate_batch(batch)
+    device = result.T_pred.device
+    points, K = batch["points"][:1].double().to(device), batch["K"][:1].double().to(device)
 
     def project(T: np.ndarray) -> np.ndarray:
         uv, _, _ = project_points(
@@ -282,13 +260,13 @@ def frame_views(
     )
     views = {
         "image": (batch["image"][0].permute(1, 2, 0).cpu().float().numpy() * 255).round().astype(np.uint8),
-        "uv_before": batch["targets"].uv_init[0].double().cpu().numpy(),
+        "uv_before": result.uv_init[0].double().cpu().numpy(),
         "uv_after": project(T_after),
         "inverse_depth": (1.0 / cam[:, 2].clamp(min=0.1)).cpu().numpy(),
-        "sigma": sigma_pts[0].mean(-1).double().cpu().numpy(),
-        "visible": visible[0].cpu().numpy(),
-        "kept": kept[0].cpu().numpy(),
-        "sigma_map": sigmas[-1][0].mean(0).double().cpu().numpy(),
+        "sigma": result.sigma[0].mean(-1).double().cpu().numpy(),
+        "visible": result.visible[0].cpu().numpy(),
+        "kept": result.kept[0].cpu().numpy(),
+        "sigma_map": result.sigma_map[0].mean(0).double().cpu().numpy(),
         "in_front": (cam[:, 2] > 0.1).cpu().numpy(),
     }
     if T_truth is not None:
@@ -304,6 +282,5 @@ __all__ = [
     "load_model",
     "prepare_sample",
     "run_batch",
-    "smallest_input",
     "training_image_size",
 ]

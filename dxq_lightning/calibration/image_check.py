@@ -113,12 +113,12 @@ def swapped_samples(samples: list[dict[str, Any]], shift: int | None = None) -> 
 
 
 def image_swap_check(
-    module, samples: list[dict[str, Any]], T_own: list[np.ndarray], batch_size: int
+    calibrator, samples: list[dict[str, Any]], T_own: list[np.ndarray], batch_size: int
 ) -> ImageCheck:
     """Run ``samples`` again with swapped images and compare with their own-image estimates ``T_own``.
 
     Args:
-        module: the DXQNetModule (eval mode).
+        calibrator: the :class:`~dxq_lightning.model.DXQCalibrator` (eval mode).
         samples: network samples of the frames (from ``prepare_sample``), starting extrinsic in ``T_init``.
         T_own: ``(4, 4)`` estimate of every sample with its own image.
         batch_size: frames per forward pass.
@@ -139,8 +139,8 @@ def image_swap_check(
         )  # fmt: skip
     T_swapped: list[np.ndarray] = []
     for start in range(0, len(swapped), batch_size):
-        out = run_batch(module, swapped[start : start + batch_size])
-        T_swapped += list(out["T_pred"].detach().double().cpu().numpy())
+        out = run_batch(calibrator, swapped[start : start + batch_size])
+        T_swapped += list(out.T_pred.detach().double().cpu().numpy())
     T_start = [s["T_init"].double().cpu().numpy() for s in samples]
     return compare_estimates(T_start, T_own, T_swapped)
 

@@ -23,7 +23,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from dxq_lightning.visualize import colorize, label, overlay_points, stack_panels
+from dxq_lightning.calibration.visualize import colorize, label, overlay_points, stack_panels
 
 FIGURES = "figures"
 

@@ -42,7 +42,7 @@ def axis_ranges(value: AxisRange, name: str) -> tuple[float, float, float]:
         if len(values) != 3:
             raise ValueError(f"{name}: expected a number or three numbers (one per axis), got {len(values)}")
     if not all(v >= 0 and v < float("inf") for v in values):  # also refuses NaN
-        raise ValueError(f"{name}: perturbation ranges must be finite and >= 0, got {value!r}")
+        raise ValueError(f"{name}: perturbation ranges must be >= 0 and finite, got {value!r}")
     return values[0], values[1], values[2]
 
 

@@ -48,21 +48,33 @@ class _ZBuffer(NamedTuple):
 
 
 def _zbuffer(
-    uv: torch.Tensor, inv_depth: torch.Tensor, valid: torch.Tensor, height: int, width: int
+    uv: torch.Tensor | None,
+    inv_depth: torch.Tensor,
+    valid: torch.Tensor,
+    height: int,
+    width: int,
+    pixel_inside: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> _ZBuffer:
+    """``pixel_inside``: :func:`pixel_indices` of ``uv`` when the caller has it already."""
     B, N = inv_depth.shape
-    pixel, inside = pixel_indices(uv, valid, height, width)
+    pixel, inside = pixel_indices(uv, valid, height, width) if pixel_inside is None else pixel_inside
     # Work on the compact list of points inside the image only: a full scan has ~5x more
     # points outside the camera view than inside it.
     flat_index = torch.nonzero(inside.view(-1)).squeeze(1)  # b * N + n
-    batch, point = flat_index // N, flat_index % N
+    if B == 1:  # a single scan (the full-scan case): no division
+        batch, point = torch.zeros_like(flat_index), flat_index
+    else:
+        batch, point = flat_index // N, flat_index % N
     key = batch * (height * width) + pixel.view(-1).index_select(0, flat_index)
     values = inv_depth.detach().reshape(-1).index_select(0, flat_index)
 
     size = B * height * width
-    owns = _nearest_per_pixel(key, values, point, N, size)
-    batch, point, key = batch[owns], point[owns], key[owns]
-    winner = torch.full((size,), -1, dtype=torch.long, device=uv.device)
+    winner = torch.full((size,), -1, dtype=torch.long, device=inv_depth.device)
+    # The winner image is the float32 z-buffer's scratch: -1 lies below every packed key, and
+    # every pixel a candidate touched gets its owner's index below.
+    owns = _nearest_per_pixel(key, values, point, N, size, winner)
+    kept = torch.nonzero(owns).squeeze(1)
+    batch, point, key = batch.index_select(0, kept), point.index_select(0, kept), key.index_select(0, kept)
     winner[key] = point
     return _ZBuffer(batch, point, key, winner.view(B, height, width), pixel)
 
@@ -83,8 +95,9 @@ def _nearest_per_pixel(
         point: ``(M,)`` point index (``< num_points``), for the tie-break: lowest wins.
         num_points: N.
         size: number of pixels ``B * H * W``.
-        scratch: optional all-zero int64 ``(size,)`` buffer for the float32 pass (saves an
-            allocation); the entries at ``key`` are left non-zero.
+        scratch: optional int64 ``(size,)`` buffer for the float32 pass (saves an allocation),
+            all 0 or all -1 (both lie below every packed key); the entries at ``key`` are
+            overwritten.
 
     Returns:
         ``(M,)`` bool, exactly one True per occupied pixel: the largest inverse depth.
@@ -213,52 +226,79 @@ def render_calibration_targets(
         A :class:`CalibrationTargets`.
     """
     _check_scan_inputs(points, K, T_gt, T_init, point_mask)
-    (uv_init, uv_gt), (inv_init, _), (valid_init, valid_gt) = _project_pair(points, K, T_init, T_gt)
+    B, N = points.shape[:2]
+    # Per-point work on contiguous (B, N) rows; the (B, N, 2) outputs are stacked once at the end.
+    (u_init, v_init, inv_init, valid_init), (u_gt, v_gt, _, valid_gt) = _project_pair_rows(
+        points, K, T_init, T_gt
+    )
     if point_mask is not None:
         valid_init = valid_init & point_mask
-    zb = _zbuffer(uv_init, inv_init, valid_init, height, width)
+    pixel_inside = _pixel_indices_rows(u_init, v_init, valid_init, height, width)
+    zb = _zbuffer(None, inv_init, valid_init, height, width, pixel_inside)
     depth = _depth_image(inv_init, zb, height, width)
 
     # Flow only where the owning point is also in front of the camera under T_gt.
-    B, N = valid_init.shape
-    has_flow = valid_gt[zb.batch, zb.point]
-    batch, point, key = zb.batch[has_flow], zb.point[has_flow], zb.key[has_flow]
-    visible = torch.zeros(B, N, dtype=torch.bool, device=points.device)
-    visible[batch, point] = True
-    values = _take_points(uv_gt, batch, point) - _take_points(uv_init, batch, point)  # (M, 2)
-    flow = uv_init.new_zeros(B * height * width, 2)
-    flow.index_put_((key,), values)
-    flow = flow.view(B, height, width, 2).permute(0, 3, 1, 2)
-    mask = torch.zeros(B * height * width, dtype=torch.bool, device=points.device)
+    owner = zb.batch * N + zb.point
+    has_flow = torch.nonzero(valid_gt.view(-1).index_select(0, owner)).squeeze(1)
+    owner, key = owner.index_select(0, has_flow), zb.key.index_select(0, has_flow)
+    visible = torch.zeros(B * N, dtype=torch.bool, device=points.device)
+    visible[owner] = True
+    size, plane = B * height * width, height * width
+    flow = u_init.new_zeros(B, 2, height, width)
+    at_u = key + zb.batch.index_select(0, has_flow) * plane  # b * 2HW + pixel: sample b's u plane
+    for offset, (a, b) in ((0, (u_gt, u_init)), (plane, (v_gt, v_init))):
+        values = a.reshape(-1).index_select(0, owner) - b.reshape(-1).index_select(0, owner)
+        flow.view(-1).index_put_((at_u + offset,), values)
+    mask = torch.zeros(size, dtype=torch.bool, device=points.device)
     mask[key] = True
+    uv_init, uv_gt = torch.stack((u_init, v_init), dim=-1), torch.stack((u_gt, v_gt), dim=-1)
     return CalibrationTargets(
-        depth, flow, mask.view(B, 1, height, width), zb.winner, uv_init, uv_gt, zb.pixel, visible
+        depth, flow, mask.view(B, 1, height, width), zb.winner, uv_init, uv_gt, zb.pixel, visible.view(B, N)
     )
+
+
+def _project_pair_rows(points: torch.Tensor, K: torch.Tensor, T_a: torch.Tensor, T_b: torch.Tensor):
+    """:func:`_project_pair` as contiguous ``(B, N)`` rows: ``(u, v, inv_depth, valid)`` per transform.
+
+    ``K [R | t]`` of both transforms as one ``(B, 6, 4)`` matrix times the ``(B, 3, N)`` points:
+    a single product, and every per-point operation after it runs on contiguous rows (on
+    strided ``(B, N, 2)`` views they take ~1.5x longer).
+    """
+    P = torch.cat([K @ T_a[:, :3], K @ T_b[:, :3]], dim=1)  # (B, 6, 4)
+    q = torch.baddbmm(P[:, :, 3:], P[:, :, :3], points.transpose(1, 2))  # (B, 6, N)
+    out = []
+    for x, y, z in (q[:, 0:3].unbind(1), q[:, 3:6].unbind(1)):
+        valid = z > MIN_DEPTH
+        inv = 1.0 / torch.where(valid, z, MIN_DEPTH)  # finite behind the camera
+        out.append((x * inv, y * inv, torch.where(valid, inv, 0.0), valid))
+    return out
+
+
+def _pixel_indices_rows(u: torch.Tensor, v: torch.Tensor, valid: torch.Tensor, height: int, width: int):
+    """:func:`pixel_indices` of ``uv = (u, v)`` given as ``(B, N)`` rows: ``(flat, inside)``."""
+    col, row = torch.floor(u.detach() + 0.5), torch.floor(v.detach() + 0.5)
+    # NaN compares False and +-inf fails a bound, so these tests also reject non-finite uv.
+    inside = valid & (col >= 0) & (col < width) & (row >= 0) & (row < height)
+    if col.dtype != torch.float64 and height * width > 2**24:  # keep row * W + col exact
+        col, row = col.double(), row.double()
+    flat = torch.where(inside, row * width + col, 0.0).long()
+    return flat, inside
 
 
 def _project_pair(points: torch.Tensor, K: torch.Tensor, T_a: torch.Tensor, T_b: torch.Tensor):
     """:func:`~dxq_lightning.geometry.project_points` under two extrinsics in one pass.
 
     The same pinhole model (``uv = K X / Z``, invalid where ``Z <= MIN_DEPTH``, their ``uv``
-    finite), with ``K [R | t]`` of both transforms stacked into one ``(B, 6, 4)`` matrix so that
-    the points are read once by a single batched matrix product (the training renderer's
-    hot path; full scans take :func:`render_depth_and_flow`). A test checks it against
-    ``project_points``.
+    finite), computed by :func:`_project_pair_rows` (the training renderer's hot path; full
+    scans take :func:`render_depth_and_flow`). A test checks it against ``project_points``.
 
     Returns:
         ``(uv_a, uv_b)`` ``(B, N, 2)``, ``(inv_depth_a, inv_depth_b)`` ``(B, N)`` and
         ``(valid_a, valid_b)`` ``(B, N)`` bool.
     """
-    P = torch.cat([K @ T_a[:, :3], K @ T_b[:, :3]], dim=1)  # (B, 6, 4)
-    q = points @ P[:, :, :3].transpose(1, 2)  # (B, N, 6); the matmul alone is the fast kernel
-    q = q + P[:, None, :, 3]
-    q = q.view(*points.shape[:2], 2, 3)  # (B, N, transform, xyz): last row of K is [0, 0, 1]
-    z = q[..., 2]
-    valid = z > MIN_DEPTH
-    inv = 1.0 / torch.where(valid, z, torch.full_like(z, MIN_DEPTH))  # finite behind the camera
-    uv = q[..., :2] * inv.unsqueeze(-1)
-    inv = torch.where(valid, inv, torch.zeros_like(inv))
-    return (uv[:, :, 0], uv[:, :, 1]), (inv[:, :, 0], inv[:, :, 1]), (valid[:, :, 0], valid[:, :, 1])
+    (u_a, v_a, inv_a, valid_a), (u_b, v_b, inv_b, valid_b) = _project_pair_rows(points, K, T_a, T_b)
+    uv_a, uv_b = torch.stack((u_a, v_a), dim=-1), torch.stack((u_b, v_b), dim=-1)
+    return (uv_a, uv_b), (inv_a, inv_b), (valid_a, valid_b)
 
 
 class DepthAndFlow(NamedTuple):

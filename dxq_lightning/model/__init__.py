@@ -2,7 +2,8 @@
 
 ``extractor`` (encoders) -> ``corr`` (correlation pyramid) -> ``update`` (GRU and heads)
 -> ``upsample`` (convex upsampling) -> ``dxqnet`` (the composition); ``gate`` turns the
-per-point uncertainty into weights, ``gauss_newton`` and ``pnp_ransac`` turn the flow into a pose.
+per-point uncertainty into weights, ``gauss_newton`` and ``pnp_ransac`` turn the flow into a pose;
+``calibrator`` (:class:`DXQCalibrator`) runs them all, from an image and a scan to an extrinsic.
 """
 
 from dxq_lightning.model.corr import (
@@ -31,6 +32,9 @@ __all__ = [
     "LOG_SIGMA_MAX",
     "SIZES",
     "AllPairsCorrelation",
+    "CalibrationResult",
+    "CalibratorSettings",
+    "DXQCalibrator",
     "DXQNet",
     "Encoder",
     "GaussNewtonPose",
@@ -48,3 +52,4 @@ __all__ = [
 from dxq_lightning.model.gate import weights_from_uncertainty
 from dxq_lightning.model.gauss_newton import GaussNewtonPose
 from dxq_lightning.model.pnp_ransac import solve_pnp_ransac
+from dxq_lightning.model.calibrator import CalibrationResult, CalibratorSettings, DXQCalibrator

@@ -34,7 +34,7 @@ from torch import nn
 from dxq_lightning.model.corr import CORR_MODES, build_correlation
 from dxq_lightning.model.extractor import FEATURE_STRIDE, NORMS, Encoder
 from dxq_lightning.model.update import UpdateBlock
-from dxq_lightning.model.upsample import convex_upsample
+from dxq_lightning.model.upsample import apply_convex_weights, convex_weights
 
 log = logging.getLogger(__name__)
 
@@ -254,6 +254,11 @@ class DXQNet(nn.Module):
             upsample_factor=FEATURE_STRIDE,
         )
 
+    @property
+    def smallest_input(self) -> int:
+        """Smallest image side the network takes: the coarsest correlation level keeps one cell."""
+        return FEATURE_STRIDE * 2 ** (self.levels - 1)
+
     @staticmethod
     def normalize_inputs(image: torch.Tensor, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """image (B, 3, H, W) in [0, 1] -> [-1, 1]; depth (B, 1, H, W) in 1/m -> times DEPTH_SCALE."""
@@ -286,6 +291,7 @@ class DXQNet(nn.Module):
         depth: torch.Tensor,
         iterations: int | None = None,
         return_features: bool = False,
+        all_iterations: bool | None = None,
     ):
         """Predict the calibration flow and its uncertainty, once per GRU iteration.
 
@@ -295,17 +301,23 @@ class DXQNet(nn.Module):
             iterations: GRU iterations N (default: the constructor's).
             return_features: also return the correlation features ``(f_depth, f_rgb)``,
                 each (B, C, H/8, W/8) (for a feature-matching loss).
+            all_iterations: upsample every iteration's output (the loss supervises each one)
+                or only the last. ``None`` (default): every iteration when autograd is on,
+                only the last under ``torch.no_grad`` / ``inference_mode`` (inference reads
+                ``flows[-1]``; the mask head and the upsampling are then skipped for the others,
+                which changes nothing in the last output).
 
         Returns:
             ``(flows, sigmas)``: two lists of N tensors (B, 2, H, W) -- flow in pixels
-            (u, v) from each depth pixel to its RGB match, and sigma > 0 in pixels;
+            (u, v) from each depth pixel to its RGB match, and sigma > 0 in pixels; lists of
+            one tensor, the last iteration's, when only the last is upsampled;
             ``(flows, sigmas, (f_depth, f_rgb))`` with ``return_features``.
         """
         check_inputs(image, depth)
         steps = self.iterations if iterations is None else int(iterations)
         if steps < 1:
             raise ValueError(f"iterations must be >= 1, got {iterations}")
-        smallest = FEATURE_STRIDE * 2 ** (self.levels - 1)
+        smallest = self.smallest_input
         if min(image.shape[-2:]) < smallest:
             raise ValueError(
                 f"DXQNet with levels={self.levels} needs inputs of at least {smallest}x{smallest}, "
@@ -335,19 +347,24 @@ class DXQNet(nn.Module):
         log_sigma = torch.zeros_like(flow)
         flows: list[torch.Tensor] = []
         sigmas: list[torch.Tensor] = []
-        for _ in range(steps):
+        every = torch.is_grad_enabled() if all_iterations is None else bool(all_iterations)
+        for step in range(steps):
             # RAFT: each step is supervised on its own; gradients never flow through
             # the state of earlier steps except via the GRU's hidden state.
             flow, log_sigma = flow.detach(), log_sigma.detach().clamp(-LOG_SIGMA_MAX, LOG_SIGMA_MAX)
             corr = corr_fn(coords0 + flow)
+            upsample = every or step == steps - 1
             hidden, delta_flow, delta_log_sigma, mask = self.update_block(
-                hidden, context, corr.to(hidden.dtype), flow, log_sigma
+                hidden, context, corr.to(hidden.dtype), flow, log_sigma, with_mask=upsample
             )
             flow = flow + delta_flow.to(state_dtype)
             log_sigma = log_sigma + delta_log_sigma.to(state_dtype)
-            flows.append(convex_upsample(FEATURE_STRIDE * flow, mask.to(state_dtype), FEATURE_STRIDE))
-            log_sigma_up = convex_upsample(log_sigma, mask.to(state_dtype), FEATURE_STRIDE)
-            sigmas.append(torch.exp(log_sigma_up.clamp(-LOG_SIGMA_MAX, LOG_SIGMA_MAX)))
+            if upsample:
+                # Both fields share one mask: its softmax is computed once.
+                weights = convex_weights(mask.to(state_dtype), FEATURE_STRIDE)
+                flows.append(apply_convex_weights(FEATURE_STRIDE * flow, weights))
+                log_sigma_up = apply_convex_weights(log_sigma, weights)
+                sigmas.append(torch.exp(log_sigma_up.clamp(-LOG_SIGMA_MAX, LOG_SIGMA_MAX)))
         if return_features:
             return flows, sigmas, (f_depth, f_rgb)
         return flows, sigmas

@@ -81,8 +81,9 @@ class GaussNewtonPose(nn.Module):
 
     No learnable parameters. Batched over frames and padded points, autocast disabled
     (half precision ruins a 6x6 solve, docs/design.md §4). Residuals, the 6x6 solve and the pose
-    update always run in float64; so do the Jacobian and the ``J^T W J`` accumulation unless
-    ``jacobian_dtype=torch.float32``. See the module docstring for the Jacobian.
+    update always run in float64; so do the Jacobian and the ``J^T W J`` accumulation when the
+    solve is differentiated (float32 at inference, see ``jacobian_dtype``). See the module
+    docstring for the Jacobian.
 
     Args:
         iterations: number of Gauss-Newton steps. With autograd (training) they are all
@@ -90,11 +91,14 @@ class GaussNewtonPose(nn.Module):
             stops once every frame's step is below ``tolerance``. From the paper's
             +-10 cm / +-5 deg, 3-4 steps already reach the least-squares optimum (to ~1e-6 deg,
             see the benchmark); the default 10 leaves margin for noisy flows.
-        tolerance: inference only: stop once the largest step component of every frame
-            (metres and radians) is at most this. Gauss-Newton converges about quadratically
-            here, so after a step of 1e-5 (10 um, 0.0006 deg) the estimate is within ~1e-9 deg
-            of the converged one (``benchmarks/bench_gauss_newton.py``: 4 steps from +-10 cm /
-            +-5 deg); 0 always runs ``iterations`` steps.
+        tolerance: inference only: stop once, for every frame, the correction still to come
+            (metres and radians, largest component) is at most this: the last step itself, or,
+            once steps contract by ``q < 1``, the linear-convergence bound ``step * q / (1 - q)``
+            on the rest. Gauss-Newton converges about quadratically here, so the bound is
+            pessimistic: from +-10 cm / +-5 deg the default 1e-4 (0.1 mm, 0.006 deg) stops after
+            3 steps with a bound of 6.5e-5 m, and the estimate is within 2e-6 m / 2e-6 deg of
+            the converged one (``benchmarks/bench_gauss_newton.py``); 0 always runs
+            ``iterations`` steps.
         damping: Levenberg damping relative to the diagonal of ``J^T W J``.
         damping_abs: absolute damping (``* I``, in px^2 per unit weight), keeps empty or
             degenerate systems solvable.
@@ -109,11 +113,13 @@ class GaussNewtonPose(nn.Module):
             (the earlier ones run under ``no_grad``: theseus' "truncated" mode, less memory);
             ``None`` (default) unrolls all of them.
         jacobian_dtype: dtype of the per-point Jacobian and of the ``J^T W J``, ``J^T W r``
-            products. ``torch.float64`` (default) is exact enough for ``gradcheck``;
-            ``torch.float32`` is ~1.3x faster on a CPU (see ``benchmarks/bench_gauss_newton.py``)
-            and should help far more on GPUs with slow float64. Since the residuals stay
-            float64, a float32 Jacobian only changes the step, not the fixed point
-            ``J^T W r = 0`` (the benchmark's errors agree to 3 digits).
+            products. ``None`` (default): ``torch.float32`` when no gradient is needed
+            (inference) and ``torch.float64`` when the solve is differentiated, so that the
+            training gradient is exact enough for ``gradcheck``. ``torch.float32`` is ~1.3-1.5x
+            faster on a CPU (see ``benchmarks/bench_gauss_newton.py``) and should help far more
+            on GPUs with slow float64. Since the residuals stay float64, a float32 Jacobian only
+            changes the step, not the fixed point ``J^T W r = 0``: the converged poses agree to
+            ~1e-9 deg (``tests/test_gauss_newton.py``).
         prior_strength: weight of the Gaussian prior on the correction ``log(T_init^-1 T)``
             (module docstring), in px^2 per unit point weight for a one-sigma correction;
             0 (default, the paper) disables it. The prior pulls poorly observed directions
@@ -138,11 +144,11 @@ class GaussNewtonPose(nn.Module):
         min_depth: float = MIN_DEPTH,
         huber_delta: float | None = None,
         grad_iterations: int | None = None,
-        jacobian_dtype: torch.dtype = torch.float64,
+        jacobian_dtype: torch.dtype | None = None,
         cpu_chunk_points: int | None = 40_000,
         prior_strength: float = 0.0,
         prior_sigmas: tuple[float, float] = DEFAULT_PRIOR_SIGMAS,
-        tolerance: float = 1e-5,
+        tolerance: float = 1e-4,
     ) -> None:
         super().__init__()
         if iterations < 1:
@@ -160,8 +166,10 @@ class GaussNewtonPose(nn.Module):
             raise ValueError(f"huber_delta must be > 0 or None, got {huber_delta}")
         if grad_iterations is not None and not 0 <= grad_iterations <= iterations:
             raise ValueError(f"grad_iterations must be in [0, iterations], got {grad_iterations}")
-        if jacobian_dtype not in (torch.float32, torch.float64):
-            raise ValueError(f"jacobian_dtype must be torch.float32 or torch.float64, got {jacobian_dtype}")
+        if jacobian_dtype not in (None, torch.float32, torch.float64):
+            raise ValueError(
+                f"jacobian_dtype must be None, torch.float32 or torch.float64, got {jacobian_dtype}"
+            )
         self.iterations = iterations
         self.damping = damping
         self.damping_abs = damping_abs
@@ -271,11 +279,23 @@ class GaussNewtonPose(nn.Module):
             ok = usable.sum(dim=1) >= self.min_points
             keep = usable & ok.unsqueeze(-1)
             keep2 = keep.repeat(1, 2)
-        points = torch.where(keep.unsqueeze(1), points, torch.zeros_like(points))
-        targets = torch.where(keep2, targets, torch.zeros_like(targets))
-        weights = torch.where(keep2 & (weights > 0), weights, torch.zeros_like(weights))
+            # The usual case (no padding, all finite, no negative weight) needs no masking;
+            # the three full-size selections below cost about a Gauss-Newton step.
+            clean = bool(keep.all()) and bool((weights >= 0).all())
+        if not clean:
+            points = torch.where(keep.unsqueeze(1), points, torch.zeros_like(points))
+            targets = torch.where(keep2, targets, torch.zeros_like(targets))
+            weights = torch.where(keep2 & (weights > 0), weights, torch.zeros_like(weights))
         targets_c = targets - K[:, :2, 2].repeat_interleave(N, dim=1)  # relative to (cx, cy)
-        problem = _Problem(points, targets_c, weights, K, self.jacobian_dtype)
+        # Without autograd nothing is unrolled, so the loop may stop once it has converged,
+        # and the Jacobian may be float32 (it changes the step, not the fixed point).
+        differentiable = torch.is_grad_enabled() and any(
+            x.requires_grad for x in (points, targets, weights, K, T_init)
+        )
+        jacobian_dtype = self.jacobian_dtype
+        if jacobian_dtype is None:
+            jacobian_dtype = torch.float64 if differentiable else torch.float32
+        problem = _Problem(points, targets_c, weights, K, jacobian_dtype)
         # On the CPU the per-point work runs in chunks of frames that stay in cache; the small
         # per-frame steps (solve, exp) always run on the whole batch.
         chunk = B
@@ -292,12 +312,9 @@ class GaussNewtonPose(nn.Module):
             prior = self.prior_strength * weight_sum * precision  # (B, 6), diagonal of Lambda
             T_init_inv = inverse_transform(T_init)
         T = T_init
-        # Without autograd nothing is unrolled, so the loop may stop once it has converged.
-        differentiable = torch.is_grad_enabled() and any(
-            x.requires_grad for x in (points, targets, weights, K, T_init)
-        )
         n_free = 0 if self.grad_iterations is None else self.iterations - self.grad_iterations
         H = None
+        previous_step = None
         for it in range(self.iterations):
             context = torch.no_grad() if it < n_free else nullcontext()
             with context:
@@ -323,11 +340,14 @@ class GaussNewtonPose(nn.Module):
                 T = T @ se3_exp(delta)
             if it + 1 == n_free:
                 T = T.detach()
-            if not differentiable and bool((delta.abs().amax(dim=-1) <= self.tolerance).all()):
-                break
+            if not differentiable and self.tolerance > 0:
+                step = delta.abs().amax(dim=-1)
+                if bool((_remaining_correction(step, previous_step) <= self.tolerance).all()):
+                    break
+                previous_step = step
 
         T_pred = torch.where(ok.view(-1, 1, 1), T, T_init)
-        diagnostics = self._diagnostics(problem, T_pred.detach(), H.detach(), ok)
+        diagnostics = self._diagnostics(problem, chunks, T_pred.detach(), H.detach(), ok)
         return T_pred, diagnostics
 
     def _project(self, problem: _Problem, T: torch.Tensor):
@@ -357,7 +377,7 @@ class GaussNewtonPose(nn.Module):
         w_z = w * inv_z2  # J = a / Z: one 1/Z for g, two for H
         omega = w_z * inv_z2
 
-        jd = self.jacobian_dtype
+        jd = problem.jacobian_dtype
         K = problem.K.to(jd)
         fx, s, fy = K[:, 0:1, 0], K[:, 0:1, 1], K[:, 1:2, 1]
         X = X.to(jd)
@@ -392,15 +412,19 @@ class GaussNewtonPose(nn.Module):
         return H_a, g_a
 
     @torch.no_grad()
-    def _diagnostics(self, problem: _Problem, T, H, ok):
-        *_, residual, front = self._project(problem, T)
-        weights = problem.weights.detach()
-        w = weights * front.repeat(1, 2)
-        w_sum = w.sum(dim=1)
-        rms = torch.sqrt((w * residual * residual).sum(dim=1) / (w_sum / 2).clamp(min=1e-300))
+    def _diagnostics(self, problem: _Problem, chunks, T, H, ok):
+        # The weighted squared residuals and weights per frame, chunk by chunk (cache-sized).
+        sums = []
+        for rows, sub in chunks:
+            *_, residual, front = self._project(sub, T[rows])
+            w = sub.weights.detach() * front.repeat(1, 2)
+            sums.append(torch.stack([(w * residual * residual).sum(dim=1), w.sum(dim=1)], dim=1))
+        r2_sum, w_sum = torch.cat(sums).unbind(dim=1)
+        rms = torch.sqrt(r2_sum / (w_sum / 2).clamp(min=1e-300))
         rms = torch.where(w_sum > 0, rms, torch.zeros_like(rms))
 
-        N = front.shape[1]
+        weights = problem.weights.detach()
+        N = weights.shape[1] // 2
         w_point = (weights[:, :N] + weights[:, N:]) / 2
         s1, s2 = w_point.sum(dim=1), (w_point * w_point).sum(dim=1)
         effective = torch.where(s2 > 0, s1 * s1 / s2.clamp(min=1e-300), torch.zeros_like(s1))
@@ -413,6 +437,21 @@ class GaussNewtonPose(nn.Module):
         inf = torch.full_like(lo, float("inf"))
         condition = torch.where(good, hi / torch.where(good, lo, torch.ones_like(lo)), inf)
         return {"rms_px": rms, "effective_points": effective, "condition": condition, "ok": ok}
+
+
+def _remaining_correction(step: torch.Tensor, previous_step: torch.Tensor | None) -> torch.Tensor:
+    """Bound on what the steps after this one would still add, per frame ``(B,)``.
+
+    ``step``, ``previous_step``: ``(B,)`` largest component of the last two steps. Once the steps
+    contract by ``q = step / previous_step < 1``, the rest of a linearly converging sequence sums
+    to at most ``step * q / (1 - q)``; Gauss-Newton here converges faster (about quadratically),
+    so this over-estimates. Before two steps exist, or without contraction, it is the step itself.
+    """
+    if previous_step is None:
+        return step
+    q = step / previous_step.clamp(min=1e-300)
+    bound = step * q / (1 - q).clamp(min=1e-300)
+    return torch.where(q < 1, torch.minimum(step, bound), step)
 
 
 def _adjoint(T: torch.Tensor) -> torch.Tensor:

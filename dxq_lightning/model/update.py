@@ -135,7 +135,8 @@ class UpdateBlock(nn.Module):
         corr: torch.Tensor,
         flow: torch.Tensor,
         log_sigma: torch.Tensor,
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        with_mask: bool = True,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """One step.
 
         Args:
@@ -144,12 +145,14 @@ class UpdateBlock(nn.Module):
             corr: (B, corr_channels, h, w) looked-up correlation.
             flow: (B, 2, h, w) current flow at 1/8 resolution (1/8-resolution pixels).
             log_sigma: (B, 2, h, w) current log-scale uncertainty.
+            with_mask: run the mask head; ``False`` returns ``None`` for the mask (the mask
+                only feeds the upsampling, never the next step).
 
         Returns:
             ``(hidden, delta_flow (B, 2, h, w), delta_log_sigma (B, 2, h, w),
-            mask (B, 9 * factor^2, h, w))``.
+            mask (B, 9 * factor^2, h, w) or None)``.
         """
         motion = self.motion_encoder(corr, flow, log_sigma)
         hidden = self.gru(hidden, torch.cat((motion, context), dim=1))
-        mask = MASK_SCALE * self.mask_head(hidden)
+        mask = MASK_SCALE * self.mask_head(hidden) if with_mask else None
         return hidden, self.flow_head(hidden), self.uncertainty_head(hidden), mask

@@ -234,10 +234,13 @@ def geodesic_loss(
 
 
 class DXQLoss(nn.Module):
-    """``L = flow_weight * L_f + geodesic_weight * L_g`` (the paper's eq. 14).
+    """``L = flow_weight * L_f [+ feature_weight * L_m] + geodesic_weight * L_g`` (the paper's eq. 14).
 
-    The paper gives neither lambda; both default to 1. Without ``T_pred`` (the flow-only
-    baseline) the geodesic term is left out.
+    The loss of ``DXQNetModule.training_step``. The paper gives neither lambda; both default to 1
+    here (``dxq fit`` trains with ``lambda_g = 10``). Without ``T_pred`` (the flow-only baseline)
+    the geodesic term is left out; without ``features`` (or with ``feature_weight=0``) the
+    auxiliary correlation cross-entropy :func:`feature_matching_loss` (not in the paper) is.
+    The geodesic term runs with autocast off, in ``T_pred``'s dtype.
 
     Args:
         flow_weight: ``lambda_f``.
@@ -248,6 +251,8 @@ class DXQLoss(nn.Module):
         min_sigma: lower clamp of ``sigma`` in the flow loss.
         translation_weight: weight of the metre part of :func:`geodesic_loss`.
         rotation_weight: weight of the radian part of :func:`geodesic_loss`.
+        nll_beta: beta-NLL weighting of the uncertainty term (see :func:`flow_loss`).
+        feature_weight: weight of :func:`feature_matching_loss` (0: off).
     """
 
     def __init__(
@@ -260,6 +265,8 @@ class DXQLoss(nn.Module):
         min_sigma: float = 1e-3,
         translation_weight: float = 1.0,
         rotation_weight: float = 1.0,
+        nll_beta: float = 0.0,
+        feature_weight: float = 0.0,
     ) -> None:
         super().__init__()
         if uncertainty not in UNCERTAINTY_MODES:
@@ -272,6 +279,8 @@ class DXQLoss(nn.Module):
         self.min_sigma = min_sigma
         self.translation_weight = translation_weight
         self.rotation_weight = rotation_weight
+        self.nll_beta = nll_beta
+        self.feature_weight = feature_weight
 
     def forward(
         self,
@@ -281,18 +290,31 @@ class DXQLoss(nn.Module):
         mask: torch.Tensor,
         T_pred: torch.Tensor | None = None,
         T_gt: torch.Tensor | None = None,
+        features: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """Total loss and its detached parts (``loss``, ``flow_loss``, ``geodesic_loss`` and
-        the :func:`flow_loss` diagnostics); names have no "/" (docs/design.md §7)."""
+        """Total loss and its detached parts (``loss``, ``flow_loss``, ``feature_loss``,
+        ``geodesic_loss`` and the :func:`flow_loss` diagnostics); names have no "/" (docs/design.md §7).
+
+        Args:
+            flows, uncertainties, flow_gt, mask: as in :func:`flow_loss`.
+            T_pred, T_gt: ``(B, 4, 4)`` the pose layer's estimate and the truth (optional).
+            features: ``(f_depth, f_rgb)`` ``(B, C, H/8, W/8)``, for :func:`feature_matching_loss`.
+        """
         l_f, parts = flow_loss(
-            flows, uncertainties, flow_gt, mask, self.gamma, self.uncertainty, self.max_flow, self.min_sigma
-        )
+            flows, uncertainties, flow_gt, mask, self.gamma, self.uncertainty, self.max_flow, self.min_sigma,
+            nll_beta=self.nll_beta,
+        )  # fmt: skip
         total = self.flow_weight * l_f
         parts = {"flow_loss": l_f.detach(), **parts}
+        if self.feature_weight and features is not None:
+            l_m = feature_matching_loss(*features, flow_gt, mask)
+            total = total + self.feature_weight * l_m
+            parts["feature_loss"] = l_m.detach()
         if T_pred is not None:
             if T_gt is None:
                 raise ValueError("T_gt is required when T_pred is given")
-            l_g = geodesic_loss(T_pred, T_gt, self.translation_weight, self.rotation_weight)
+            with torch.autocast(device_type=T_pred.device.type, enabled=False):
+                l_g = geodesic_loss(T_pred, T_gt, self.translation_weight, self.rotation_weight)
             total = total + self.geodesic_weight * l_g.to(total.dtype)
             parts["geodesic_loss"] = l_g.detach()
         parts["loss"] = total.detach()

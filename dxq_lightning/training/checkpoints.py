@@ -1,66 +1,33 @@
-"""Reading DXQ-Net checkpoints safely, with errors a user can act on.
+"""Training checkpoints: exact resume (the random generators' states), fine-tuning (network
+weights only) and release (``dxq export-checkpoint``: the weights and hyper-parameters alone).
 
-Checkpoints are read with ``torch.load(weights_only=True)``: tensors, numbers, strings and
-containers only. A pickled object that would run code while loading is refused, never executed;
-the project's own checkpoints need nothing more.
+Reading a checkpoint safely lives in :mod:`dxq_lightning.model.checkpoint` (inference needs it
+without Lightning); this module builds on it.
 """
 
 from __future__ import annotations
 
-import pickle
+import logging
+import random
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
-NETWORK_PREFIX = "net."
+from dxq_lightning.model.checkpoint import read_checkpoint, read_network_state, run_data_config
 
+logger = logging.getLogger(__name__)
 
-def read_checkpoint(path: str | Path) -> dict[str, Any]:
-    """Load a Lightning checkpoint of :class:`~dxq_lightning.module.DXQNetModule` on the CPU.
-
-    Raises:
-        ValueError: the file is missing, needs more than ``weights_only=True`` loading (it holds
-            pickled objects, which could run code), cannot be read by ``torch.load``, or is not a
-            DXQ-Net checkpoint (no ``state_dict`` with ``net.*`` weights).
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"{path}: checkpoint file does not exist")
-    try:
-        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as err:
-        found = [line.strip() for line in str(err).splitlines() if "GLOBAL" in line]
-        if not found:  # not a pickle at all, or a corrupt one
-            problem = _weights_only_problem(err)
-            raise ValueError(f"{path}: not a readable PyTorch checkpoint ({problem})") from None
-        raise ValueError(
-            f"{path}: refused: the checkpoint holds pickled objects beyond tensors and plain values, "
-            f"which could run code when loaded ({found[0].rstrip('.')}); "
-            "DXQ-Net checkpoints never need them"
-        ) from None
-    except Exception as err:  # noqa: BLE001 -- torch raises many types for a corrupt file
-        raise ValueError(f"{path}: not a readable PyTorch checkpoint ({type(err).__name__}: {err})") from None
-    state = checkpoint.get("state_dict") if isinstance(checkpoint, dict) else None
-    if not isinstance(state, dict) or not any(k.startswith(NETWORK_PREFIX) for k in state):
-        raise ValueError(
-            f"{path}: not a DXQ-Net checkpoint (no 'state_dict' with '{NETWORK_PREFIX}*' weights)"
-        )
-    return checkpoint
-
-
-def _weights_only_problem(err: Exception) -> str:
-    """The line of torch's long ``weights_only`` message that says what is wrong."""
-    lines = [line.strip() for line in str(err).splitlines() if line.strip()]
-    marker = next((i for i, line in enumerate(lines) if "WeightsUnpickler error" in line), None)
-    return lines[marker + 1] if marker is not None and marker + 1 < len(lines) else type(err).__name__
-
-
-def read_network_state(path: str | Path) -> dict[str, torch.Tensor]:
-    """The network's ``state_dict`` (keys without the ``net.`` prefix) from a checkpoint."""
-    state = read_checkpoint(path)["state_dict"]
-    return {k[len(NETWORK_PREFIX) :]: v for k, v in state.items() if k.startswith(NETWORK_PREFIX)}
-
+__all__ = [
+    "RELEASE_DATA_KEYS",
+    "RELEASE_KEYS",
+    "collect_rng_states",
+    "export_main",
+    "export_release_checkpoint",
+    "load_network_weights",
+    "restore_rng_states",
+]
 
 RELEASE_KEYS = (
     "state_dict",
@@ -75,26 +42,6 @@ RELEASE_KEYS = (
 
 RELEASE_DATA_KEYS = ("image_size", "max_points", "max_translation", "max_rotation_deg")
 """The training data settings a release records (``dxq calibrate`` runs the model at ``image_size``)."""
-
-
-def run_data_config(checkpoint_path: str | Path) -> dict[str, Any]:
-    """The ``data`` block of the ``config.yaml`` that ``dxq fit`` saved beside a checkpoint.
-
-    Looks next to the checkpoint and one folder up (``version_0/{config.yaml, checkpoints/x.ckpt}``);
-    an empty dict when there is none or it does not parse.
-    """
-    import yaml
-
-    path = Path(checkpoint_path).resolve()
-    for folder in (path.parent, path.parent.parent):
-        config = folder / "config.yaml"
-        if config.is_file():
-            try:
-                data = (yaml.safe_load(config.read_text()) or {}).get("data") or {}
-            except yaml.YAMLError:
-                return {}
-            return data if isinstance(data, dict) else {}
-    return {}
 
 
 def export_release_checkpoint(
@@ -133,7 +80,7 @@ def export_release_checkpoint(
     # A run may predate an option: its module's constructor still defines what may be set.
     import inspect
 
-    from dxq_lightning.module import DXQNetModule
+    from dxq_lightning.training.module import DXQNetModule
 
     known = set(hparams) | (set(inspect.signature(DXQNetModule.__init__).parameters) - {"self"})
     unknown = sorted(set(hparam_updates or {}) - known)
@@ -181,3 +128,46 @@ def export_main(argv: list[str] | None = None) -> int:
     size_mb = args.target.stat().st_size / 1e6
     sys.stdout.write(f"wrote {args.target} ({size_mb:.1f} MB, step {released.get('global_step', '?')})\n")
     return 0
+
+
+def collect_rng_states() -> dict[str, Any]:
+    """States of Python's, NumPy's and torch's (CPU and CUDA) global random generators."""
+    # Plain types and tensors only, so that checkpoints still load with weights_only=True.
+    kind, keys, pos, has_gauss, cached = np.random.get_state()
+    states: dict[str, Any] = {
+        "python": random.getstate(),
+        "numpy": (kind, torch.from_numpy(keys.astype(np.int64)), int(pos), int(has_gauss), float(cached)),
+        "torch": torch.get_rng_state(),
+    }
+    if torch.cuda.is_available():
+        states["torch_cuda"] = torch.cuda.get_rng_state_all()
+    return states
+
+
+def restore_rng_states(states: dict[str, Any]) -> None:
+    """Inverse of :func:`collect_rng_states`."""
+    random.setstate(states["python"])
+    kind, keys, pos, has_gauss, cached = states["numpy"]
+    np.random.set_state((kind, keys.numpy().astype(np.uint32), pos, has_gauss, cached))
+    torch.set_rng_state(states["torch"])
+    if "torch_cuda" in states and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(states["torch_cuda"])
+
+
+def load_network_weights(module, checkpoint: str | Path) -> None:
+    """Copy the network weights of a DXQ-Net checkpoint into ``module`` (no optimizer state).
+
+    Raises:
+        ValueError: the file is missing, is not a DXQ-Net checkpoint, or its network has
+            other shapes (a different ``size``/``size_config``).
+    """
+    state = read_network_state(checkpoint)
+    try:
+        module.net.load_state_dict(state, strict=True)
+    except RuntimeError as err:
+        first = str(err).splitlines()[1:2] or [str(err)]
+        raise ValueError(
+            f"{checkpoint}: network weights do not fit this model ({first[0].strip()}); "
+            "was it trained with another model.size / model.size_config?"
+        ) from None
+    logger.info("initialised the network from %s", checkpoint)

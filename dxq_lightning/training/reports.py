@@ -13,8 +13,8 @@ import numpy as np
 import torch
 
 from dxq_lightning.geometry import ERROR_KEYS
-from dxq_lightning.metrics import format_table
-from dxq_lightning.visualize import label, overlay_points, stack_panels
+from dxq_lightning.training.metrics import format_table
+from dxq_lightning.calibration.visualize import label, overlay_points, stack_panels
 
 DIAGNOSTIC_COLUMNS = ("rms_px", "effective_points", "ok")
 

@@ -8,24 +8,21 @@ metrics. Every piece is testable without a Trainer; this file only wires them.
 from __future__ import annotations
 
 import logging
-import random
 from pathlib import Path
 from typing import Any, Literal
 
 import lightning as L
-import numpy as np
 import torch
 from torchmetrics import CatMetric
 
-from dxq_lightning.data.dataset import render_batch_targets
-from dxq_lightning.flow_metrics import FlowAxisMetrics, cell_mean_flow, correlation_peak_flow
 from dxq_lightning.geometry import gather_pixels, project_points
-from dxq_lightning.losses import feature_matching_loss, flow_loss, geodesic_loss
-from dxq_lightning.metrics import CalibrationMetrics, UncertaintyErrorCorrelation
-from dxq_lightning.model import DXQNet, GaussNewtonPose, weights_from_uncertainty
+from dxq_lightning.model import CalibratorSettings, DXQCalibrator
 from dxq_lightning.model.gauss_newton import DEFAULT_PRIOR_SIGMAS
-from dxq_lightning.model.pnp_ransac import solve_pnp_ransac
-from dxq_lightning.reports import TestReport
+from dxq_lightning.training.checkpoints import collect_rng_states, load_network_weights, restore_rng_states
+from dxq_lightning.training.flow_metrics import FlowAxisMetrics, cell_mean_flow, correlation_peak_flow
+from dxq_lightning.training.losses import DXQLoss, feature_matching_loss
+from dxq_lightning.training.metrics import CalibrationMetrics, UncertaintyErrorCorrelation
+from dxq_lightning.training.reports import TestReport
 
 logger = logging.getLogger(__name__)
 
@@ -72,9 +69,9 @@ class DXQNetModule(L.LightningModule):
         pose_weight: lambda_g (the geodesic loss is in metres + radians).
         gamma: flow-loss decay over iterations (paper: 0.8).
         nll_beta: beta-NLL weighting of the uncertainty loss (0: the plain NLL; 1: the flow gets
-            the plain L1 gradient), see :func:`~dxq_lightning.losses.flow_loss`.
+            the plain L1 gradient), see :func:`~dxq_lightning.training.losses.flow_loss`.
         feature_loss_weight: weight of the auxiliary correlation cross-entropy
-            (:func:`~dxq_lightning.losses.feature_matching_loss`, not in the paper; 0 disables).
+            (:func:`~dxq_lightning.training.losses.feature_matching_loss`, not in the paper; 0 disables).
         feature_warmup_steps: the first N optimizer steps train only the two encoders, with
             that cross-entropy alone (not in the paper; 0, the default, disables). Such a step
             skips the context encoder, the GRU and the pose layer, so it costs a fraction of a
@@ -152,21 +149,11 @@ class DXQNetModule(L.LightningModule):
         if int(refinement_rounds) < 1:
             raise ValueError(f"model.refinement_rounds must be >= 1, got {refinement_rounds}")
         self.save_hyperparameters()
-        self.net = DXQNet(
-            size=size,
-            iterations=iterations,
-            corr=corr,
-            radius=radius,
-            size_config=size_config,
-            encoder_init=encoder_init,
-            depth_dilation=depth_dilation,
-            context_input=context_input,
-        )
-        self.pose_layer = GaussNewtonPose(
-            iterations=gn_iterations,
-            prior_strength=pose_prior_strength,
-            prior_sigmas=tuple(pose_prior_sigmas),
-        )
+        # The inference pipeline's parts are registered here, so the checkpoint keys stay
+        # ``net.*`` / ``pose_layer.*``; :attr:`calibrator` runs them.
+        calibrator = DXQCalibrator.from_hparams(self.hparams)
+        self.net = calibrator.net
+        self.pose_layer = calibrator.pose_layer
         for stage in ("val", "test"):
             setattr(self, f"{stage}_calibrated", CalibrationMetrics())
             setattr(self, f"{stage}_initial", CalibrationMetrics())
@@ -204,56 +191,52 @@ class DXQNetModule(L.LightningModule):
         """Network only: ``(flows, sigmas)``, lists of N ``(B, 2, H, W)`` tensors."""
         return self.net(image, depth, iterations)
 
-    def _correspondences(self, batch, flow: torch.Tensor, sigma: torch.Tensor):
-        """Per-point corrected pixels ``p_hat = p~ + F_N`` and uncertainty at the visible points."""
-        t = batch["targets"]
-        flow_pts = gather_pixels(flow, t.pixel)  # (B, N, 2)
-        sigma_pts = gather_pixels(sigma, t.pixel)
-        return t.uv_init + flow_pts, sigma_pts, t.visible
+    @property
+    def calibrator(self) -> DXQCalibrator:
+        """The inference pipeline over this module's network and pose layer.
 
-    def solve_pose(self, batch, flow, sigma, mode: str):
-        """Pose from the last flow: weighted GN (training), gated GN or EPnP-RANSAC (evaluation)."""
-        hp = self.hparams
-        targets, sigma_pts, visible = self._correspondences(batch, flow, sigma)
-        K, T_init, points = batch["K"], batch["T_init"], batch["points"]
-        if mode != "weighted" and hp.pose_solver == "epnp_ransac":
-            T_pred, info = solve_pnp_ransac(
-                points, targets, visible, K, T_init, reprojection_error=hp.ransac_reprojection_px
-            )
-            diagnostics = {
-                "rms_px": torch.full_like(info["inliers"], float("nan"), dtype=torch.float64),
-                "effective_points": info["inliers"].double(),
-                "ok": info["ok"],
-            }
-            return T_pred, diagnostics, sigma_pts, visible
-        if mode == "gated" and hp.get("inference_weighting", "gated") == "weighted":
-            mode = "weighted"
-        if hp.uncertainty == "none":
-            weights = visible.to(targets.dtype)
-        else:
-            weights = weights_from_uncertainty(
-                sigma_pts,
-                visible,
-                mode=mode,
-                threshold=hp.gate_threshold,
-                normalisation=hp.gate_normalisation,
-                per_axis=bool(hp.get("gate_per_axis", False)) and mode == "gated",
-            )
-        T_pred, diagnostics = self.pose_layer(points, targets, weights, visible, K, T_init)
-        return T_pred, diagnostics, sigma_pts, visible
-
-    def refine(self, batch, T_pred: torch.Tensor, diagnostics: dict):
-        """Rounds 2..``refinement_rounds``: re-render through the last estimate, solve again.
-
-        Returns the last round's ``(T_pred (B, 4, 4), diagnostics)``; round 1's when
-        ``refinement_rounds`` is 1. The flow metrics stay those of round 1 (they are measured
-        against the batch's own ``T_init``).
+        Built on every access from the current ``hparams`` (cheap: it shares the parts), so a
+        setting changed on ``module.hparams`` takes effect at once.
         """
-        for _ in range(int(self.hparams.get("refinement_rounds", 1)) - 1):
-            again = render_batch_targets({**batch, "T_init": T_pred.to(batch["T_init"].dtype)})
-            flows, sigmas = self.net(again["image"], again["targets"].depth)
-            T_pred, diagnostics, _, _ = self.solve_pose(again, flows[-1], sigmas[-1], mode="gated")
-        return T_pred, diagnostics
+        return DXQCalibrator(self.net, self.pose_layer, CalibratorSettings.from_hparams(self.hparams))
+
+    def solve_pose(self, batch, flow: torch.Tensor, sigma: torch.Tensor, mode: str):
+        """The calibrator's pose layer on the network's ``(B, 2, H, W)`` maps at the batch's points.
+
+        ``mode="weighted"``: training (``1 / sigma^2``); ``"gated"``: evaluation (the gate, or the
+        checkpoint's ``inference_weighting``; EPnP-RANSAC with ``pose_solver="epnp_ransac"``).
+
+        Returns:
+            ``(T_pred (B, 4, 4), diagnostics, sigma at the points (B, N, 2), visible (B, N))``.
+        """
+        T_pred, diagnostics, per_point = self.calibrator.solve_from_maps(
+            batch["points"], batch["K"], batch["T_init"], batch["targets"], flow, sigma, mode=mode
+        )
+        return T_pred, diagnostics, per_point["sigma"], per_point["visible"]
+
+    @property
+    def criterion(self) -> DXQLoss:
+        """The training loss with this module's weights (built from ``hparams``, no state of its own)."""
+        hp = self.hparams
+        return DXQLoss(
+            flow_weight=hp.flow_weight,
+            geodesic_weight=hp.pose_weight,
+            gamma=hp.gamma,
+            uncertainty=hp.uncertainty,
+            nll_beta=hp.nll_beta,
+            feature_weight=hp.feature_loss_weight,
+        )
+
+    def _calibrate(self, batch, return_features: bool = False):
+        """The calibrator on a batch: rendered through ``T_init``, every refinement round."""
+        return self.calibrator(
+            batch["image"],
+            batch["points"],
+            batch["K"],
+            batch["T_init"],
+            point_mask=batch["point_mask"],
+            return_features=return_features,
+        )
 
     # -- training ----------------------------------------------------------------------------
     def training_step(self, batch, batch_idx):
@@ -261,30 +244,16 @@ class DXQNetModule(L.LightningModule):
         t = batch["targets"]
         if self.global_step < hp.feature_warmup_steps:
             return self._feature_warmup_step(batch)
-        flows, sigmas, (f_depth, f_rgb) = self.net(batch["image"], t.depth, return_features=True)
-        loss_f, parts = flow_loss(
-            flows,
-            None if hp.uncertainty == "none" else sigmas,
-            t.flow,
-            t.mask,
-            gamma=hp.gamma,
-            uncertainty=hp.uncertainty,
-            nll_beta=hp.nll_beta,
-        )
-        loss = hp.flow_weight * loss_f
-        logs = {"train_flow_loss": loss_f.detach()}
-        if hp.feature_loss_weight:
-            loss_m = feature_matching_loss(f_depth, f_rgb, t.flow, t.mask)
-            loss = loss + hp.feature_loss_weight * loss_m
-            logs["train_feature_loss"] = loss_m.detach()
-        logs["train_epe"] = parts["flow_epe"]
+        flows, sigmas, features = self.net(batch["image"], t.depth, return_features=True)
+        T_pred = T_gt = None
         if hp.pose_loss:
             T_pred, _, _, _ = self.solve_pose(batch, flows[-1], sigmas[-1], mode="weighted")
-            with torch.autocast(device_type=self.device.type, enabled=False):
-                loss_g = geodesic_loss(T_pred.double(), batch["T_gt"].double()).float()
-            loss = loss + hp.pose_weight * loss_g
-            logs["train_geodesic_loss"] = loss_g.detach()
-        logs["train_loss"] = loss.detach()
+            T_pred, T_gt = T_pred.double(), batch["T_gt"].double()  # the geodesic loss in float64
+        loss, parts = self.criterion(
+            flows, None if hp.uncertainty == "none" else sigmas, t.flow, t.mask, T_pred, T_gt, features
+        )
+        logs = {f"train_{k}": parts[k] for k in ("flow_loss", "feature_loss", "geodesic_loss", "loss") if k in parts}
+        logs["train_epe"] = parts["flow_epe"]
         self.log_dict(logs, prog_bar=True, batch_size=batch["image"].shape[0])
         if hp.panel_every_n_steps and self.global_step % hp.panel_every_n_steps == 0:
             self._log_panel(batch, flows[-1], sigmas[-1])
@@ -315,15 +284,15 @@ class DXQNetModule(L.LightningModule):
 
     # -- evaluation --------------------------------------------------------------------------
     def _evaluate(self, batch, stage: str):
-        t = batch["targets"]
-        flows, sigmas, (f_depth, f_rgb) = self.net(batch["image"], t.depth, return_features=True)
-        T_pred, diagnostics, sigma_pts, visible = self.solve_pose(batch, flows[-1], sigmas[-1], mode="gated")
-        T_pred, diagnostics = self.refine(batch, T_pred, diagnostics)
+        t = batch["targets"]  # the ground truth, for the metrics only
+        result = self._calibrate(batch, return_features=True)
+        T_pred, diagnostics, (f_depth, f_rgb) = result.T_pred, result.diagnostics, result.features
         getattr(self, f"{stage}_calibrated").update(T_pred.double(), batch["T_gt"].double())
         getattr(self, f"{stage}_initial").update(batch["T_init"].double(), batch["T_gt"].double())
-        flow_err = (gather_pixels(flows[-1], t.pixel) - gather_pixels(t.flow, t.pixel)).norm(dim=-1)
-        getattr(self, f"{stage}_uncertainty").update(sigma_pts.mean(-1)[visible], flow_err[visible])
-        flow_pts, flow_gt_pts = gather_pixels(flows[-1], t.pixel), gather_pixels(t.flow, t.pixel)
+        # Round 1's flow at the points that have a ground-truth flow (visible under T_gt too).
+        visible, flow_pts, flow_gt_pts = t.visible, result.flow, gather_pixels(t.flow, t.pixel)
+        flow_err = (flow_pts - flow_gt_pts).norm(dim=-1)
+        getattr(self, f"{stage}_uncertainty").update(result.sigma.mean(-1)[visible], flow_err[visible])
         getattr(self, f"{stage}_flow_axes").update(flow_pts[visible], flow_gt_pts[visible])
         stride = t.flow.shape[-1] // f_depth.shape[-1]
         peak = correlation_peak_flow(f_depth.float(), f_rgb.float(), self.hparams.radius) * stride
@@ -336,7 +305,7 @@ class DXQNetModule(L.LightningModule):
             generator = torch.Generator().manual_seed(0)  # the same query cells every validation
             loss_m = feature_matching_loss(f_depth, f_rgb, t.flow, t.mask, generator=generator)
             self.log("val_feature_loss", loss_m, batch_size=batch["image"].shape[0])
-        return T_pred, diagnostics, flows, sigmas
+        return result
 
     def validation_step(self, batch, batch_idx):
         self._evaluate(batch, "val")
@@ -345,7 +314,7 @@ class DXQNetModule(L.LightningModule):
         self._log_stage("val")
 
     def test_step(self, batch, batch_idx):
-        _, diagnostics, _, _ = self._evaluate(batch, "test")
+        diagnostics = self._evaluate(batch, "test").diagnostics
         self.test_index.update(batch["index"].double())
         self.test_diagnostics.update(
             torch.stack(
@@ -419,34 +388,17 @@ class DXQNetModule(L.LightningModule):
 
     # -- prediction --------------------------------------------------------------------------
     def predict_step(self, batch, batch_idx):
-        t = batch["targets"]
-        flows, sigmas = self.net(batch["image"], t.depth)
-        T_pred, diagnostics, sigma_pts, visible = self.solve_pose(batch, flows[-1], sigmas[-1], mode="gated")
-        T_pred, diagnostics = self.refine(batch, T_pred, diagnostics)
-        kept = (
-            weights_from_uncertainty(
-                sigma_pts,
-                visible,
-                mode="gated",
-                threshold=self.hparams.gate_threshold,
-                normalisation=self.hparams.gate_normalisation,
-                per_axis=bool(self.hparams.get("gate_per_axis", False)),
-            )
-            > 0
-        )
-        if kept.dim() == 3:  # per-axis gate: a point counts as kept when either component is
-            kept = kept.any(-1)
-        mean_sigma = (sigma_pts.mean(-1) * kept).sum(1) / kept.sum(1).clamp(min=1)
+        result = self._calibrate(batch)
         return {
             "frame_id": batch["frame_id"],
             "index": batch["index"],
             "T_init": batch["T_init"],
-            "T_pred": T_pred,
+            "T_pred": result.T_pred,
             "T_gt": batch["T_gt"],
-            "mean_sigma_kept": mean_sigma,
-            "rms_px": diagnostics["rms_px"],
-            "kept_points": kept.sum(1),
-            "ok": diagnostics["ok"],
+            "mean_sigma_kept": result.mean_sigma_kept,
+            "rms_px": result.diagnostics["rms_px"],
+            "kept_points": result.kept_points,
+            "ok": result.diagnostics["ok"],
         }
 
     # -- pictures ----------------------------------------------------------------------------
@@ -454,12 +406,10 @@ class DXQNetModule(L.LightningModule):
         experiment = getattr(self.logger, "experiment", None)
         if not self.trainer.is_global_zero or not hasattr(experiment, "add_image"):
             return  # CSV logger: scalars only
-        from dxq_lightning.reports import calibration_panel
+        from dxq_lightning.training.reports import calibration_panel
 
         with torch.no_grad():
-            T_pred, _, sigma_pts, visible = self.solve_pose(
-                batch, flow.detach(), sigma.detach(), mode="gated"
-            )
+            T_pred, _, sigma_pts, visible = self.solve_pose(batch, flow.detach(), sigma.detach(), mode="gated")
             uv_pred, _, _ = project_points(
                 batch["points"][:1].float(), T_pred[:1].float(), batch["K"][:1].float()
             )
@@ -477,48 +427,3 @@ def warmup_fraction(pct_start: float, total_steps: int) -> float:
     if total_steps <= 3:
         return 0.75  # phase ends at 0.75 T - 1 and T - 1: both steps non-zero
     return min(max(pct_start, 2.0 / total_steps), 0.5)
-
-
-def collect_rng_states() -> dict[str, Any]:
-    """States of Python's, NumPy's and torch's (CPU and CUDA) global random generators."""
-    # Plain types and tensors only, so that checkpoints still load with weights_only=True.
-    kind, keys, pos, has_gauss, cached = np.random.get_state()
-    states: dict[str, Any] = {
-        "python": random.getstate(),
-        "numpy": (kind, torch.from_numpy(keys.astype(np.int64)), int(pos), int(has_gauss), float(cached)),
-        "torch": torch.get_rng_state(),
-    }
-    if torch.cuda.is_available():
-        states["torch_cuda"] = torch.cuda.get_rng_state_all()
-    return states
-
-
-def restore_rng_states(states: dict[str, Any]) -> None:
-    """Inverse of :func:`collect_rng_states`."""
-    random.setstate(states["python"])
-    kind, keys, pos, has_gauss, cached = states["numpy"]
-    np.random.set_state((kind, keys.numpy().astype(np.uint32), pos, has_gauss, cached))
-    torch.set_rng_state(states["torch"])
-    if "torch_cuda" in states and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(states["torch_cuda"])
-
-
-def load_network_weights(module: DXQNetModule, checkpoint: str | Path) -> None:
-    """Copy the network weights of a DXQ-Net checkpoint into ``module`` (no optimizer state).
-
-    Raises:
-        ValueError: the file is missing, is not a DXQ-Net checkpoint, or its network has
-            other shapes (a different ``size``/``size_config``).
-    """
-    from dxq_lightning.checkpoints import read_network_state
-
-    state = read_network_state(checkpoint)
-    try:
-        module.net.load_state_dict(state, strict=True)
-    except RuntimeError as err:
-        first = str(err).splitlines()[1:2] or [str(err)]
-        raise ValueError(
-            f"{checkpoint}: network weights do not fit this model ({first[0].strip()}); "
-            "was it trained with another model.size / model.size_config?"
-        ) from None
-    logger.info("initialised the network from %s", checkpoint)

@@ -1,0 +1,162 @@
+"""``dxq calibrate``: a better extrinsic for a drifted rig from a trained DXQ-Net, and reasons to trust it.
+
+    dxq calibrate --ckpt MODEL.ckpt --data DATA --out DIR
+                  [--initial EXTRINSIC | --perturb TX TY TZ ROLL PITCH YAW]
+                  [--frames N] [--iterations K] [--image-size H W] ...
+
+The command line of :func:`dxq_lightning.calibration.calibrate` (the steps are described there):
+it parses the options, runs the calibration, prints its summary and turns bad input into exit
+code 2 with one line naming the file or option (a bad frame is reported and skipped).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+
+from dxq_lightning.calibration.direct.calibrate_round import METHODS
+from dxq_lightning.calibration.direct.refine import ESTIMATES
+from dxq_lightning.calibration.errors import CalibrateError
+from dxq_lightning.calibration.outputs import summary_lines
+from dxq_lightning.calibration.pipeline import calibrate
+from dxq_lightning.data.errors import DataError
+from dxq_lightning.data.layout import LAYOUTS
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="dxq calibrate",
+        description="Calibrate a LiDAR-camera rig with a trained DXQ-Net checkpoint.",
+        epilog="example: dxq calibrate --ckpt model.ckpt --data my_rig --out calib_out --iterations 2",
+    )
+    p.add_argument("--ckpt", help="trained DXQ-Net checkpoint (.ckpt); --method mi needs none")
+    p.add_argument(
+        "--method", choices=METHODS,
+        help="dxq: the trained model; mi: direct mutual-information + depth-edge refinement, no model; "
+        "dxq+mi: the model, then the direct refinement from its result (default: dxq with --ckpt, else mi)",
+    )  # fmt: skip
+    p.add_argument(
+        "--estimate", choices=ESTIMATES, default="all",
+        help="direct refinement: all 6 axes, or rotation only keeping the start's translation (default: all)",
+    )  # fmt: skip
+    p.add_argument(
+        "--data", required=True,
+        help="rig folder (images/, points/, calib.yaml) or a KITTI dataset folder (KITTI raw: its root, a date "
+        "folder such as .../2011_09_26 or a drive folder such as .../2011_09_26_drive_0005_sync)",
+    )  # fmt: skip
+    p.add_argument("--out", required=True, help="output folder (written in full at the end, or not at all)")
+    p.add_argument("--overwrite", action="store_true", help="replace a non-empty --out folder")
+    start = p.add_mutually_exclusive_group()
+    start.add_argument("--initial", help="extrinsic to start from: YAML/JSON 4x4 or KITTI calib file "
+                       "(default: the data's own calibration)")  # fmt: skip
+    start.add_argument(
+        "--perturb", nargs=6, type=float, metavar=("TX", "TY", "TZ", "ROLL", "PITCH", "YAW"),
+        help="start from the data's own calibration T moved by dT (metres, degrees): T @ inv(dT); "
+        "T is then the ground truth",
+    )  # fmt: skip
+    p.add_argument(
+        "--ground-truth", help="reference extrinsic for errors (YAML/JSON 4x4 or KITTI calib file)"
+    )
+    p.add_argument(
+        "--kind", choices=("auto", *LAYOUTS), default="auto", help="data layout (default: auto, detected from the folder)"
+    )
+    p.add_argument("--camera", help="camera folder (KITTI: image_2 / image_02 / image_00 ...)")
+    p.add_argument("--date", help="kitti_raw: recording date, e.g. 2011_09_26 (default: the only one)")
+    p.add_argument("--drive", help="kitti_raw: drive number, e.g. 0005 (default: the only one)")
+    p.add_argument(
+        "--sequence", nargs="+", help="kitti_odometry / kitti360: sequence(s) (default: the only one)"
+    )
+    p.add_argument("--split", default="training", help="kitti_object: split folder (default: training)")
+    p.add_argument(
+        "--velodyne", default="velodyne", help="kitti_object: velodyne (default) or velodyne_reduced"
+    )
+    p.add_argument("--frames", type=int, help="use N frames spread evenly over the data (default: all)")
+    p.add_argument(
+        "--iterations",
+        type=int,
+        default=1,
+        help="rounds K: re-run every frame from the aggregate K-1 times (default: 1)",
+    )
+    p.add_argument("--image-size", nargs=2, type=int, metavar=("H", "W"),
+                   help="network input size, multiples of 8 (default: the training size, else the frame size "
+                   "rounded down to multiples of 8)")  # fmt: skip
+    p.add_argument("--batch-size", type=int, default=4, help="frames per network call (default: 4)")
+    p.add_argument(
+        "--memory-limit-gb", type=float,
+        help="memory the network may use (default: what the device has available); a larger estimate "
+        "lowers --batch-size, then switches to the on-demand correlation, else stops",
+    )  # fmt: skip
+    p.add_argument(
+        "--min-points",
+        type=int,
+        default=500,
+        help="skip frames with fewer LiDAR points in view (default: 500)",
+    )
+    p.add_argument("--max-points", type=int, help="cap on LiDAR points per frame (random subset)")
+    p.add_argument("--overlays", type=int, default=3, help="frames drawn in the report (default: 3)")
+    p.add_argument(
+        "--device", default="auto", help="cpu, cuda, cuda:1 ... (default: auto, cuda when available)"
+    )
+    p.add_argument("--threads", type=int, help="CPU threads for torch (default: torch's choice)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--image-check-frames", type=int, default=16,
+        help="frames of the image-swap check: round 1 again with another frame's camera image, which "
+        "should change the result (default: 16; 0 turns the check off)",
+    )  # fmt: skip
+    return p
+
+
+def _warn(message: str) -> None:
+    sys.stderr.write(f"dxq calibrate: warning: {message}\n")
+
+
+def run(args: argparse.Namespace, argv: Sequence[str]) -> dict[str, Any]:
+    """The calibration of parsed ``args``; its summary. Raises ``CalibrateError`` / ``DataError`` on bad input."""
+    if args.threads is not None and args.threads < 1:
+        raise CalibrateError(f"--threads {args.threads}: must be >= 1")
+    options = {k: v for k, v in vars(args).items() if k not in ("data", "out", "ckpt", "threads", "no_progress")}
+    command = "dxq calibrate " + " ".join(shlex.quote(a) for a in argv)
+    result = calibrate(
+        args.data, args.out, args.ckpt, warn=_warn, progress=not args.no_progress, command=command, **options
+    )
+    return result.summary
+
+
+def calibrate_main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``dxq calibrate``; returns the exit code (0 success, 2 bad input)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exit_:  # --help (0) or a usage error (2, already printed)
+        return int(exit_.code or 0)
+    threads = torch.get_num_threads()
+    try:
+        if args.threads is not None and args.threads >= 1:
+            torch.set_num_threads(args.threads)
+        summary = run(args, argv)
+    except (CalibrateError, DataError) as err:
+        sys.stderr.write(f"dxq calibrate: error: {err}\n")
+        return 2
+    except OSError as err:  # e.g. the disk filled up or --out turned read-only while writing
+        where = err.filename or args.out
+        message = f"{where}: {err.strerror or err}; --out {args.out} left as it was"
+        sys.stderr.write(f"dxq calibrate: error: {message}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write(f"dxq calibrate: interrupted; --out {args.out} left as it was\n")
+        return 130
+    finally:
+        torch.set_num_threads(threads)  # calibrate_main may be called from a longer-lived process
+    print("\n".join(summary_lines(summary)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(calibrate_main())

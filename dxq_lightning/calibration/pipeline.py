@@ -1,0 +1,419 @@
+"""The library entry point of ``dxq calibrate``: :func:`calibrate`, usable from a notebook.
+
+1. Every frame: the model and the gated pose layer (or the direct MI fit) give a per-frame
+   extrinsic and its quality (mean uncertainty of the kept points, reprojection RMS, kept points).
+2. Across frames: one extrinsic from a quality-weighted robust mean on SE(3)
+   (:func:`~dxq_lightning.calibration.robust_se3_mean`); frames that disagree are rejected.
+3. The image-swap check (:mod:`~dxq_lightning.calibration.image_check`) on frames of round 1.
+4. ``iterations > 1``: every frame starts again from the aggregate (the depth image re-rendered
+   through it) and steps 1-2 repeat.
+5. The outputs (:mod:`~dxq_lightning.calibration.outputs`): ``extrinsic.yaml``,
+   ``extrinsic_kitti.txt``, ``frames.csv``, ``report.html`` + ``figures/``.
+
+Where the start comes from: ``initial`` (all frames), else the data's own calibration, moved by
+``perturb`` when given. Ground truth (for errors): the dataset's own calibration for KITTI data
+and for ``perturb``, or ``ground_truth``; a rig folder without them has none.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from dxq_lightning.calibration.aggregate import quality_weights, robust_se3_mean
+from dxq_lightning.calibration.direct.calibrate_round import (
+    direct_round,
+    frame_image_size,
+    resolve_method,
+    round_methods,
+)
+from dxq_lightning.calibration.direct.calibrate_round import append_to_outputs, confidence_lines
+from dxq_lightning.calibration.errors import CalibrateError
+from dxq_lightning.calibration.estimate import (
+    FrameEstimate,
+    estimate_frames,
+    frame_views,
+    load_model,
+    prepare_sample,
+    training_image_size,
+)
+from dxq_lightning.calibration.extrinsic_io import correction_fields, read_extrinsic, rotation_fields, translation_and_rpy
+from dxq_lightning.calibration.image_check import ImageCheck, image_swap_check
+from dxq_lightning.calibration.memory import fit_to_memory
+from dxq_lightning.calibration.outputs import (
+    OutputFolder,
+    build_summary,
+    mean_errors,
+    pick_overlays,
+    round_rows,
+    write_outputs,
+)
+from dxq_lightning.calibration.report import write_report
+from dxq_lightning.data.errors import DataError
+from dxq_lightning.data.layout import layout_source_config
+from dxq_lightning.data.sources import DEFAULT_CAMERA, build_source
+from dxq_lightning.geometry import inverse_transform, perturbation_from_parameters
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["CalibrateOptions", "CalibrationRun", "StartPolicy", "calibrate", "select_frames"]
+
+
+@dataclass
+class CalibrateOptions:
+    """Every setting of a calibration run (``dxq calibrate --help`` explains each option)."""
+
+    data: str
+    out: str
+    ckpt: str | None = None
+    method: str | None = None
+    estimate: str = "all"
+    overwrite: bool = False
+    initial: str | None = None
+    perturb: Sequence[float] | None = None
+    ground_truth: str | None = None
+    kind: str = "auto"
+    camera: str | None = None
+    date: str | None = None
+    drive: str | None = None
+    sequence: Sequence[str] | None = None
+    split: str = "training"
+    velodyne: str = "velodyne"
+    frames: int | None = None
+    iterations: int = 1
+    image_size: Sequence[int] | None = None
+    batch_size: int = 4
+    memory_limit_gb: float | None = None
+    min_points: int = 500
+    max_points: int | None = None
+    overlays: int = 3
+    device: str = "auto"
+    progress: bool = True
+    image_check_frames: int = 16
+    command: str = "dxq_lightning.calibration.calibrate(...)"
+    """How the run was started, as the report and ``extrinsic.yaml`` record it."""
+
+
+@dataclass
+class CalibrationRun:
+    """What :func:`calibrate` returns.
+
+    Attributes:
+        extrinsic: ``(4, 4)`` the final extrinsic (LiDAR to camera).
+        rows: the ``frames.csv`` rows, every round and frame.
+        summary: what ``extrinsic.yaml``, the report and the printed lines say.
+        paths: the files written (inside ``out``).
+    """
+
+    extrinsic: np.ndarray
+    rows: list[dict[str, Any]]
+    summary: dict[str, Any]
+    paths: list[Path]
+
+    @property
+    def image_check(self) -> dict[str, Any] | None:
+        """The image-swap check's outcome (:class:`~dxq_lightning.calibration.ImageCheck` as a dict)."""
+        return self.summary.get("image_check")
+
+
+def calibrate(
+    data: str | Path,
+    out: str | Path,
+    ckpt: str | Path | None = None,
+    *,
+    warn: Callable[[str], None] | None = None,
+    **options: Any,
+) -> CalibrationRun:
+    """Calibrate a rig: per-frame estimates, their robust aggregate, the checks, the outputs in ``out``.
+
+    Args:
+        data: a rig folder (``images/``, ``points/``, ``calib.yaml``) or a KITTI dataset folder
+            (KITTI raw: its root, a date or a drive folder).
+        out: the output folder, written in full at the end or not at all.
+        ckpt: a trained DXQ-Net checkpoint (``method="mi"`` needs none).
+        warn: called with every warning (a skipped frame, a failed image check, a smaller batch);
+            default: this module's logger.
+        **options: the other :class:`CalibrateOptions` (``iterations=2``, ``perturb=[...]``,
+            ``initial="start.yaml"``, ``frames=20``, ``image_size=(256, 832)`` ...).
+
+    Returns:
+        A :class:`CalibrationRun`.
+
+    Raises:
+        CalibrateError: a bad option, or no frame could be calibrated (the message names what to fix).
+        DataError: a data file or folder is missing or malformed (the message names it).
+    """
+    unknown = sorted(set(options) - {f.name for f in dataclasses.fields(CalibrateOptions)})
+    if unknown:
+        raise TypeError(f"calibrate() got unknown options {unknown}")
+    args = CalibrateOptions(data=str(data), out=str(out), ckpt=None if ckpt is None else str(ckpt), **options)
+    _check_counts(args)
+    output = OutputFolder(args.out, args.overwrite)
+    try:
+        summary, rows = _calibrate_into(output.staging, args, warn or logger.warning)
+        summary["paths"] = output.publish(summary["paths"])
+    except BaseException:
+        output.discard()
+        raise
+    return CalibrationRun(summary["final"]["T"], rows, summary, summary["paths"])
+
+
+def _check_counts(args: CalibrateOptions) -> None:
+    for name, minimum in (("frames", 1), ("iterations", 1), ("batch_size", 1), ("min_points", 1),
+                          ("max_points", 1), ("overlays", 0)):  # fmt: skip
+        value = getattr(args, name)
+        if value is not None and value < minimum:
+            raise CalibrateError(f"--{name.replace('_', '-')} {value}: must be >= {minimum}")
+    if args.perturb is not None and not all(math.isfinite(v) for v in args.perturb):
+        shown = " ".join(f"{v:g}" for v in args.perturb)
+        raise CalibrateError(f"--perturb {shown}: every value must be a finite number (metres, degrees)")
+    limit = args.memory_limit_gb
+    if limit is not None and not (math.isfinite(limit) and limit > 0):
+        raise CalibrateError(f"--memory-limit-gb {args.memory_limit_gb}: must be a positive number")
+
+
+def open_source(args: CalibrateOptions) -> tuple[Sequence, str, str]:
+    """``(frame source, kind, camera)`` for ``data``."""
+    cfg = layout_source_config(
+        args.data, args.kind, date=args.date, drive=args.drive, sequences=list(args.sequence or []) or None,
+        split=args.split, velodyne=args.velodyne, camera=args.camera,
+    )  # fmt: skip
+    try:
+        source = build_source(cfg)
+    except DataError:
+        raise
+    except ValueError as err:  # e.g. an unknown camera name
+        raise CalibrateError(f"--data {args.data} ({cfg.kind}): {err}") from None
+    camera = getattr(source, "camera", None) or cfg.camera or DEFAULT_CAMERA.get(cfg.kind, "camera")
+    return source, cfg.kind, camera
+
+
+@dataclass
+class StartPolicy:
+    """Where round 1 starts and what counts as ground truth.
+
+    - ``--initial``: every frame starts there;
+    - else the data's own calibration, moved by ``--perturb`` when given (``T @ inv(dT)``).
+
+    Ground truth: ``--ground-truth``; else the data's own calibration for KITTI data, and for
+    a rig folder only with ``--perturb`` (then ``calib.yaml`` is the known answer).
+    """
+
+    initial: np.ndarray | None
+    dT_inv: np.ndarray | None
+    reference: np.ndarray | None
+    truth_is_source: bool
+
+    @classmethod
+    def from_options(cls, args: CalibrateOptions, kind: str, camera: str) -> StartPolicy:
+        kitti_camera = None if kind == "folder" else camera
+        initial = read_extrinsic(args.initial, kitti_camera) if args.initial else None
+        reference = read_extrinsic(args.ground_truth, kitti_camera) if args.ground_truth else None
+        dT_inv = None
+        if args.perturb is not None:
+            dT = perturbation_from_parameters(torch.tensor([args.perturb], dtype=torch.float64))
+            dT_inv = inverse_transform(dT)[0].numpy()
+        truth_is_source = reference is None and (kind != "folder" or dT_inv is not None)
+        return cls(initial, dT_inv, reference, truth_is_source)
+
+    def start(self, index: int, frame) -> np.ndarray:
+        if self.initial is not None:
+            return self.initial
+        return frame.T_cam_lidar @ self.dT_inv if self.dT_inv is not None else frame.T_cam_lidar
+
+    def truth(self, est: FrameEstimate) -> np.ndarray | None:
+        if est.T_source is None:
+            return None
+        return est.T_source if self.truth_is_source else self.reference
+
+
+def aggregate_round(estimates: list[FrameEstimate], data: str):
+    """Quality weights and the robust mean of one round's estimates.
+
+    Returns:
+        ``(weights (len(estimates),), positions of the frames used, RobustMean)``.
+    """
+    predicted = [k for k, e in enumerate(estimates) if e.T_pred is not None]
+    if not predicted:
+        reasons = "; ".join(e.skipped or "" for e in estimates[:3])
+        raise CalibrateError(f"--data {data}: no frame could be calibrated ({reasons})")
+    weights = np.zeros(len(estimates))
+    weights[predicted] = quality_weights(
+        torch.tensor([estimates[k].mean_sigma_px for k in predicted], dtype=torch.float64),
+        torch.tensor([estimates[k].rms_px for k in predicted], dtype=torch.float64),
+        torch.tensor([estimates[k].kept_points for k in predicted]),
+        torch.tensor([estimates[k].ok for k in predicted]),
+    ).numpy()
+    used = [k for k in predicted if weights[k] > 0]
+    if not used:
+        raise CalibrateError(f"--data {data}: the pose layer failed on every frame (too few usable points)")
+    transforms = torch.as_tensor(np.stack([estimates[k].T_pred for k in used]))
+    return weights, used, robust_se3_mean(transforms, torch.as_tensor(weights[used]))
+
+
+
+def select_frames(n: int, wanted: int | None) -> list[int]:
+    """``wanted`` indices spread evenly over ``range(n)`` (all when None or >= n)."""
+    if wanted is None or wanted >= n:
+        return list(range(n))
+    return sorted(set(np.linspace(0, n - 1, wanted).round().astype(int).tolist()))
+
+
+def network_image_size(args: CalibrateOptions, calibrator, checkpoint, source, indices) -> tuple[int, int]:
+    """``--image-size``, else the training size, else the first frame's size rounded down to 8."""
+    if args.image_size is not None:
+        H, W = args.image_size
+        origin = f"--image-size {H} {W}"
+    else:
+        size = training_image_size(checkpoint, args.ckpt)
+        if size is not None:
+            (H, W), origin = size, f"the training image size {size[0]}x{size[1]} of {args.ckpt}"
+        else:
+            frame_size = getattr(source, "image_size", None)
+            for i in indices if frame_size is None else ():
+                try:
+                    frame_size = source[i].image_size
+                    break
+                except (DataError, ValueError):
+                    continue
+            if frame_size is None:
+                raise CalibrateError(f"--data {args.data}: no frame could be read to find the image size")
+            H, W = (s // 8 * 8 for s in frame_size)
+            origin = f"the image size {H}x{W} (frames of {frame_size[0]}x{frame_size[1]} rounded down to multiples of 8)"
+    smallest = calibrator.smallest_input
+    if H % 8 or W % 8 or H < smallest or W < smallest:
+        raise CalibrateError(
+            f"{origin}: the model needs both sides to be multiples of 8 and at least {smallest}; "
+            "pass e.g. --image-size 256 832"
+        )
+    return int(H), int(W)
+
+
+def _device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        device = torch.device(name)
+    except RuntimeError as err:
+        raise CalibrateError(f"--device {name}: {err}") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise CalibrateError(f"--device {name}: CUDA is not available on this machine")
+    return device
+
+
+
+
+def _calibrate_into(out: Path, args: CalibrateOptions, warn: Callable[[str], None]) -> tuple[dict, list]:
+    """The whole calibration, its files written into the (staging) folder ``out``: ``(summary, rows)``."""
+    device = _device(args.device)
+    calibrator = checkpoint = None
+    try:
+        methods = round_methods(resolve_method(args.method, args.ckpt), args.iterations)
+        if "dxq" in methods:
+            calibrator, checkpoint = load_model(args.ckpt, device)
+    except ValueError as err:
+        raise CalibrateError(str(err)) from None
+    source, kind, camera = open_source(args)
+    indices = select_frames(len(source), args.frames)
+    image_size = (
+        network_image_size(args, calibrator, checkpoint, source, indices) if calibrator else frame_image_size(source, indices)
+    )
+    if calibrator is not None:
+        args.batch_size = fit_to_memory(calibrator, image_size, args.batch_size, device, args.memory_limit_gb, warn)
+    policy = StartPolicy.from_options(args, kind, camera)
+
+    truth: dict[int, np.ndarray] = {}
+    first_starts: dict[int, np.ndarray] = {}
+    rows: list[dict[str, Any]] = []
+    rounds: list[dict[str, Any]] = []
+    warned: set[str] = set()
+    image_check: ImageCheck | None = None
+    start = policy.start
+    for r, round_method in enumerate(methods, start=1):
+        direct = direct_round(source, indices, start, args.estimate, args.min_points, args.data) if round_method == "mi" else None
+        estimates = direct.estimates if direct else estimate_frames(
+            calibrator, source, indices, start, image_size, batch_size=args.batch_size,
+            min_points=args.min_points, max_points=args.max_points, progress=args.progress,
+            description=f"round {r}/{args.iterations}",
+        )  # fmt: skip
+        for est in estimates:
+            if est.skipped and est.skipped not in warned:
+                warned.add(est.skipped)
+                warn(est.skipped)
+            if (T_truth := policy.truth(est)) is not None:
+                truth[est.index] = T_truth
+            if r == 1 and est.T_start is not None:
+                first_starts[est.index] = est.T_start
+        if r == 1 and direct is None:
+            image_check = _image_check(args, calibrator, source, policy.start, image_size, estimates)
+            if image_check is not None and image_check.passed is False:
+                warn(image_check.message)
+        weights, used, result = (direct.weights, direct.used, direct.mean) if direct else aggregate_round(estimates, args.data)
+        mean = result.mean.numpy()
+        rows += round_rows(r, estimates, weights, result, used, truth)
+        t, rpy = translation_and_rpy(mean)
+        rounds.append(
+            {
+                "round": r,
+                "frames_used": len(used),
+                "inliers": int(result.inliers.sum()),
+                "threshold_cm": result.threshold * 100,
+                "translation_m": t,
+                **rotation_fields(mean),
+                "rotation_rpy_deg": rpy,
+                "correction_from_initial": correction_fields(next(iter(first_starts.values()), mean), mean),
+                "T": mean,
+                "errors": mean_errors(mean, truth) if truth else {},
+                "skipped": sum(e.skipped is not None for e in estimates),
+            }
+        )
+        start = lambda index, frame, T=mean: T  # every frame restarts from the aggregate
+
+    checkpoint_name = str(args.ckpt) if args.ckpt else "none (--method mi)"
+    summary = build_summary(
+        args.command, checkpoint_name, args.data, kind, camera, image_size, len(indices), rows, rounds, truth, first_starts
+    )
+    summary["image_check"] = None if image_check is None else image_check.as_dict()
+    paths = write_outputs(out, summary, rows)
+    overlays = []
+    last = [row for row in rows if row["round"] == len(methods)]
+    for row in pick_overlays(last, args.overlays if calibrator else 0):
+        i = int(row["index"])
+        T_first = first_starts.get(i, summary["initial"]["T"])
+        sample, _ = prepare_sample(
+            source, i, lambda index, frame, T=T_first: T, image_size, args.min_points, args.max_points
+        )
+        if sample is not None:
+            overlays.append((str(row["frame_id"]), frame_views(calibrator, sample, mean, truth.get(i))))
+    paths.append(write_report(out, summary, rows, overlays))
+    if direct is not None:  # the direct fit's per-axis confidence: extrinsic.yaml, report, terminal
+        append_to_outputs(out, direct.result)
+        summary["direct_lines"] = confidence_lines(direct.result)
+    summary["paths"] = paths
+    return summary, rows
+
+
+def _image_check(args, calibrator, source, start, image_size, estimates) -> ImageCheck | None:
+    """The image-swap check (``calibration.image_check``) on up to ``--image-check-frames`` frames of round 1."""
+    if args.image_check_frames <= 0:
+        return None
+    done = [e for e in estimates if e.T_pred is not None]
+    if len(done) > args.image_check_frames:
+        done = [done[i] for i in select_frames(len(done), args.image_check_frames)]
+    samples, T_own = [], []
+    for est in done:
+        sample, _ = prepare_sample(source, est.index, start, image_size, args.min_points, args.max_points)
+        if sample is not None:
+            samples.append(sample)
+            T_own.append(est.T_pred)
+    with torch.no_grad():
+        return image_swap_check(calibrator, samples, T_own, args.batch_size)
+

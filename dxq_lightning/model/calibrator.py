@@ -1,0 +1,445 @@
+"""One inference object: a camera image and a LiDAR scan at ``T_init`` in, an extrinsic out.
+
+:class:`DXQCalibrator` is the whole DXQ-Net pipeline as a plain ``nn.Module``: render the sparse
+inverse-depth image through ``T_init`` -> :class:`~dxq_lightning.model.DXQNet` (flow and sigma)
+-> the per-point correspondences ``p_hat = p~ + F(p~)`` -> the uncertainty gate
+(:func:`~dxq_lightning.model.weights_from_uncertainty`) -> Gauss-Newton
+(:class:`~dxq_lightning.model.GaussNewtonPose`) or EPnP-RANSAC -> optionally more rounds, each
+re-rendered through the last estimate. It needs no ground truth and no Lightning; the training
+module (:class:`~dxq_lightning.training.DXQNetModule`) wraps the same object, so ``dxq test``,
+``dxq calibrate``, the benchmarks and the notebook all run this code.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import torch
+from torch import nn
+
+from dxq_lightning.geometry import CalibrationTargets, gather_pixels, render_calibration_targets
+from dxq_lightning.model.dxqnet import DXQNet
+from dxq_lightning.model.gate import weights_from_uncertainty
+from dxq_lightning.model.gauss_newton import GaussNewtonPose
+from dxq_lightning.model.pnp_ransac import solve_pnp_ransac
+
+__all__ = ["CalibrationResult", "CalibratorSettings", "DXQCalibrator", "NETWORK_HPARAMS"]
+
+NETWORK_HPARAMS = (
+    "size",
+    "iterations",
+    "corr",
+    "radius",
+    "size_config",
+    "encoder_init",
+    "depth_dilation",
+    "context_input",
+)
+"""Hyper-parameters of a DXQ-Net checkpoint that are :class:`DXQNet` arguments of the same name."""
+
+POSE_LAYER_HPARAMS = {
+    "gn_iterations": "iterations",
+    "pose_prior_strength": "prior_strength",
+    "pose_prior_sigmas": "prior_sigmas",
+}
+"""Checkpoint hyper-parameter -> :class:`GaussNewtonPose` argument."""
+
+
+@dataclass(frozen=True)
+class CalibratorSettings:
+    """How the correspondences become a pose (the inference settings of a checkpoint).
+
+    Attributes:
+        pose_solver: ``"gauss_newton"`` (weighted by the gate) or ``"epnp_ransac"`` (CFNet, unweighted).
+        uncertainty: the training's uncertainty term; ``"none"`` means the network's sigma is
+            untrained, so every visible point gets weight 1.
+        gate_threshold: the gate on the normalised uncertainty (paper: 0.5).
+        gate_normalisation: ``"rank"`` or ``"minmax"`` (:func:`weights_from_uncertainty`).
+        gate_per_axis: gate each flow component on its own sigma.
+        inference_weighting: ``"gated"`` (the paper's hard gate) or ``"weighted"`` (``1 / sigma^2``,
+            as in training).
+        ransac_reprojection_px: EPnP-RANSAC inlier threshold in pixels.
+        refinement_rounds: rounds; round ``k > 1`` re-renders through round ``k - 1``'s estimate.
+    """
+
+    pose_solver: Literal["gauss_newton", "epnp_ransac"] = "gauss_newton"
+    uncertainty: Literal["laplace", "paper", "none"] = "laplace"
+    gate_threshold: float = 0.5
+    gate_normalisation: Literal["rank", "minmax"] = "rank"
+    gate_per_axis: bool = False
+    inference_weighting: Literal["gated", "weighted"] = "gated"
+    ransac_reprojection_px: float = 3.0
+    refinement_rounds: int = 1
+
+    def __post_init__(self) -> None:
+        if self.pose_solver not in ("gauss_newton", "epnp_ransac"):
+            raise ValueError(f"pose_solver must be 'gauss_newton' or 'epnp_ransac', got {self.pose_solver!r}")
+        if self.inference_weighting not in ("gated", "weighted"):
+            raise ValueError(f"inference_weighting must be 'gated' or 'weighted', got {self.inference_weighting!r}")
+        if int(self.refinement_rounds) < 1:
+            raise ValueError(f"refinement_rounds must be >= 1, got {self.refinement_rounds}")
+
+    @classmethod
+    def from_hparams(cls, hparams: Mapping[str, Any], **overrides: Any) -> CalibratorSettings:
+        """The settings named in ``hparams`` (a checkpoint's ``hyper_parameters``), then ``overrides``;
+        names a checkpoint predates keep their defaults."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(overrides) - names)
+        if unknown:
+            raise ValueError(f"unknown calibrator settings {unknown}; known: {sorted(names)}")
+        values = {k: hparams[k] for k in names if k in hparams and hparams[k] is not None}
+        values.update(overrides)
+        if "gate_per_axis" in values:
+            values["gate_per_axis"] = bool(values["gate_per_axis"])
+        return cls(**values)
+
+
+@dataclass
+class CalibrationResult:
+    """What :meth:`DXQCalibrator.forward` returns.
+
+    ``T_pred`` and ``diagnostics`` are the last round's; the per-point fields are round 1's,
+    whose pixels are those of the caller's ``T_init`` (so they can be compared with the input).
+
+    Attributes:
+        T_pred: ``(B, 4, 4)`` the estimated extrinsic (LiDAR to camera).
+        T_init: ``(B, 4, 4)`` the extrinsic the first round started from.
+        uv_init: ``(B, N, 2)`` the points' pixels under ``T_init``.
+        corrected: ``(B, N, 2)`` the flow-corrected pixels ``p_hat = uv_init + flow``.
+        flow: ``(B, N, 2)`` the network's flow at the points (pixels).
+        sigma: ``(B, N, 2)`` its uncertainty at the points (pixels).
+        visible: ``(B, N)`` bool, points that own their pixel (the pose layer's candidates).
+        weights: ``(B, N)`` or ``(B, N, 2)`` the pose layer's weights (0: unused).
+        kept: ``(B, N)`` bool, the points the uncertainty gate keeps (either component with a
+            per-axis gate), whatever ``inference_weighting`` is.
+        kept_points: ``(B,)`` number of kept points.
+        mean_sigma_kept: ``(B,)`` mean sigma (pixels) of the kept points.
+        diagnostics: ``(B,)`` tensors ``rms_px`` (NaN for EPnP), ``effective_points`` (the RANSAC
+            inlier count for EPnP), ``ok`` and, for Gauss-Newton, ``condition``.
+        flow_map: ``(B, 2, H, W)`` the network's last flow (round 1).
+        sigma_map: ``(B, 2, H, W)`` its uncertainty (round 1).
+        rounds: ``[(B, 4, 4)]`` the estimate after each round.
+        features: ``(f_depth, f_rgb)`` each ``(B, C, H/8, W/8)`` (round 1), with ``return_features``.
+    """
+
+    T_pred: torch.Tensor
+    T_init: torch.Tensor
+    uv_init: torch.Tensor
+    corrected: torch.Tensor
+    flow: torch.Tensor
+    sigma: torch.Tensor
+    visible: torch.Tensor
+    weights: torch.Tensor
+    kept: torch.Tensor
+    kept_points: torch.Tensor
+    mean_sigma_kept: torch.Tensor
+    diagnostics: dict[str, torch.Tensor]
+    flow_map: torch.Tensor
+    sigma_map: torch.Tensor
+    rounds: list[torch.Tensor] = field(default_factory=list)
+    features: tuple[torch.Tensor, torch.Tensor] | None = None
+
+
+class DXQCalibrator(nn.Module):
+    """DXQ-Net inference: the network, the gate and the pose layer (no learnable state of its own).
+
+    Its ``state_dict`` keys are those of a DXQ-Net checkpoint (``net.*``, ``pose_layer.*``).
+
+    Args:
+        net: the flow network.
+        pose_layer: the Gauss-Newton layer (default: ``GaussNewtonPose()``).
+        settings: the inference settings (default: :class:`CalibratorSettings`'s).
+        **overrides: settings to change, e.g. ``refinement_rounds=2``.
+    """
+
+    def __init__(
+        self,
+        net: DXQNet,
+        pose_layer: GaussNewtonPose | None = None,
+        settings: CalibratorSettings | None = None,
+        **overrides: Any,
+    ) -> None:
+        super().__init__()
+        self.net = net
+        self.pose_layer = GaussNewtonPose() if pose_layer is None else pose_layer
+        settings = settings or CalibratorSettings()
+        self.settings = dataclasses.replace(settings, **overrides) if overrides else settings
+
+    # -- construction ------------------------------------------------------------------------
+    @classmethod
+    def from_hparams(cls, hparams: Mapping[str, Any], **overrides: Any) -> DXQCalibrator:
+        """A calibrator with random weights built from a checkpoint's ``hyper_parameters``.
+
+        Only the names in :data:`NETWORK_HPARAMS`, :data:`POSE_LAYER_HPARAMS` and
+        :class:`CalibratorSettings` are read; the others (training settings) are ignored.
+        """
+        net = DXQNet(**{k: hparams[k] for k in NETWORK_HPARAMS if k in hparams})
+        layer_args = {arg: hparams[k] for k, arg in POSE_LAYER_HPARAMS.items() if k in hparams}
+        if "prior_sigmas" in layer_args:
+            layer_args["prior_sigmas"] = tuple(layer_args["prior_sigmas"])
+        return cls(net, GaussNewtonPose(**layer_args), CalibratorSettings.from_hparams(hparams, **overrides))
+
+    @classmethod
+    def from_checkpoint(
+        cls, path: str | Path, map_location: str | torch.device = "cpu", **overrides: Any
+    ) -> DXQCalibrator:
+        """Load a DXQ-Net ``.ckpt`` (read with ``torch.load(weights_only=True)``, no Lightning).
+
+        Args:
+            path: a checkpoint of ``dxq fit`` or ``dxq export-checkpoint``.
+            map_location: device to put the calibrator on.
+            **overrides: inference settings replacing the checkpoint's (``refinement_rounds=2``...).
+
+        Raises:
+            ValueError: naming the file, when it is missing, unsafe, unreadable, not a DXQ-Net
+                checkpoint or its weights do not fit its own hyper-parameters.
+        """
+        from dxq_lightning.model.checkpoint import read_checkpoint
+
+        return cls.from_checkpoint_dict(read_checkpoint(path), path, **overrides).to(map_location)
+
+    @classmethod
+    def from_checkpoint_dict(cls, checkpoint: Mapping[str, Any], path: str | Path, **overrides: Any) -> DXQCalibrator:
+        """:meth:`from_checkpoint` for a checkpoint already read (``path`` names it in errors)."""
+        try:
+            calibrator = cls.from_hparams(checkpoint.get("hyper_parameters") or {}, **overrides)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"{path}: DXQ-Net checkpoint does not load ({type(err).__name__}: {err})") from None
+        state = {k: v for k, v in checkpoint["state_dict"].items() if k.startswith(("net.", "pose_layer."))}
+        try:
+            calibrator.load_state_dict(state, strict=True)
+        except RuntimeError as err:
+            first = str(err).splitlines()[1:2] or [str(err)]
+            raise ValueError(
+                f"{path}: DXQ-Net checkpoint does not load (weights do not fit its hyper-parameters: "
+                f"{first[0].strip()})"
+            ) from None
+        return calibrator.eval()
+
+    @property
+    def device(self) -> torch.device:
+        param = next(self.net.parameters(), None)
+        return torch.device("cpu") if param is None else param.device
+
+    @property
+    def smallest_input(self) -> int:
+        """Smallest image side the network takes (its correlation pyramid must not vanish)."""
+        return self.net.smallest_input
+
+    # -- the steps ---------------------------------------------------------------------------
+    @staticmethod
+    def render(
+        points: torch.Tensor,
+        K: torch.Tensor,
+        T_init: torch.Tensor,
+        image_size: tuple[int, int],
+        point_mask: torch.Tensor | None = None,
+    ) -> CalibrationTargets:
+        """The network's depth input and the points' pixels through ``T_init`` (no ground truth).
+
+        Args:
+            points: ``(B, N, 3)`` LiDAR points; K: ``(B, 3, 3)``; T_init: ``(B, 4, 4)``.
+            image_size: ``(H, W)``.
+            point_mask: ``(B, N)`` bool, False for padding.
+
+        Returns:
+            :class:`~dxq_lightning.geometry.CalibrationTargets` rendered with ``T_gt = T_init``:
+            its ``visible`` marks the points that own their pixel; its flow is zero.
+        """
+        T = T_init.float()
+        return render_calibration_targets(points.float(), K.float(), T, T, *image_size, point_mask=point_mask)
+
+    def point_weights(self, sigma: torch.Tensor, visible: torch.Tensor, mode: str = "gated") -> torch.Tensor:
+        """The pose layer's weights: the one place the uncertainty gate is applied.
+
+        Args:
+            sigma: ``(B, N, 2)`` uncertainty at the points.
+            visible: ``(B, N)`` bool.
+            mode: ``"weighted"`` (training: ``1 / sigma^2``) or ``"gated"`` (inference: the gate,
+                or ``1 / sigma^2`` when ``inference_weighting`` is ``"weighted"``).
+
+        Returns:
+            ``(B, N)`` or ``(B, N, 2)`` weights (uniform over ``visible`` when ``uncertainty`` is ``"none"``).
+        """
+        s = self.settings
+        if mode == "gated" and s.inference_weighting == "weighted":
+            mode = "weighted"
+        if s.uncertainty == "none":
+            return visible.to(sigma.dtype)
+        return weights_from_uncertainty(
+            sigma,
+            visible,
+            mode=mode,
+            threshold=s.gate_threshold,
+            normalisation=s.gate_normalisation,
+            per_axis=s.gate_per_axis and mode == "gated",
+        )
+
+    def kept_points(self, sigma: torch.Tensor, visible: torch.Tensor) -> torch.Tensor:
+        """``(B, N)`` bool: the points the gate keeps (either component with a per-axis gate)."""
+        s = self.settings
+        kept = (
+            weights_from_uncertainty(
+                sigma,
+                visible,
+                mode="gated",
+                threshold=s.gate_threshold,
+                normalisation=s.gate_normalisation,
+                per_axis=s.gate_per_axis,
+            )
+            > 0
+        )
+        return kept.any(-1) if kept.dim() == 3 else kept
+
+    def solve(
+        self,
+        points: torch.Tensor,
+        K: torch.Tensor,
+        T_init: torch.Tensor,
+        corrected: torch.Tensor,
+        sigma: torch.Tensor,
+        visible: torch.Tensor,
+        mode: str = "gated",
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor], torch.Tensor]:
+        """The pose from the correspondences: weighted GN (training), gated GN or EPnP (inference).
+
+        Args:
+            points: ``(B, N, 3)``; K: ``(B, 3, 3)``; T_init: ``(B, 4, 4)``.
+            corrected: ``(B, N, 2)`` flow-corrected pixels; sigma: ``(B, N, 2)``; visible: ``(B, N)``.
+            mode: ``"weighted"`` or ``"gated"`` (:meth:`point_weights`); EPnP only at inference.
+
+        Returns:
+            ``(T_pred (B, 4, 4), diagnostics, weights)``.
+        """
+        if mode != "weighted" and self.settings.pose_solver == "epnp_ransac":
+            T_pred, info = solve_pnp_ransac(
+                points, corrected, visible, K, T_init, reprojection_error=self.settings.ransac_reprojection_px
+            )
+            diagnostics = {
+                "rms_px": torch.full_like(info["inliers"], float("nan"), dtype=torch.float64),
+                "effective_points": info["inliers"].double(),
+                "ok": info["ok"],
+            }
+            return T_pred, diagnostics, visible.to(corrected.dtype)
+        weights = self.point_weights(sigma, visible, mode)
+        T_pred, diagnostics = self.pose_layer(points, corrected, weights, visible, K, T_init)
+        return T_pred, diagnostics, weights
+
+    def solve_from_maps(
+        self,
+        points: torch.Tensor,
+        K: torch.Tensor,
+        T_init: torch.Tensor,
+        targets: CalibrationTargets,
+        flow_map: torch.Tensor,
+        sigma_map: torch.Tensor,
+        mode: str = "gated",
+        visible: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor], dict[str, torch.Tensor]]:
+        """:meth:`solve` from the network's dense ``(B, 2, H, W)`` maps read at the points' pixels.
+
+        Returns:
+            ``(T_pred, diagnostics, per_point)`` with ``per_point``: ``flow``, ``sigma``,
+            ``corrected`` ``(B, N, 2)``, ``visible`` ``(B, N)`` and ``weights``.
+        """
+        visible = targets.visible if visible is None else visible
+        flow = gather_pixels(flow_map, targets.pixel)  # (B, N, 2)
+        sigma = gather_pixels(sigma_map, targets.pixel)
+        corrected = targets.uv_init + flow
+        T_pred, diagnostics, weights = self.solve(points, K, T_init, corrected, sigma, visible, mode)
+        per_point = {"flow": flow, "sigma": sigma, "corrected": corrected, "visible": visible, "weights": weights}
+        return T_pred, diagnostics, per_point
+
+    # -- the whole pipeline ------------------------------------------------------------------
+    def forward(
+        self,
+        image: torch.Tensor,
+        points: torch.Tensor,
+        K: torch.Tensor,
+        T_init: torch.Tensor,
+        point_mask: torch.Tensor | None = None,
+        return_features: bool = False,
+    ) -> CalibrationResult:
+        """Calibrate a batch of frames.
+
+        Args:
+            image: ``(B, 3, H, W)`` camera images in ``[0, 1]``.
+            points: ``(B, N, 3)`` LiDAR points (padded).
+            K: ``(B, 3, 3)`` intrinsics at the image's size.
+            T_init: ``(B, 4, 4)`` the extrinsic to start from.
+            point_mask: ``(B, N)`` bool, False for padding.
+            return_features: also return round 1's correlation features.
+
+        Returns:
+            A :class:`CalibrationResult`.
+        """
+        size = tuple(image.shape[-2:])
+        targets = self.render(points, K, T_init, size, point_mask)
+        out = self.net(image, targets.depth, return_features=True) if return_features else self.net(image, targets.depth)
+        flows, sigmas = out[0], out[1]
+        T_pred, diagnostics, first = self.solve_from_maps(points, K, T_init, targets, flows[-1], sigmas[-1])
+        T_pred, diagnostics, rounds = self.refine(image, points, K, T_pred, diagnostics, point_mask)
+        kept = self.kept_points(first["sigma"], first["visible"])
+        mean_sigma = (first["sigma"].mean(-1) * kept).sum(1) / kept.sum(1).clamp(min=1)
+        return CalibrationResult(
+            T_pred=T_pred,
+            T_init=T_init,
+            uv_init=targets.uv_init,
+            corrected=first["corrected"],
+            flow=first["flow"],
+            sigma=first["sigma"],
+            visible=first["visible"],
+            weights=first["weights"],
+            kept=kept,
+            kept_points=kept.sum(1),
+            mean_sigma_kept=mean_sigma,
+            diagnostics=diagnostics,
+            flow_map=flows[-1],
+            sigma_map=sigmas[-1],
+            rounds=rounds,
+            features=out[2] if return_features else None,
+        )
+
+    def refine(
+        self,
+        image: torch.Tensor,
+        points: torch.Tensor,
+        K: torch.Tensor,
+        T_pred: torch.Tensor,
+        diagnostics: dict[str, torch.Tensor],
+        point_mask: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor], list[torch.Tensor]]:
+        """Rounds 2..``refinement_rounds``: re-render through the last estimate, run the network
+        and the gated pose layer again from there.
+
+        Args:
+            image, points, K, point_mask: as in :meth:`forward`.
+            T_pred: ``(B, 4, 4)`` round 1's estimate; diagnostics: its diagnostics.
+
+        Returns:
+            ``(T_pred, diagnostics)`` of the last round (round 1's when ``refinement_rounds`` is 1)
+            and the estimate after every round, round 1's first.
+        """
+        rounds = [T_pred]
+        dtype = T_pred.dtype
+        for _ in range(int(self.settings.refinement_rounds) - 1):
+            start = T_pred.to(dtype)
+            targets = self.render(points, K, start, tuple(image.shape[-2:]), point_mask)
+            flows, sigmas = self.net(image, targets.depth)
+            T_pred, diagnostics, _ = self.solve_from_maps(points, K, start, targets, flows[-1], sigmas[-1])
+            rounds.append(T_pred)
+        return T_pred, diagnostics, rounds
+
+    @torch.no_grad()
+    def calibrate_batch(self, batch: Mapping[str, Any]) -> CalibrationResult:
+        """:meth:`forward` on a :func:`~dxq_lightning.data.dataset.collate_calibration` batch
+        (``image``, ``points``, ``point_mask``, ``K``, ``T_init``), moved to the calibrator's device."""
+        device = self.device
+        image, points, K, T_init, mask = (
+            batch[k].to(device) for k in ("image", "points", "K", "T_init", "point_mask")
+        )
+        return self(image, points, K, T_init, point_mask=mask)
