@@ -4,7 +4,7 @@
 minimises) -> ``module`` (:class:`DXQNetModule`, the LightningModule wrapping
 :class:`~dxq_lightning.model.DXQCalibrator`) -> ``metrics`` / ``flow_metrics`` (the ``dxq test``
 statistics) -> ``reports`` (the written test report, the training panel) -> ``callbacks``
-(prediction writer) and ``checkpoints`` (exact resume, fine-tuning, release).
+(prediction writer), ``curriculum`` (:class:`PerturbationSchedule`, easy to full perturbations) and ``checkpoints`` (exact resume, fine-tuning, release).
 
 The names are loaded on first use, so that ``import dxq_lightning.training.losses`` (or the
 metrics) does not pull in Lightning; :class:`DXQNetModule` and ``callbacks`` do.
@@ -23,6 +23,7 @@ if TYPE_CHECKING:
         load_network_weights,
         restore_rng_states,
     )
+    from dxq_lightning.training.curriculum import PerturbationSchedule
     from dxq_lightning.training.flow_metrics import FlowAxisMetrics
     from dxq_lightning.training.losses import DXQLoss, feature_matching_loss, flow_loss, geodesic_loss
     from dxq_lightning.training.metrics import CalibrationMetrics, UncertaintyErrorCorrelation
@@ -33,6 +34,7 @@ _HOMES = {
     "CalibrationMetrics": "dxq_lightning.training.metrics",
     "DXQLoss": "dxq_lightning.training.losses",
     "DXQNetModule": "dxq_lightning.training.module",
+    "PerturbationSchedule": "dxq_lightning.training.curriculum",
     "FlowAxisMetrics": "dxq_lightning.training.flow_metrics",
     "TestReport": "dxq_lightning.training.reports",
     "UncertaintyErrorCorrelation": "dxq_lightning.training.metrics",
