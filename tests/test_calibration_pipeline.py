@@ -7,7 +7,7 @@ import csv
 import numpy as np
 import pytest
 import yaml
-from test_calibrate_cli import checkpoint, write_rig  # noqa: F401 -- checkpoint is a fixture
+from test_calibration_cli import checkpoint, write_rig  # noqa: F401 -- checkpoint is a fixture
 
 from dxq_lightning.calibration import CalibrateError, CalibrationRun, calibrate
 from dxq_lightning.calibration.cli import calibrate_main

@@ -1,7 +1,7 @@
 """``dxq calibrate``: ``--out`` complete or untouched, bad arguments in one line, rotations well conditioned.
 
 Issue 17, items 3, 7 (calibrate's part) and 8. The checkpoint is the untrained small model of
-``test_calibrate_cli``: these tests check what is written and when, not accuracy.
+``test_calibration_cli``: these tests check what is written and when, not accuracy.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import pytest
 import torch
 import yaml
 from scipy.spatial.transform import Rotation
-from test_calibrate_cli import T_TRUE, checkpoint, write_rig  # noqa: F401 -- checkpoint is a fixture
+from test_calibration_cli import T_TRUE, checkpoint, write_rig  # noqa: F401 -- checkpoint is a fixture
 
 import dxq_lightning.calibration.outputs as outputs_module
 import dxq_lightning.calibration.pipeline as calibrate_module

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import yaml
 from cli_helpers import BENCHMARKS
-from test_calibrate_cli import checkpoint, write_rig  # noqa: F401 -- checkpoint is a fixture
+from test_calibration_cli import checkpoint, write_rig  # noqa: F401 -- checkpoint is a fixture
 
 import dxq_lightning.calibration.pipeline as calibrate_module
 from dxq_lightning.calibration.cli import calibrate_main

@@ -12,7 +12,7 @@ Both scores work on a :class:`~dxq_lightning.data.frame.Frame` and a candidate
 
 They are sanity checks of a calibration (and of a reader's geometry), not the learned
 method. On vegetation-heavy scenes (KITTI-360 here) Canny fires on every leaf and the
-edge score loses its discrimination while MI keeps it; ``tests/test_alignment_real.py``
+edge score loses its discrimination while MI keeps it; ``tests/test_baselines_alignment.py``
 records what is measured on the shared frames.
 
 :func:`rotate_extrinsic` and :func:`rotated_extrinsics` build the rotated calibrations
