@@ -60,7 +60,6 @@ test inside the graph).
 from __future__ import annotations
 
 from contextlib import nullcontext
-from dataclasses import dataclass, field
 
 import torch
 from torch import nn
@@ -69,6 +68,7 @@ from dxq_lightning.geometry import inverse_transform, se3_exp, se3_log
 from dxq_lightning.geometry._checks import check_shape
 from dxq_lightning.geometry.projection import MIN_DEPTH
 from dxq_lightning.model.gate import weights_from_uncertainty  # re-exported: the gate was defined here
+from dxq_lightning.model.pose_problem import PoseProblem, adjoint, remaining_correction
 
 __all__ = ["DEFAULT_PRIOR_SIGMAS", "GaussNewtonPose", "weights_from_uncertainty"]
 
@@ -119,7 +119,7 @@ class GaussNewtonPose(nn.Module):
             faster on a CPU (see ``benchmarks/bench_gauss_newton.py``) and should help far more
             on GPUs with slow float64. Since the residuals stay float64, a float32 Jacobian only
             changes the step, not the fixed point ``J^T W r = 0``: the converged poses agree to
-            ~1e-9 deg (``tests/test_gauss_newton.py``).
+            ~1e-9 deg (``tests/test_model_gauss_newton.py``).
         prior_strength: weight of the Gaussian prior on the correction ``log(T_init^-1 T)``
             (module docstring), in px^2 per unit point weight for a one-sigma correction;
             0 (default, the paper) disables it. The prior pulls poorly observed directions
@@ -295,7 +295,7 @@ class GaussNewtonPose(nn.Module):
         jacobian_dtype = self.jacobian_dtype
         if jacobian_dtype is None:
             jacobian_dtype = torch.float64 if differentiable else torch.float32
-        problem = _Problem(points, targets_c, weights, K, jacobian_dtype)
+        problem = PoseProblem(points, targets_c, weights, K, jacobian_dtype)
         # On the CPU the per-point work runs in chunks of frames that stay in cache; the small
         # per-frame steps (solve, exp) always run on the whole batch.
         chunk = B
@@ -324,7 +324,7 @@ class GaussNewtonPose(nn.Module):
                     parts = [self._normal_equations(sub, T[rows]) for rows, sub in chunks]
                     H_a = torch.cat([p[0] for p in parts])
                     g_a = torch.cat([p[1] for p in parts])
-                M = problem.row_map @ _adjoint(T)
+                M = problem.row_map @ adjoint(T)
                 H = M.transpose(1, 2) @ H_a @ M
                 g = M.transpose(1, 2) @ g_a
                 diag = torch.diagonal(H, dim1=1, dim2=2)
@@ -342,7 +342,7 @@ class GaussNewtonPose(nn.Module):
                 T = T.detach()
             if not differentiable and self.tolerance > 0:
                 step = delta.abs().amax(dim=-1)
-                if bool((_remaining_correction(step, previous_step) <= self.tolerance).all()):
+                if bool((remaining_correction(step, previous_step) <= self.tolerance).all()):
                     break
                 previous_step = step
 
@@ -350,7 +350,7 @@ class GaussNewtonPose(nn.Module):
         diagnostics = self._diagnostics(problem, chunks, T_pred.detach(), H.detach(), ok)
         return T_pred, diagnostics
 
-    def _project(self, problem: _Problem, T: torch.Tensor):
+    def _project(self, problem: PoseProblem, T: torch.Tensor):
         """Camera points ``X (B, 3, N)``, ``1/Z (B, N)`` (0 behind the camera), pixels relative to
         ``(cx, cy)`` ``(B, 2, N)``, residuals ``(B, 2N)`` and the in-front mask, in float64."""
         X = torch.baddbmm(T[:, :3, 3:], T[:, :3, :3], problem.points)
@@ -363,7 +363,7 @@ class GaussNewtonPose(nn.Module):
         residual = problem.targets_c - uv_c.reshape(uv_c.shape[0], -1)
         return X, inv_z, uv_c, residual, front
 
-    def _normal_equations(self, problem: _Problem, T: torch.Tensor):
+    def _normal_equations(self, problem: PoseProblem, T: torch.Tensor):
         """``A Omega A^T (B, 6, 6)`` and ``A W' r (B, 6, 1)`` at ``T`` in float64, i.e. ``J^T W J``
         and ``J^T W r`` before the change of basis ``M = L^T Ad_T`` (``J = (A^T / Z) M``)."""
         X, inv_z, uv_c, residual, _ = self._project(problem, T)
@@ -412,7 +412,7 @@ class GaussNewtonPose(nn.Module):
         return H_a, g_a
 
     @torch.no_grad()
-    def _diagnostics(self, problem: _Problem, chunks, T, H, ok):
+    def _diagnostics(self, problem: PoseProblem, chunks, T, H, ok):
         # The weighted squared residuals and weights per frame, chunk by chunk (cache-sized).
         sums = []
         for rows, sub in chunks:
@@ -437,70 +437,3 @@ class GaussNewtonPose(nn.Module):
         inf = torch.full_like(lo, float("inf"))
         condition = torch.where(good, hi / torch.where(good, lo, torch.ones_like(lo)), inf)
         return {"rms_px": rms, "effective_points": effective, "condition": condition, "ok": ok}
-
-
-def _remaining_correction(step: torch.Tensor, previous_step: torch.Tensor | None) -> torch.Tensor:
-    """Bound on what the steps after this one would still add, per frame ``(B,)``.
-
-    ``step``, ``previous_step``: ``(B,)`` largest component of the last two steps. Once the steps
-    contract by ``q = step / previous_step < 1``, the rest of a linearly converging sequence sums
-    to at most ``step * q / (1 - q)``; Gauss-Newton here converges faster (about quadratically),
-    so this over-estimates. Before two steps exist, or without contraction, it is the step itself.
-    """
-    if previous_step is None:
-        return step
-    q = step / previous_step.clamp(min=1e-300)
-    bound = step * q / (1 - q).clamp(min=1e-300)
-    return torch.where(q < 1, torch.minimum(step, bound), step)
-
-
-def _adjoint(T: torch.Tensor) -> torch.Tensor:
-    """``Ad_T = [[R, [t]x R], [0, R]]`` ``(B, 6, 6)`` for twists ordered ``[rho, omega]``."""
-    R, t = T[:, :3, :3], T[:, :3, 3]
-    zero = torch.zeros_like(t[:, 0])
-    t_x = torch.stack(
-        [zero, -t[:, 2], t[:, 1], t[:, 2], zero, -t[:, 0], -t[:, 1], t[:, 0], zero], dim=-1
-    ).view(-1, 3, 3)
-    top = torch.cat([R, t_x @ R], dim=2)
-    bottom = torch.cat([torch.zeros_like(R), R], dim=2)
-    return torch.cat([top, bottom], dim=1)
-
-
-@dataclass
-class _Problem:
-    """The sanitised float64 inputs of one solve, channel-first; ``u`` then ``v`` along 2N."""
-
-    points: torch.Tensor  # (B, 3, N) LiDAR points
-    targets_c: torch.Tensor  # (B, 2N) [u_1..u_N, v_1..v_N] minus (cx, cy)
-    weights: torch.Tensor  # (B, 2N), 0 for unusable points
-    K: torch.Tensor  # (B, 3, 3)
-    jacobian_dtype: torch.dtype
-    ones: torch.Tensor = field(init=False)  # (B, N) in jacobian_dtype
-    zeros: torch.Tensor = field(init=False)  # (B, N) in jacobian_dtype
-    row_map: torch.Tensor = field(init=False)  # (B, 6, 6)
-    has_skew: bool = field(init=False)
-
-    def narrow(self, start: int, length: int) -> _Problem:
-        """Frames ``start:start + length`` (views, no copies)."""
-        sub = _Problem.__new__(_Problem)
-        for name in ("points", "targets_c", "weights", "K", "ones", "zeros", "row_map"):
-            setattr(sub, name, getattr(self, name)[start : start + length])
-        sub.jacobian_dtype, sub.has_skew = self.jacobian_dtype, self.has_skew
-        return sub
-
-    def __post_init__(self) -> None:
-        B, N = self.points.shape[0], self.points.shape[2]
-        K = self.K
-        # Rows 0, 1 of the stored A are the constants [1 | 0] and [0 | 1] and rows 2, 3 are
-        # negated, so a = L A with L = [[fx, 0], [s, fy]] (+) diag(-1, -1, 1, 1); `row_map`
-        # is L^T (differentiable in K). Built on the device: no host-to-device copy per
-        # iteration.
-        self.ones = torch.ones(B, N, dtype=self.jacobian_dtype, device=K.device)
-        self.zeros = torch.zeros(B, N, dtype=self.jacobian_dtype, device=K.device)
-        one = torch.ones_like(K[:, 0, 0])
-        diagonal = torch.stack([K[:, 0, 0], K[:, 1, 1], -one, -one, one, one], dim=-1)
-        skew_at_01 = torch.zeros(6, 6, dtype=K.dtype, device=K.device)
-        skew_at_01[0, 1] = 1.0
-        self.row_map = torch.diag_embed(diagonal) + K[:, 0, 1, None, None] * skew_at_01
-        # One host sync per solve: skip the skew terms for the usual s = 0.
-        self.has_skew = bool((K[:, 0, 1] != 0).any())

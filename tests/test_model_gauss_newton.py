@@ -12,7 +12,7 @@ from dxq_lightning.geometry import calibration_error, inverse_transform, project
 from dxq_lightning.model.gauss_newton import GaussNewtonPose
 
 # The exact-algebra tests compare against float64 references to ~1e-12: float64 Jacobian and
-# no early stop (the inference defaults are float32 and a 1e-4 tolerance, tests/test_pose_layer_fast_path.py).
+# no early stop (the inference defaults are float32 and a 1e-4 tolerance, tests/test_model_gauss_newton_fast_path.py).
 EXACT = {"tolerance": 0.0, "jacobian_dtype": F64}
 
 

@@ -1,0 +1,140 @@
+"""Training-step time of the main job at 1 and 2 torch threads, with and without a competing load.
+
+Each measurement is a fresh ``dxq fit`` of ``--config`` (default: the main job's
+configs/synthetic_cpu.yaml: small network, 128 x 416, batch 4, pose loss) for ``--steps``
+optimiser steps, no validation, no test, in a subprocess started with ``OMP_NUM_THREADS`` set
+to the thread count (torch reads it at start). A callback times every training batch; the
+first ``--skip`` steps (oneDNN set-up, allocator warm-up) are dropped and the median of the
+rest is reported. Thread counts are run interleaved over ``--rounds`` so that load changes hit
+all alike.
+
+``--load`` starts a competing CPU load of its own: one busy process (a Python spin loop) that
+runs for the whole measurement, standing for a second job on the same cores. On a 2-core
+machine that already runs another job, measure without ``--load``: the load is already there
+(the script prints the load average).
+
+    python benchmarks/bench_threads.py [--threads 1 2] [--steps 8] [--rounds 1] [--load]
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import multiprocessing
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _spin() -> None:  # the competing load: one core kept busy
+    while True:
+        pass
+
+
+def worker(config: str, steps: int, skip: int) -> dict:
+    """Run ``dxq fit`` for ``steps`` steps in this process; return the per-step times."""
+    import lightning.pytorch as pl
+    import torch
+
+    from dxq_lightning import cli
+
+    times: list[float] = []
+
+    class StepTimer(pl.Callback):
+        def on_train_batch_start(self, trainer, module, batch, batch_idx):
+            self.start = time.perf_counter()
+
+        def on_train_batch_end(self, trainer, module, outputs, batch, batch_idx):
+            times.append(time.perf_counter() - self.start)
+
+    # The callback is added through the trainer's constructor: the CLI builds the Trainer.
+    original_init = pl.Trainer.__init__
+
+    @functools.wraps(original_init)  # the CLI reads the Trainer's options off this signature
+    def init_with_timer(self, *args, **kwargs):
+        kwargs["callbacks"] = [*(kwargs.get("callbacks") or []), StepTimer()]
+        original_init(self, *args, **kwargs)
+
+    pl.Trainer.__init__ = init_with_timer
+    with tempfile.TemporaryDirectory() as tmp:
+        argv = ["fit", "--config", config]
+        for key, value in (
+            ("trainer.max_steps", steps),
+            ("trainer.limit_val_batches", 0),
+            ("trainer.num_sanity_val_steps", 0),
+            ("trainer.enable_progress_bar", "false"),
+            ("trainer.default_root_dir", tmp),
+            ("test_after_fit", "false"),
+        ):
+            argv += [f"--{key}", str(value)]
+        code = cli.main(argv)
+    if code:
+        raise SystemExit(f"dxq fit failed with exit code {code}")
+    kept = times[skip:] or times
+    return {"threads": torch.get_num_threads(), "median_s": statistics.median(kept), "steps_s": times}
+
+
+def measure(threads: int, args) -> dict:
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
+    spec = json.dumps({"config": args.config, "steps": args.steps, "skip": args.skip})
+    out = subprocess.run(
+        [sys.executable, __file__, "--worker", spec], cwd=ROOT, env=env, capture_output=True, text=True
+    )
+    if out.returncode != 0:
+        raise SystemExit(f"worker with {threads} thread(s) failed:\n{out.stderr[-3000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--config", default="configs/synthetic_cpu.yaml")
+    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--steps", type=int, default=8, help="optimiser steps per run")
+    parser.add_argument("--skip", type=int, default=2, help="first steps left out of the median")
+    parser.add_argument("--rounds", type=int, default=1, help="interleaved runs per thread count")
+    parser.add_argument("--load", action="store_true", help="start one busy process as a competing load")
+    parser.add_argument("--worker", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.worker:
+        spec = json.loads(args.worker)
+        print(json.dumps(worker(spec["config"], spec["steps"], spec["skip"])))
+        return
+
+    load = None
+    if args.load:
+        load = multiprocessing.Process(target=_spin, daemon=True)
+        load.start()
+    try:
+        print(
+            f"config {args.config}, {args.steps} steps per run (first {args.skip} dropped), "
+            f"rounds {args.rounds}, own load: {'one busy process' if load else 'none'}, "
+            f"{os.cpu_count()} CPUs, load average at start {os.getloadavg()[0]:.2f}",
+            flush=True,
+        )
+        results: dict[int, list[float]] = {t: [] for t in args.threads}
+        for _ in range(args.rounds):
+            for threads in args.threads:
+                r = measure(threads, args)
+                results[threads].append(r["median_s"])
+                steps = " ".join(f"{s:.2f}" for s in r["steps_s"])
+                print(f"threads {threads} (torch {r['threads']}): median {r['median_s']:.2f} s/step; steps {steps}", flush=True)
+    finally:
+        if load is not None:
+            load.terminate()
+            load.join()
+    print(f"load average at end {os.getloadavg()[0]:.2f}")
+    base = statistics.median(results[args.threads[0]])
+    for threads, values in results.items():
+        median = statistics.median(values)
+        print(f"threads {threads}: {median:.2f} s/step, ratio to {args.threads[0]} thread(s) {median / base:.2f}")
+
+
+if __name__ == "__main__":
+    main()
