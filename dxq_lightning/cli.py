@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import re
 import sys
 import warnings
@@ -25,6 +26,8 @@ from pathlib import Path
 from typing import Any
 
 from dxq_lightning.data.errors import DataError
+
+logger = logging.getLogger(__name__)
 
 TOOLS = {
     "make-synthetic": ("dxq_lightning.data.synthetic.cli", "make_synthetic_main"),
@@ -325,9 +328,60 @@ def check_config_files(argv: list[str]) -> None:
             raise DataError(path, f"--config: not valid YAML: {problem}{where}") from None
 
 
+def default_torch_threads(cores: int | None = None, load: float | None = None) -> int:
+    """Torch threads for a ``dxq`` command when the user has chosen none: the idle cores.
+
+    ``cores`` minus the cores other processes keep busy (the 1-minute load average, rounded),
+    at least 1. Oversubscribed cores make every parallel op wait for a descheduled thread: a
+    training step of the main job beside one busy process took 3.1x longer with 2 threads than
+    with 1 on a 2-core machine (BENCHMARKS.md, ``benchmarks/bench_threads.py``).
+
+    Args:
+        cores: usable CPU cores (default: this process's affinity, else ``os.cpu_count()``).
+        load: the 1-minute load average (default: ``os.getloadavg()``; where the platform has
+            none, the machine is taken as idle).
+    """
+    if cores is None:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if load is None:
+        try:
+            load = os.getloadavg()[0]
+        except (AttributeError, OSError):
+            load = 0.0
+    return max(1, min(int(cores), int(cores) - int(round(load))))
+
+
+def configure_threads(environ: dict[str, str] | None = None) -> int | None:
+    """Set torch's thread count from ``DXQ_THREADS``, else :func:`default_torch_threads`.
+
+    Leaves torch alone when ``OMP_NUM_THREADS`` is set (torch already follows it). Returns the
+    count set, or None. A ``DXQ_THREADS`` that is not a positive integer raises ``ValueError``.
+    """
+    environ = os.environ if environ is None else environ
+    chosen = environ.get("DXQ_THREADS")
+    if chosen is None and "OMP_NUM_THREADS" in environ:
+        return None
+    if chosen is not None:
+        if not chosen.strip().isdigit() or int(chosen) < 1:
+            raise ValueError(f"DXQ_THREADS must be a positive integer, got {chosen!r}")
+        threads = int(chosen)
+    else:
+        threads = default_torch_threads()
+    import torch
+
+    torch.set_num_threads(threads)
+    logger.info("torch threads: %d (DXQ_THREADS or OMP_NUM_THREADS choose another count)", threads)
+    return threads
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``dxq`` console script."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        configure_threads()
+    except ValueError as err:
+        sys.stderr.write(f"dxq: error: {err}\n")
+        return 2
     if argv and argv[0] in TOOLS:
         module_name, function = TOOLS[argv[0]]
         module = __import__(module_name, fromlist=[function])
