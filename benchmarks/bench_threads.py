@@ -13,7 +13,10 @@ runs for the whole measurement, standing for a second job on the same cores. On 
 machine that already runs another job, measure without ``--load``: the load is already there
 (the script prints the load average).
 
-    python benchmarks/bench_threads.py [--threads 1 2] [--steps 8] [--rounds 1] [--load]
+    python benchmarks/bench_threads.py [--threads 1 2 0] [--steps 8] [--rounds 1] [--load]
+
+``--threads 0`` sets nothing, so ``dxq`` picks its default (the idle cores, see
+``dxq_lightning.cli.default_torch_threads``).
 """
 
 from __future__ import annotations
@@ -82,7 +85,10 @@ def worker(config: str, steps: int, skip: int) -> dict:
 
 
 def measure(threads: int, args) -> dict:
-    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
+    """One worker run; ``threads`` 0: no thread setting at all, so ``dxq`` picks its own default."""
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "DXQ_THREADS")}
+    if threads:
+        env.update(OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
     spec = json.dumps({"config": args.config, "steps": args.steps, "skip": args.skip})
     out = subprocess.run(
         [sys.executable, __file__, "--worker", spec], cwd=ROOT, env=env, capture_output=True, text=True
@@ -95,7 +101,10 @@ def measure(threads: int, args) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--config", default="configs/synthetic_cpu.yaml")
-    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    parser.add_argument(
+        "--threads", type=int, nargs="+", default=[1, 2, 0],
+        help="thread counts to compare; 0: dxq's own default (the idle cores)",
+    )
     parser.add_argument("--steps", type=int, default=8, help="optimiser steps per run")
     parser.add_argument("--skip", type=int, default=2, help="first steps left out of the median")
     parser.add_argument("--rounds", type=int, default=1, help="interleaved runs per thread count")
@@ -124,7 +133,7 @@ def main() -> None:
                 r = measure(threads, args)
                 results[threads].append(r["median_s"])
                 steps = " ".join(f"{s:.2f}" for s in r["steps_s"])
-                print(f"threads {threads} (torch {r['threads']}): median {r['median_s']:.2f} s/step; steps {steps}", flush=True)
+                print(f"threads {threads or 'auto'} (torch {r['threads']}): median {r['median_s']:.2f} s/step; steps {steps}", flush=True)
     finally:
         if load is not None:
             load.terminate()
@@ -133,7 +142,7 @@ def main() -> None:
     base = statistics.median(results[args.threads[0]])
     for threads, values in results.items():
         median = statistics.median(values)
-        print(f"threads {threads}: {median:.2f} s/step, ratio to {args.threads[0]} thread(s) {median / base:.2f}")
+        print(f"threads {threads or 'auto'}: {median:.2f} s/step, ratio to {args.threads[0]} thread(s) {median / base:.2f}")
 
 
 if __name__ == "__main__":
