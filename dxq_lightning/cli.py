@@ -18,6 +18,7 @@ import logging
 import os
 import re
 import sys
+import time
 import warnings
 from argparse import ArgumentError
 from collections.abc import Iterator
@@ -328,21 +329,46 @@ def check_config_files(argv: list[str]) -> None:
             raise DataError(path, f"--config: not valid YAML: {problem}{where}") from None
 
 
+def busy_cores(interval: float = 0.1) -> float | None:
+    """Cores other processes keep busy now: the machine's non-idle CPU time over ``interval``
+    seconds, from ``/proc/stat`` (None where there is none). Unlike the load average it does not
+    remember a job that ended a minute ago."""
+
+    def sample() -> tuple[int, int]:
+        with open("/proc/stat") as f:
+            fields = [int(v) for v in f.readline().split()[1:]]
+        idle = fields[3] + (fields[4] if len(fields) > 4 else 0)  # idle + iowait
+        return sum(fields[:8]), idle  # user .. steal; guest time is already in user
+
+    try:
+        total0, idle0 = sample()
+        time.sleep(interval)
+        total1, idle1 = sample()
+    except (OSError, ValueError, IndexError):
+        return None
+    elapsed = total1 - total0
+    if elapsed <= 0:
+        return None
+    return (os.cpu_count() or 1) * (elapsed - (idle1 - idle0)) / elapsed
+
+
 def default_torch_threads(cores: int | None = None, load: float | None = None) -> int:
     """Torch threads for a ``dxq`` command when the user has chosen none: the idle cores.
 
-    ``cores`` minus the cores other processes keep busy (the 1-minute load average, rounded),
-    at least 1. Oversubscribed cores make every parallel op wait for a descheduled thread: a
-    training step of the main job beside one busy process took 3.1x longer with 2 threads than
-    with 1 on a 2-core machine (BENCHMARKS.md, ``benchmarks/bench_threads.py``).
+    ``cores`` minus the cores other processes keep busy (rounded), at least 1. Oversubscribed
+    cores make every parallel op wait for a descheduled thread: a training step of the main job
+    beside one busy process took 3.1x longer with 2 threads than with 1 on a 2-core machine
+    (BENCHMARKS.md, ``benchmarks/bench_threads.py``).
 
     Args:
         cores: usable CPU cores (default: this process's affinity, else ``os.cpu_count()``).
-        load: the 1-minute load average (default: ``os.getloadavg()``; where the platform has
-            none, the machine is taken as idle).
+        load: busy cores (default: :func:`busy_cores`, else the 1-minute load average; where
+            neither exists, the machine is taken as idle).
     """
     if cores is None:
         cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    if load is None:
+        load = busy_cores()
     if load is None:
         try:
             load = os.getloadavg()[0]

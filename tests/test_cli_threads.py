@@ -36,3 +36,27 @@ def test_a_bad_thread_count_is_one_line(monkeypatch, capsys):
     assert main(["test", "--help"]) == 2
     err = capsys.readouterr().err
     assert err.strip().count("\n") == 0 and "DXQ_THREADS" in err
+
+
+def test_busy_cores_reads_the_share_of_non_idle_time(monkeypatch):
+    import io
+
+    import dxq_lightning.cli as cli
+
+    samples = iter(["cpu  100 0 100 800 0 0 0 0 0 0\n", "cpu  150 10 140 880 20 0 0 0 0 0\n"])
+    monkeypatch.setattr(cli, "open", lambda path: io.StringIO(next(samples)), raising=False)
+    monkeypatch.setattr(cli.time, "sleep", lambda s: None)
+    monkeypatch.setattr(cli.os, "cpu_count", lambda: 4)
+    # 200 jiffies passed, 100 of them idle or iowait: half of 4 cores were busy
+    assert cli.busy_cores() == 2.0
+
+
+def test_busy_cores_on_this_machine_is_a_share_of_its_cores():
+    import os
+
+    from dxq_lightning.cli import busy_cores
+
+    value = busy_cores(0.05)
+    if value is None:  # no /proc/stat on this platform
+        pytest.skip("no /proc/stat")
+    assert 0.0 <= value <= (os.cpu_count() or 1) + 1e-9
