@@ -91,7 +91,7 @@ def main() -> None:
                         record("dxq+mi", [both.T] * len(frames), time.perf_counter() - t0)
             a, b = table["initial"][-1], table["mi"][-1]
             line = f"E_r {a['E_r']:.2f} deg -> mi {b['E_r']:.2f} deg, E_t {a['E_t']:.1f} -> {b['E_t']:.1f} cm"
-            print(f"  {name} seed {seed}: start {line} ({times['mi'][-1]:.0f} s)", flush=True)
+            print(f"  {name} seed {seed}: start {line} ({times['mi'][-1]:.0f} s, {mi.branch} branch)", flush=True)
         print(f"\n### {title}, {len(args.seeds)} perturbation(s)\n")
         print("| row | " + " | ".join(COLUMNS) + " | s / calibration |")
         print("|---|" + "---:|" * (len(COLUMNS) + 1))

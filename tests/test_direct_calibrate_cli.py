@@ -6,6 +6,7 @@ object layout, so ``--perturb`` has the generator's extrinsic as the ground trut
 
 import csv
 
+import cv2
 import lightning
 import numpy as np
 import pytest
@@ -52,6 +53,10 @@ def test_mi_without_a_checkpoint_recovers_the_rotation(synthetic_root, tmp_path,
     assert [r["round"] for r in rows] == ["1"] * 3 and {r["status"] for r in rows} == {"inlier"}
     html = (out / "report.html").read_text()
     assert "Direct refinement" in html and "figures/quality.png" in html
+    # before / after / ground-truth overlays, as for the dxq rounds (no uncertainty rows: no network)
+    assert "figures/overlay_0.png" in html and "figures/overlay_2.png" in html
+    panel = cv2.imread(str(out / "figures" / "overlay_0.png"))
+    assert panel.shape[:2] == (3 * (188 // 8 * 8), 621 // 8 * 8)  # drawn at the largest multiple of 8
     printed = capsys.readouterr().out
     assert "direct refinement resolution per axis (" in printed and "tx fixed" in printed
 

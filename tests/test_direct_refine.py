@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from dxq_lightning.calibration.direct import (
+    DEFAULT_SCHEDULE,
     DirectInputError,
     DirectResult,
     prepare_view,
@@ -53,10 +54,21 @@ def test_six_dof_recovers_a_known_perturbation(scenes):
     truth = scenes[0].T_cam_lidar
     params = [0.04, -0.03, 0.03, 1.0, 1.5, -1.0]
     start = perturbed(truth, params)
-    result = refine_extrinsic(scenes, [perturbed(f.T_cam_lidar, params) for f in scenes])
-    e0, e = errors(start, truth), errors(result.T, truth)
+    starts = [perturbed(f.T_cam_lidar, params) for f in scenes]
+    e0 = errors(start, truth)
+    # the edges branch alone estimates the translation too
+    edges = refine_extrinsic(scenes, starts, schedule=DEFAULT_SCHEDULE[:1])
+    e = errors(edges.T, truth)
+    assert edges.branch == "edges"
     assert e["E_r"] < 0.3 and e["E_r"] < e0["E_r"] / 5, (e0, e)
     assert e["E_t"] < e0["E_t"], (e0, e)
+    # both branches: the rotation is recovered whichever wins; the gradients branch keeps the translation
+    result = refine_extrinsic(scenes, starts)
+    e = errors(result.T, truth)
+    assert e["E_r"] < 0.3, (e0, e)
+    assert e["E_t"] < e0["E_t"] + 1e-9, (e0, e)
+    if result.branch == "gradients":
+        np.testing.assert_allclose(result.parameters[:3], 0.0)
 
 
 def frame_like(frame, **changes):

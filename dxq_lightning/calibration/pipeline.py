@@ -30,6 +30,7 @@ import torch
 
 from dxq_lightning.calibration.aggregate import quality_weights, robust_se3_mean
 from dxq_lightning.calibration.direct.calibrate_round import (
+    direct_frame_views,
     direct_round,
     frame_image_size,
     resolve_method,
@@ -385,14 +386,16 @@ def _calibrate_into(out: Path, args: CalibrateOptions, warn: Callable[[str], Non
     paths = write_outputs(out, summary, rows)
     overlays = []
     last = [row for row in rows if row["round"] == len(methods)]
-    for row in pick_overlays(last, args.overlays if calibrator else 0):
+    for row in pick_overlays(last, args.overlays):
         i = int(row["index"])
         T_first = first_starts.get(i, summary["initial"]["T"])
+        size = image_size if calibrator else tuple(s // 8 * 8 for s in image_size)  # mi: full size, /8 to draw
         sample, _ = prepare_sample(
-            source, i, lambda index, frame, T=T_first: T, image_size, args.min_points, args.max_points
+            source, i, lambda index, frame, T=T_first: T, size, args.min_points, args.max_points
         )
         if sample is not None:
-            overlays.append((str(row["frame_id"]), frame_views(calibrator, sample, mean, truth.get(i))))
+            draw = frame_views if calibrator else lambda _, *rest: direct_frame_views(*rest)
+            overlays.append((str(row["frame_id"]), draw(calibrator, sample, mean, truth.get(i))))
     paths.append(write_report(out, summary, rows, overlays))
     if direct is not None:  # the direct fit's per-axis confidence: extrinsic.yaml, report, terminal
         append_to_outputs(out, direct.result)

@@ -44,7 +44,8 @@ def write_png(path: Path, rgb: np.ndarray) -> Path:
 
 
 def overlay_panel(views: dict[str, np.ndarray]) -> np.ndarray:
-    """Rows: before, after[, ground truth], uncertainty at the points, dense uncertainty map.
+    """Rows: before, after[, ground truth], uncertainty at the points, dense uncertainty map
+    (the two uncertainty rows only when ``views`` has the network's ``sigma``).
 
     Args:
         views: from :func:`~dxq_lightning.calibration.estimate.frame_views`.
@@ -66,6 +67,8 @@ def overlay_panel(views: dict[str, np.ndarray]) -> np.ndarray:
     rows = [draw(views["uv_before"], "before (initial)"), draw(views["uv_after"], "after (calibrated)")]
     if "uv_truth" in views:
         rows.append(draw(views["uv_truth"], "ground truth"))
+    if "sigma" not in views:  # a direct (--method mi) round has no network uncertainty
+        return stack_panels(rows)
     log_sigma = np.log(np.clip(views["sigma"], 1e-6, None))
     vis, kept = views["visible"], views["kept"]
     lo, hi = (
@@ -295,8 +298,8 @@ def write_report(
         parts.append("<h2>Before / after</h2>")
         parts.append(
             "<p class='note'>Points coloured by inverse depth (red = near). Well calibrated, depth edges "
-            "follow image edges. The uncertainty rows show where the network trusts its flow: the pose "
-            "comes from the large dots only.</p>"
+            "follow image edges. The uncertainty rows (DXQ-Net only) show where the network trusts its "
+            "flow: the pose comes from the large dots only.</p>"
         )
         for k, (title, views) in enumerate(overlays):
             name = f"overlay_{k}.png"

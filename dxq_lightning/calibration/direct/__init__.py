@@ -2,7 +2,8 @@
 
 ``views`` (check a frame, grey pyramid, visible points near the view) -> ``objective`` (soft
 joint histogram of LiDAR intensity and grey level over all frames, from ``histogram``, plus the
-depth-edge contrast of ``edges``) -> ``refine`` (coarse-to-fine Powell search) -> ``curvature``
+depth-edge contrast of ``edges`` or the gradient orientation of ``gradients``) -> ``refine``
+(coarse-to-fine Powell search in two branches) -> ``curvature``
 (per-axis confidence at the optimum). ``calibrate_round`` makes it a round of ``dxq calibrate``.
 """
 
@@ -15,6 +16,7 @@ from dxq_lightning.calibration.direct.histogram import (
 from dxq_lightning.calibration.direct.objective import JointObjective, correction_matrix
 from dxq_lightning.calibration.direct.refine import (
     DEFAULT_SCHEDULE,
+    Branch,
     DirectResult,
     Stage,
     refine_extrinsic,
@@ -30,6 +32,7 @@ from dxq_lightning.calibration.direct.views import (
 __all__ = [
     "DEFAULT_SCHEDULE",
     "AxisConfidence",
+    "Branch",
     "DirectInputError",
     "DirectResult",
     "FrameView",

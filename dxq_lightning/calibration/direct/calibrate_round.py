@@ -25,7 +25,7 @@ from dxq_lightning.calibration.direct.views import DirectInputError, prepare_vie
 from dxq_lightning.calibration.estimate import FrameEstimate, StartFn, _frame_id, frame_file
 from dxq_lightning.data.errors import DataError
 from dxq_lightning.data.frame import Frame
-from dxq_lightning.geometry import inverse_transform, se3_log
+from dxq_lightning.geometry import inverse_transform, project_points, se3_log
 
 METHODS = ("dxq", "mi", "dxq+mi")
 
@@ -136,6 +136,44 @@ def joint_mean(T: np.ndarray, transforms: list[np.ndarray]) -> RobustMean:
     )  # fmt: skip
 
 
+def direct_frame_views(
+    sample: dict[str, Any], T_after: np.ndarray, T_truth: np.ndarray | None
+) -> dict[str, np.ndarray]:
+    """What the report draws for one frame of a direct round: the scan before, after[, truth].
+
+    The same keys as :func:`~dxq_lightning.calibration.estimate.frame_views` less the network's
+    uncertainty (a direct round has none), so the report draws the same before/after overlays.
+
+    Args:
+        sample: from :func:`~dxq_lightning.calibration.estimate.prepare_sample`, starting at
+            the initial extrinsic (its ``T_init``).
+        T_after: ``(4, 4)`` the calibrated extrinsic; T_truth: the ground truth, or None.
+
+    Returns:
+        ``image (H, W, 3) uint8``, ``uv_before``/``uv_after``[/``uv_truth``] ``(N, 2)``,
+        ``inverse_depth (N,)`` and ``in_front (N,)`` bool under ``T_after``.
+    """
+    points = sample["points"].double()[None]
+    K = sample["K"].double()[None]
+
+    def project(T) -> np.ndarray:
+        return project_points(points, torch.as_tensor(T, dtype=torch.float64)[None], K)[0][0].numpy()
+
+    T_after = np.asarray(T_after, dtype=np.float64)
+    z = (points[0].numpy() @ T_after[:3, :3].T + T_after[:3, 3])[:, 2]
+    views = {
+        "image": (sample["image"].permute(1, 2, 0).float().numpy() * 255).round().astype(np.uint8),
+        "uv_before": project(sample["T_init"]),
+        "uv_after": project(T_after),
+        "inverse_depth": 1.0 / np.maximum(z, 0.1),
+        "in_front": z > 0.1,
+    }
+    if T_truth is not None:
+        views["uv_truth"] = project(T_truth)
+    return views
+
+
+BRANCH_TERMS = {"edges": "depth edges", "gradients": "gradient orientation"}
 PARAMETER_NAMES = ("tx_m", "ty_m", "tz_m", "roll_deg", "pitch_deg", "yaw_deg")
 AXES_NOTE = "the LiDAR's own axes: x forward, y left, z up on KITTI"
 
@@ -144,6 +182,7 @@ def direct_summary(result: DirectResult) -> dict[str, Any]:
     """What ``extrinsic.yaml`` records of the direct fit (plain Python)."""
     return {
         "measure": result.measure,
+        "branch": result.branch,
         "estimate": result.estimate,
         "frames": result.frames,
         "points": result.points,
@@ -186,7 +225,8 @@ def append_to_outputs(out: Path, result: DirectResult) -> None:
         for a, u, cv, r, o in zip(AXES, UNITS, c.curvature, c.resolution, c.observable)
     )
     section = (
-        f"<h2>Direct refinement ({result.measure} + depth edges, {result.frames} frames)</h2>"
+        f"<h2>Direct refinement ({result.measure} + {BRANCH_TERMS.get(result.branch, result.branch)}, "
+        f"{result.frames} frames)</h2>"
         f"<p class='note'>Objective {result.objective_start:.5f} at the start, {result.objective_final:.5f} "
         "at the result. Resolution: how far an axis alone must move to raise the objective by its noise "
         f"level ({AXES_NOTE}).</p><table><tr><th>axis</th><th>curvature (per cm^2 / deg^2)</th>"

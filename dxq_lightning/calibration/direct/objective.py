@@ -5,8 +5,9 @@ yaw]`` (radians, ``Rz Ry Rx`` as :func:`~dxq_lightning.geometry.euler_to_matrix`
 every frame's start to ``T_i = T_start_i @ D(p)``. Every frame's points are projected
 through ``T_i``, the image of one pyramid level is sampled bilinearly at them, and all
 frames' ``(intensity, grey)`` pairs go into one soft joint histogram. The depth-edge term
-(:mod:`~dxq_lightning.calibration.direct.edges`) adds ``edge_weight * (1 - mean edge score)``
-of the depth-discontinuity points.
+(:mod:`~dxq_lightning.calibration.direct.edges`) adds ``edge_weight * (1 - edge contrast)``
+and the gradient-orientation term (:mod:`~dxq_lightning.calibration.direct.gradients`)
+``gradient_weight * (1 - alignment)``.
 """
 
 from __future__ import annotations
@@ -21,11 +22,14 @@ from dxq_lightning.calibration.direct.histogram import (
     soft_joint_histogram,
 )
 from dxq_lightning.calibration.direct.edges import edge_score_map
+from dxq_lightning.calibration.direct.gradients import image_gradients, orientation_alignment
 from dxq_lightning.calibration.direct.views import MIN_DEPTH_M, FrameView
 
 MEASURES = ("nid", "mi")
 BACKGROUND_STEP = 8
 """Every 8th non-edge point is enough for the background edge score."""
+GRADIENT_QUANTILE = 50.0
+"""The gradient term uses a frame's points whose intensity gradient is above this percentile."""
 
 
 def correction_matrix(p: np.ndarray) -> np.ndarray:
@@ -74,6 +78,8 @@ class JointObjective:
         info_weight: weight of the information term.
         edge_weight: weight of the depth-edge term (0: off).
         edge_tau: fall-off of the edge score, pixels at this level.
+        gradient_weight: weight of the gradient-orientation term (0: off).
+        gradient_blur: Gaussian sigma (pixels at this level) before the image derivatives.
     """
 
     def __init__(
@@ -87,11 +93,13 @@ class JointObjective:
         info_weight: float = 1.0,
         edge_weight: float = 0.0,
         edge_tau: float = 3.0,
+        gradient_weight: float = 0.0,
+        gradient_blur: float = 1.0,
     ) -> None:
         if measure not in MEASURES:
             raise ValueError(f"measure {measure!r}: must be one of {MEASURES}")
         self.level, self.bins, self.smoothing, self.measure = level, bins, smoothing, measure
-        self.info_weight, self.edge_weight = info_weight, edge_weight
+        self.info_weight, self.edge_weight, self.gradient_weight = info_weight, edge_weight, gradient_weight
         step = point_step
         self.frames = [
             (v.points[::step], v.intensity[::step], v.T_start, v.intrinsics(level), v.pyramid[level])
@@ -102,6 +110,13 @@ class JointObjective:
              edge_score_map(v.pyramid[level], edge_tau))
             for v in views
             if edge_weight > 0
+        ]  # fmt: skip
+        self.gradients = [
+            (v.points[strong], v.gradient[strong], v.T_start, v.intrinsics(level),
+             *image_gradients(v.pyramid[level], gradient_blur))
+            for v in views
+            if gradient_weight > 0
+            for strong in [_strong_gradients(v.gradient)]
         ]  # fmt: skip
         self.evaluations = 0
 
@@ -131,6 +146,18 @@ class JointObjective:
         e, b = (np.concatenate(v) if v else np.zeros(0) for v in (edge, background))
         return (float(e.mean()) if e.size else 0.0) - (float(b.mean()) if b.size else 0.0)
 
+    def gradient_alignment(self, p: np.ndarray) -> float:
+        """Magnitude-weighted mean ``|cos|`` between the LiDAR intensity and the image gradients under
+        ``D(p)`` (in ``[0, 1]``; about ``2 / pi`` for unrelated orientations)."""
+        D = correction_matrix(np.asarray(p, dtype=np.float64))
+        dot = mag = 0.0
+        for points, g_lidar, T_start, K, gx, gy in self.gradients:
+            sx, front, inside = _sample(points, T_start @ D, K, gx)
+            sy = _sample(points, T_start @ D, K, gy)[0]
+            d, m = orientation_alignment(g_lidar[front][inside], np.column_stack([sx, sy]))
+            dot, mag = dot + d, mag + m
+        return dot / mag if mag > 0 else 0.0
+
     def histogram(self, p: np.ndarray) -> np.ndarray:
         """``(bins, bins)`` soft joint histogram (intensity rows, grey columns) under ``D(p)``."""
         a, b = self.samples(p)
@@ -150,7 +177,16 @@ class JointObjective:
         value = self.info_weight * self.information(p) if self.info_weight > 0 else 0.0
         if self.edge_weight > 0:
             value += self.edge_weight * (1.0 - self.edge_score(p))
+        if self.gradient_weight > 0:
+            value += self.gradient_weight * (1.0 - self.gradient_alignment(p))
         return value
+
+
+def _strong_gradients(gradient: np.ndarray) -> np.ndarray:
+    """``(N,)`` bool: points whose gradient magnitude is above :data:`GRADIENT_QUANTILE` of the non-zero ones."""
+    mag = np.linalg.norm(gradient, axis=1)
+    nonzero = mag[mag > 0]
+    return mag > (np.percentile(nonzero, GRADIENT_QUANTILE) if nonzero.size else np.inf)
 
 
 def _sample(points: np.ndarray, T: np.ndarray, K: np.ndarray, image: np.ndarray):

@@ -10,6 +10,12 @@ histogram would add autograd cost and still see the same bilinear kinks.
 Coarse to fine: the rotation is searched first on a half-size, blurred level of the image
 pyramid (a grid of rotations, then Powell from the best), and the search ends at full resolution
 with small steps; every stage stays within a few of its steps of where it began.
+
+Two branches: the rotation is searched twice from the start, once with the depth-edge term
+and once with the gradient-orientation term (each with the information term). The edges give
+a wide basin on streets but are pulled off by the silhouettes of vegetation; the gradient
+orientation is not, but its basin is narrow. The full-resolution sum of information and
+gradient orientation (:data:`ARBITER`) picks the better rotation, and only that branch goes on.
 """
 
 from __future__ import annotations
@@ -43,10 +49,10 @@ class Stage:
         translation: whether this stage moves the translation (``--estimate all`` only).
         radius: the stage searches within ``radius`` steps of where it starts (a trust region:
             a coarse level may move far, a fine one only refines).
-        grid_deg: when > 0, the stage first evaluates the 125 rotations ``{-2g .. 2g}^3`` degrees
-            around where it starts and searches from the best one (Powell alone, from a start
-            several degrees off, can settle in a local minimum).
-        info_weight, edge_weight, edge_tau: the objective's terms
+        grid_deg: when > 0, the stage first evaluates the rotations ``{-n g .. n g}^3`` degrees
+            around where it starts (``n = grid_steps``) and searches from the best one (Powell
+            alone, from a start several degrees off, can settle in a local minimum).
+        info_weight, edge_weight, edge_tau, gradient_weight: the objective's terms
             (:class:`~dxq_lightning.calibration.direct.objective.JointObjective`).
     """
 
@@ -57,24 +63,79 @@ class Stage:
     translation: bool
     radius: float = 4.0
     grid_deg: float = 0.0
+    grid_steps: int = 2
     info_weight: float = 1.0
     edge_weight: float = 0.0
     edge_tau: float = 3.0
+    gradient_weight: float = 0.0
+
+
+@dataclass(frozen=True)
+class Branch:
+    """One hypothesis of the search: the objective's terms decide where a rotation search ends.
+
+    Attributes:
+        name: for the log and the result.
+        search: the rotation stages, from the start.
+        finish: the stages (with the translation) that continue from ``search`` when this branch wins.
+    """
+
+    name: str
+    search: tuple[Stage, ...]
+    finish: tuple[Stage, ...]
 
 
 W_INFO = 20.0
 """NID moves about 20 times less per degree than the edge contrast; this puts them on one scale."""
+W_GRADIENT = 1.0
+"""The gradient-orientation term moves by about as much per degree as the scaled NID."""
+
+
+def _edges_branch() -> Branch:
+    terms = dict(info_weight=W_INFO, edge_weight=1.0)
+    finish = dict(info_weight=W_INFO, edge_weight=0.5)
+    return Branch(
+        "edges",
+        search=(
+            # on a half-size image: a 1.5-degree grid over +-3, then Powell within +-2.25 degrees of its best
+            Stage(1, point_step=4, step_m=0.02, step_deg=0.75, translation=False, grid_deg=1.5, radius=3.0,
+                  **terms),
+            Stage(1, point_step=2, step_m=0.02, step_deg=0.4, translation=False, radius=3.0, **terms),
+        ),
+        finish=(
+            # then the translation, within a degree and a few centimetres
+            Stage(1, point_step=2, step_m=0.02, step_deg=0.25, translation=True, **finish),
+            Stage(0, point_step=1, step_m=0.01, step_deg=0.1, translation=True, radius=3.0, **finish),
+        ),
+    )  # fmt: skip
+
+
+def _gradients_branch() -> Branch:
+    terms = dict(info_weight=W_INFO, gradient_weight=W_GRADIENT)
+    return Branch(
+        "gradients",
+        search=(
+            # the basin is about a degree wide: a 1-degree grid over +-3 at half size, then Powell
+            # at full size (where the term is sharper) within +-3 degrees of its best
+            Stage(1, point_step=2, step_m=0.02, step_deg=0.75, translation=False, grid_deg=1.0, grid_steps=3,
+                  radius=3.0, **terms),
+            Stage(0, point_step=2, step_m=0.01, step_deg=0.5, translation=False, radius=6.0, **terms),
+        ),
+        finish=(),  # the term's translation minimum is biased on vegetation: the start's is kept
+    )  # fmt: skip
+
+
 DEFAULT_SCHEDULE = (
-    # rotation first, on a half-size image: a 1.5-degree grid over +-3, then Powell within +-2.25 of its best
-    Stage(1, point_step=4, step_m=0.02, step_deg=0.75, translation=False, grid_deg=1.5, radius=3.0,
-          info_weight=W_INFO, edge_weight=1.0),
-    Stage(1, point_step=2, step_m=0.02, step_deg=0.4, translation=False, radius=3.0, info_weight=W_INFO,
-          edge_weight=1.0),
-    # then the translation, within a degree and a few centimetres
-    Stage(1, point_step=2, step_m=0.02, step_deg=0.25, translation=True, info_weight=W_INFO, edge_weight=0.5),
-    Stage(0, point_step=1, step_m=0.01, step_deg=0.1, translation=True, radius=3.0, info_weight=W_INFO,
-          edge_weight=0.5),
-)  # fmt: skip
+    # depth edges: a wide basin on streets (poles, cars), misled by the silhouettes of vegetation
+    _edges_branch(),
+    # reflectance-gradient orientation: not fooled by silhouettes, but a narrow basin
+    _gradients_branch(),
+)
+"""The branches searched from the start; :data:`ARBITER` picks the one that continues."""
+ARBITER = Stage(0, point_step=1, step_m=0.01, step_deg=0.1, translation=False, info_weight=W_INFO,
+                gradient_weight=W_GRADIENT)  # fmt: skip
+"""Scores the branches' rotations at full resolution: information and gradient orientation, the two
+terms whose minimum lies at the true extrinsic on streets and on vegetation alike (no depth edges)."""
 
 
 @dataclass
@@ -91,6 +152,7 @@ class DirectResult:
         confidence: per-axis curvature analysis at the optimum.
         frames: number of frames used; points: their points near the view.
         evaluations: objective evaluations in all.
+        branch: the branch of the schedule whose rotation won (``"edges"`` or ``"gradients"``).
         warnings: what the result cannot be trusted for (unobservable axes ...).
     """
 
@@ -106,6 +168,7 @@ class DirectResult:
     points: int
     evaluations: int
     warnings: list[str] = field(default_factory=list)
+    branch: str = ""
 
     def transforms(self, T_starts: Sequence[np.ndarray]) -> list[np.ndarray]:
         """Every frame's refined extrinsic ``T_start_i @ D``."""
@@ -145,9 +208,9 @@ def viewing_axis(T_start: np.ndarray, min_cosine: float = 0.9) -> int | None:
     return axis if abs(optical[axis]) >= min_cosine else None
 
 
-def _best_of_grid(objective: JointObjective, p: np.ndarray, grid_deg: float) -> np.ndarray:
-    """The best of the 125 rotation offsets ``{-2g, -g, 0, g, 2g}^3`` degrees around ``p`` (ties: ``p``)."""
-    steps = [0.0, -1.0, 1.0, -2.0, 2.0]
+def _best_of_grid(objective: JointObjective, p: np.ndarray, grid_deg: float, n: int = 2) -> np.ndarray:
+    """The best of the ``(2n + 1)^3`` rotation offsets ``{-n g, .., n g}^3`` degrees around ``p`` (ties: ``p``)."""
+    steps = [0.0] + [float(s * k) for k in range(1, n + 1) for s in (-1, 1)]
     grid = np.stack(np.meshgrid(steps, steps, steps, indexing="ij"), -1).reshape(-1, 3)
     offsets = np.deg2rad(grid_deg) * grid
     candidates = [np.concatenate([p[:3], p[3:] + o]) for o in offsets]
@@ -158,6 +221,7 @@ def _objective(views: Sequence[FrameView], stage: Stage, bins: int, measure: str
     return JointObjective(
         views, stage.level, bins, measure=measure, point_step=stage.point_step,
         info_weight=stage.info_weight, edge_weight=stage.edge_weight, edge_tau=stage.edge_tau,
+        gradient_weight=stage.gradient_weight,
     )  # fmt: skip
 
 
@@ -166,7 +230,7 @@ def refine_views(
     estimate: str = "all",
     measure: str = "nid",
     bins: int = 32,
-    schedule: Sequence[Stage] = DEFAULT_SCHEDULE,
+    schedule: Sequence[Branch] = DEFAULT_SCHEDULE,
     max_rotation_deg: float = 10.0,
     max_translation_m: float = 0.3,
     hold_viewing_axis: bool = True,
@@ -187,15 +251,21 @@ def refine_views(
             free = moves & np.array([stage.translation] * 3 + [True] * 3)
             objective = _objective(views, stage, bins, measure)
             if stage.grid_deg > 0:
-                p = _best_of_grid(objective, p, stage.grid_deg)
+                p = _best_of_grid(objective, p, stage.grid_deg, stage.grid_steps)
             p = _powell(objective, p, free, stage, bounds)
             evaluations[0] += objective.evaluations
             logger.info("level %d: p = %s, %d evaluations", stage.level, p.round(5), objective.evaluations)
         return p
 
-    p = run(schedule, np.zeros(6))
-    evaluations = evaluations[0]
-    final = _objective(views, schedule[-1], bins, measure)
+    found = [run(branch.search, np.zeros(6)) for branch in schedule]
+    arbiter = _objective(views, ARBITER, bins, measure)
+    scores = [arbiter(p) for p in found]
+    best = int(np.argmin(scores))
+    logger.info("branches %s scored %s: %s continues", [b.name for b in schedule], np.round(scores, 5),
+                schedule[best].name)  # fmt: skip
+    p = run(schedule[best].finish, found[best])
+    evaluations = evaluations[0] + arbiter.evaluations
+    final = _objective(views, (schedule[best].search + schedule[best].finish)[-1], bins, measure)
     confidence = axis_confidence(final, p, moves)
     evaluations += final.evaluations
     if held is not None:
@@ -219,6 +289,7 @@ def refine_views(
         points=int(sum(len(v.points) for v in views)),
         evaluations=evaluations,
         warnings=list(confidence.warnings),
+        branch=schedule[best].name,
     )
 
 
@@ -228,7 +299,7 @@ def refine_extrinsic(
     estimate: str = "all",
     measure: str = "nid",
     bins: int = 32,
-    schedule: Sequence[Stage] = DEFAULT_SCHEDULE,
+    schedule: Sequence[Branch] = DEFAULT_SCHEDULE,
     hold_viewing_axis: bool = True,
 ) -> DirectResult:
     """Refine a LiDAR-camera extrinsic by maximising the agreement of LiDAR intensity and grey level.
@@ -241,7 +312,8 @@ def refine_extrinsic(
             :func:`refine_views`) or ``"rotation"`` (the start's translation is kept).
         measure: ``"nid"`` (normalised information distance) or ``"mi"`` (mutual information).
         bins: histogram bins per variable.
-        schedule: the coarse-to-fine stages.
+        schedule: the branches (each a coarse-to-fine rotation search and the stages that finish it);
+            the best rotation by :data:`ARBITER` continues.
         hold_viewing_axis: with ``estimate="all"``, keep the start's translation along the LiDAR
             axis that points where the camera looks (it is barely observable; see the warning).
 
@@ -251,6 +323,6 @@ def refine_extrinsic(
     starts = [np.asarray(T_start, dtype=np.float64)] * len(frames) if np.ndim(T_start) == 2 else list(T_start)
     if len(starts) != len(frames):
         raise ValueError(f"T_start: {len(starts)} extrinsics for {len(frames)} frames")
-    levels = 1 + max(s.level for s in schedule)
+    levels = 1 + max(s.level for b in schedule for s in (*b.search, *b.finish, ARBITER))
     views = [prepare_view(f, T, levels) for f, T in zip(frames, starts)]
     return refine_views(views, estimate, measure, bins, schedule, hold_viewing_axis=hold_viewing_axis)

@@ -16,7 +16,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from dxq_lightning.calibration.direct.edges import depth_edge_points
+from dxq_lightning.calibration.direct.edges import depth_edge_points, scanner_neighbours
+from dxq_lightning.calibration.direct.gradients import lidar_intensity_gradients
 from dxq_lightning.data.frame import Frame
 
 MIN_DEPTH_M = 1.0
@@ -27,6 +28,8 @@ OCCLUSION_CELL_PX = 8
 """Points sharing an image cell of this size with a clearly nearer point are hidden from the camera."""
 MIN_GREY_STD = 1.0
 """Grey-level standard deviation (of 255) below which an image counts as constant."""
+GRADIENT_NEIGHBOURS = 8
+"""Scanner-grid neighbours (own ring and the rings next to it) that a point's intensity gradient is fitted to."""
 
 
 class DirectInputError(ValueError):
@@ -47,6 +50,8 @@ class FrameView:
             resolution, each next level half the size (``cv2.pyrDown``: Gaussian blur + decimate).
         in_view: points landing inside the image under ``T_start``.
         edge: ``(N,)`` bool, foreground points of LiDAR depth discontinuities.
+        gradient: ``(N, 2)`` image-plane intensity gradient per full-resolution pixel under
+            ``T_start`` (:func:`~dxq_lightning.calibration.direct.gradients.lidar_intensity_gradients`).
     """
 
     frame_id: str
@@ -57,6 +62,7 @@ class FrameView:
     pyramid: list[np.ndarray]
     in_view: int
     edge: np.ndarray
+    gradient: np.ndarray
 
     def intrinsics(self, level: int) -> np.ndarray:
         """``(3, 3)`` intrinsics of pyramid level ``level`` (pixel centres at integers)."""
@@ -146,13 +152,18 @@ def prepare_view(frame: Frame, T_start: np.ndarray, levels: int = 4) -> FrameVie
         )
     near = _within(uv, z, W, H, VIEW_MARGIN * W, VIEW_MARGIN * H)
     near[near] = visible_from_camera(uv[near], z[near])
+    points = xyz[near]
+    scaled = robust_unit_scale(intensity[near], 0.0, 99.0)
     return FrameView(
         frame_id=str(frame.frame_id),
-        points=xyz[near],
-        intensity=robust_unit_scale(intensity[near], 0.0, 99.0),
+        points=points,
+        intensity=scaled,
         T_start=np.asarray(T_start, dtype=np.float64),
         K=frame.K.copy(),
         pyramid=grey_pyramid(frame.image, levels),
         in_view=in_view,
-        edge=depth_edge_points(xyz[near]),
+        edge=depth_edge_points(points),
+        gradient=lidar_intensity_gradients(
+            points, scaled, T_start, frame.K, scanner_neighbours(points, GRADIENT_NEIGHBOURS, elevation_weight=1.0)
+        ),
     )
