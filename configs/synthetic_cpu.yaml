@@ -23,6 +23,8 @@
 #     about a third even for perfect flow;
 #   - inference_weighting: weighted: the pose layer weights the points by 1/sigma^2 at inference
 #     too, as in training, instead of the paper's 0.5 gate (better on the validation scenes);
+#   - refinement_rounds: 2: evaluation runs the network again from the first round's estimate
+#     (stage 3 of the recipe trains on such residual errors, data.residual_fraction);
 #   - learning rate 4e-4 instead of 3e-5 (thousands of steps, not 80 epochs).
 #
 # Every scene's true camera is turned by N(0, 3 deg) per axis about the nominal rig
@@ -50,6 +52,7 @@ model:
   pose_weight: 10.0
   pose_prior_strength: 0.3        # the shipped model's inference setting (stage 2 trains with 0.1)
   inference_weighting: weighted   # GN weights 1/sigma^2 at inference too, as in training
+  refinement_rounds: 2            # evaluation: a second round from the first round's estimate
   depth_dilation: 3
   feature_loss_weight: 0.5
   gn_iterations: 10
