@@ -121,9 +121,9 @@ def worker(spec: dict) -> dict:
 
 
 BENCH_VENV_HINT = (
-    "torchvision is missing: python3 -m venv /tmp/benchvenv && /tmp/benchvenv/bin/pip install "
-    "torch==2.14.1 torchvision==0.29.1 && /tmp/benchvenv/bin/pip install -e '.[bench]', then run "
-    "this script with /tmp/benchvenv/bin/python (never install torchvision into the test venv)"
+    "torchvision is missing: python3 -m venv .venv-bench && .venv-bench/bin/pip install "
+    "torch==2.14.1 torchvision==0.29.1 && .venv-bench/bin/pip install -e '.[bench]', then run "
+    "this script with .venv-bench/bin/python (never install torchvision into the test venv)"
 )
 
 
