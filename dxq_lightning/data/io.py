@@ -16,6 +16,7 @@ that names the path and the problem, instead of a bare NumPy or OpenCV traceback
 from __future__ import annotations
 
 import warnings
+from abc import ABC, abstractmethod
 from pathlib import Path
 from typing import Any
 
@@ -274,7 +275,7 @@ def as_rigid_transform(
     return M
 
 
-class PairedFrameReader:
+class PairedFrameReader(ABC):
     """A lazy sequence of :class:`Frame` built from paired scan and image files.
 
     Subclasses list the files at construction and implement :meth:`_calibration`
@@ -336,11 +337,11 @@ class PairedFrameReader:
         """The image the frame carries, ``(H, W, 3)`` uint8; as read unless overridden."""
         return image
 
+    @abstractmethod
     def _calibration(
         self, index: int, image_size: tuple[int, int], image_path: Path
     ) -> tuple[np.ndarray, np.ndarray]:
         """``K (3, 3)`` and ``T_cam_lidar (4, 4)`` of frame ``index``, checked against its image."""
-        raise NotImplementedError(f"{type(self).__name__} must implement _calibration (each reader reads its own)")
 
 
 def pair_by_stem(scans: dict[str, Path], images: dict[str, Path], where: Path) -> list[str]:

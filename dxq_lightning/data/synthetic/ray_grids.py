@@ -8,6 +8,7 @@ Directions are unit vectors.
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 
 import numpy as np
 
@@ -75,7 +76,7 @@ def primitive_bounds(scene: Scene) -> dict[str, np.ndarray]:
     }
 
 
-class RayGrid:
+class RayGrid(ABC):
     """A ``rows x cols`` grid of rays in the world frame.
 
     Attributes:
@@ -92,6 +93,7 @@ class RayGrid:
     def num_rays(self) -> int:
         return self.shape[0] * self.shape[1]
 
+    @abstractmethod
     def cover(self, bounds: np.ndarray) -> np.ndarray:
         """Ray rectangles that may hit each bounding box (conservative).
 
@@ -102,7 +104,6 @@ class RayGrid:
             ``(M, 5)`` int64 ``[primitive, row0, row1, col0, col1]`` (half-open ranges),
             possibly several rectangles per primitive, none for a primitive no ray can hit.
         """
-        raise NotImplementedError(f"{type(self).__name__} must implement cover (each ray grid has its own)")
 
     def origins_of(self, rays: np.ndarray) -> np.ndarray:
         """``(3, M)`` origins of the given rays, or ``(3, 1)`` when shared."""
