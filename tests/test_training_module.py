@@ -220,17 +220,19 @@ def test_feature_warmup_trains_only_the_encoders_then_everything(tmp_path, batch
         assert ("train_geodesic_loss" in trainer.callback_metrics) == (max_steps > 2)
     with pytest.raises(ValueError, match="feature_warmup_steps"):
         DXQNetModule(size="small", feature_warmup_steps=-1)
+    with pytest.raises(ValueError, match="pose_translation_weight"):
+        DXQNetModule(size="small", pose_translation_weight=-1.0)
 
 
-@pytest.mark.parametrize("pose_loss", [True, False])
-def test_training_step_loss_is_the_hand_built_sum_of_its_terms(batch, pose_loss):
+@pytest.mark.parametrize(("pose_loss", "translation_weight"), [(True, 1.0), (False, 1.0), (True, 4.0)])
+def test_training_step_loss_is_the_hand_built_sum_of_its_terms(batch, pose_loss, translation_weight):
     """``training_step`` goes through ``DXQLoss``; its value is the sum the step used to build by hand."""
     from dxq_lightning.training.losses import feature_matching_loss, flow_loss, geodesic_loss
 
     torch.manual_seed(0)
     m = DXQNetModule(
         size="small", iterations=2, nll_beta=1.0, feature_loss_weight=0.5, pose_loss=pose_loss,
-        pose_weight=10.0, flow_weight=2.0, panel_every_n_steps=0,
+        pose_weight=10.0, flow_weight=2.0, panel_every_n_steps=0, pose_translation_weight=translation_weight,
     )  # fmt: skip
     b = _prepared(m, batch)
     with pytest.warns(UserWarning, match="self.log"):  # no Trainer attached: logging is skipped
@@ -241,7 +243,7 @@ def test_training_step_loss_is_the_hand_built_sum_of_its_terms(batch, pose_loss)
     expected = 2.0 * loss_f + 0.5 * feature_matching_loss(f_depth, f_rgb, t.flow, t.mask)
     if pose_loss:
         T_pred, _, _, _ = m.solve_pose(b, flows[-1], sigmas[-1], mode="weighted")
-        expected = expected + 10.0 * geodesic_loss(T_pred.double(), b["T_gt"].double()).float()
+        expected = expected + 10.0 * geodesic_loss(T_pred.double(), b["T_gt"].double(), translation_weight).float()
     assert torch.equal(loss, expected)
     loss.backward()  # the step's loss trains the network
     assert all(p.grad is not None for p in m.net.update_block.parameters())

@@ -67,6 +67,9 @@ class DXQNetModule(L.LightningModule):
         pose_solver: evaluation solver, ``"gauss_newton"`` (gated) or ``"epnp_ransac"`` (CFNet).
         flow_weight: lambda_f.
         pose_weight: lambda_g (the geodesic loss is in metres + radians).
+        pose_translation_weight: weight of the geodesic loss's metre part against its radian part
+            (1: the paper's plain ``|Log|_1``). Raising it stresses the depth-dependent part of the flow,
+            which is all that tells a lateral shift from a yaw turn.
         gamma: flow-loss decay over iterations (paper: 0.8).
         nll_beta: beta-NLL weighting of the uncertainty loss (0: the plain NLL; 1: the flow gets
             the plain L1 gradient), see :func:`~dxq_lightning.training.losses.flow_loss`.
@@ -124,6 +127,7 @@ class DXQNetModule(L.LightningModule):
         pose_solver: Literal["gauss_newton", "epnp_ransac"] = "gauss_newton",
         flow_weight: float = 1.0,
         pose_weight: float = 10.0,
+        pose_translation_weight: float = 1.0,
         gamma: float = 0.8,
         nll_beta: float = 0.0,
         feature_loss_weight: float = 0.0,
@@ -146,6 +150,8 @@ class DXQNetModule(L.LightningModule):
         super().__init__()
         if int(feature_warmup_steps) < 0:
             raise ValueError(f"model.feature_warmup_steps must be >= 0, got {feature_warmup_steps}")
+        if not pose_translation_weight >= 0:  # also rejects NaN
+            raise ValueError(f"model.pose_translation_weight must be >= 0, got {pose_translation_weight}")
         if int(refinement_rounds) < 1:
             raise ValueError(f"model.refinement_rounds must be >= 1, got {refinement_rounds}")
         self.save_hyperparameters()
@@ -221,6 +227,7 @@ class DXQNetModule(L.LightningModule):
         return DXQLoss(
             flow_weight=hp.flow_weight,
             geodesic_weight=hp.pose_weight,
+            translation_weight=hp.pose_translation_weight,
             gamma=hp.gamma,
             uncertainty=hp.uncertainty,
             nll_beta=hp.nll_beta,
