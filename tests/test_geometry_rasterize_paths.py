@@ -93,3 +93,19 @@ def test_single_scan_float32_equals_the_batched_float64_winners():
         assert agree > 0.97  # float32 rounding may move a point across a pixel border
         same = t32.winner == t64.winner[b : b + 1]
         torch.testing.assert_close(t32.depth[0, 0][same[0]].double(), t64.depth[b, 0][same[0]], rtol=1e-6, atol=0)
+
+
+def test_float32_flow_image_is_clean_after_serving_as_the_zbuffer_scratch():
+    """In float32 the zeroed flow image is the z-buffer's int64 scratch: afterwards it holds the
+    flow at owned pixels and exact zeros everywhere else, like the float64 path's fresh image."""
+    points, K_b, T_gt, T_init, point_mask = _scene(2, 300, seed=11)
+    t64 = render_calibration_targets(points, K_b, T_gt, T_init, H, W, point_mask=point_mask)
+    t32 = render_calibration_targets(*(x.float() for x in (points, K_b, T_gt, T_init)), H, W, point_mask=point_mask)
+    assert torch.equal(t32.flow * ~t32.mask, torch.zeros_like(t32.flow))  # no packed key left behind
+    same = (t32.winner == t64.winner) & t32.mask[:, 0] & t64.mask[:, 0]
+    assert same.sum() > 0.9 * t64.mask.sum() and torch.isfinite(t32.flow).all()
+    for c in range(2):
+        torch.testing.assert_close(t32.flow[:, c][same].double(), t64.flow[:, c][same], rtol=0, atol=1e-3)
+    # the per-point rows: (B, N, 2) views with the values of a fresh projection
+    assert t32.uv_init.shape == (2, 300, 2) and t32.owner_key.shape == t32.owner_point.shape
+    torch.testing.assert_close(t32.uv_gt.double(), t64.uv_gt, rtol=1e-5, atol=1e-3)

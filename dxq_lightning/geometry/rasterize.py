@@ -43,7 +43,7 @@ class _ZBuffer(NamedTuple):
     batch: torch.Tensor  # (M,) batch index of each owned pixel
     point: torch.Tensor  # (M,) index of the point that owns it
     key: torch.Tensor  # (M,) flat pixel index including the batch offset, b * H * W + row * W + col
-    winner: torch.Tensor  # (B, H, W) point index per pixel, -1 where empty
+    winner: torch.Tensor | None  # (B, H, W) point index per pixel, -1 where empty (None: not built)
     pixel: torch.Tensor  # (B, N) flat pixel index of every point (0 where not inside)
 
 
@@ -54,8 +54,14 @@ def _zbuffer(
     height: int,
     width: int,
     pixel_inside: tuple[torch.Tensor, torch.Tensor] | None = None,
+    scratch: torch.Tensor | None = None,
 ) -> _ZBuffer:
-    """``pixel_inside``: :func:`pixel_indices` of ``uv`` when the caller has it already."""
+    """``pixel_inside``: :func:`pixel_indices` of ``uv`` when the caller has it already.
+
+    ``scratch``: an all-zero int64 ``(B * H * W,)`` buffer for the z-buffer test; the winner
+    image is then not built (``winner`` None: filling B * H * W longs with -1 is a large part
+    of a full scan's cost) and the entries the test touched are zeroed again on return.
+    """
     B, N = inv_depth.shape
     pixel, inside = pixel_indices(uv, valid, height, width) if pixel_inside is None else pixel_inside
     # Work on the compact list of points inside the image only: a full scan has ~5x more
@@ -69,14 +75,21 @@ def _zbuffer(
     values = inv_depth.detach().reshape(-1).index_select(0, flat_index)
 
     size = B * height * width
-    winner = torch.full((size,), -1, dtype=torch.long, device=inv_depth.device)
-    # The winner image is the float32 z-buffer's scratch: -1 lies below every packed key, and
-    # every pixel a candidate touched gets its owner's index below.
-    owns = _nearest_per_pixel(key, values, point, N, size, winner)
+    if scratch is not None:
+        owns = _nearest_per_pixel(key, values, point, N, size, scratch)
+        scratch.index_fill_(0, key, 0)
+        winner = None
+    else:
+        winner = torch.full((size,), -1, dtype=torch.long, device=inv_depth.device)
+        # The winner image is the float32 z-buffer's scratch: -1 lies below every packed key,
+        # and every pixel a candidate touched gets its owner's index below.
+        owns = _nearest_per_pixel(key, values, point, N, size, winner)
     kept = torch.nonzero(owns).squeeze(1)
     batch, point, key = batch.index_select(0, kept), point.index_select(0, kept), key.index_select(0, kept)
-    winner[key] = point
-    return _ZBuffer(batch, point, key, winner.view(B, height, width), pixel)
+    if winner is not None:
+        winner[key] = point
+        winner = winner.view(B, height, width)
+    return _ZBuffer(batch, point, key, winner, pixel)
 
 
 def _nearest_per_pixel(
@@ -184,22 +197,36 @@ class CalibrationTargets(NamedTuple):
         depth: ``(B, 1, H, W)`` sparse inverse depth under ``T_init`` (the network input).
         flow: ``(B, 2, H, W)`` ground-truth calibration flow, 0 outside ``mask``.
         mask: ``(B, 1, H, W)`` bool, pixels that hold a flow.
-        winner: ``(B, H, W)`` index of the point owning each pixel, -1 if none.
-        uv_init: ``(B, N, 2)`` pixels of the points under ``T_init``.
-        uv_gt: ``(B, N, 2)`` pixels of the points under ``T_gt``.
+        uv_init: ``(B, N, 2)`` pixels of the points under ``T_init`` (a view of ``(B, 2, N)`` rows,
+            as :func:`gather_pixels` returns; ``.contiguous()`` where a flat copy is needed).
+        uv_gt: ``(B, N, 2)`` pixels of the points under ``T_gt`` (the same layout).
         pixel: ``(B, N)`` flat pixel index ``row * W + col`` of every point under ``T_init``.
         visible: ``(B, N)`` bool, the point owns its pixel and is in front of the camera under
             ``T_gt`` (the set ``S_v`` of the paper's pose layer).
+        owner_key: ``(M,)`` flat index ``b * H * W + row * W + col`` of every owned pixel.
+        owner_point: ``(M,)`` the index of the point that owns it.
+
+    :attr:`winner` (the owner image) is built from the last two on demand: training never reads
+    it, and filling ``B * H * W`` longs is a large part of a full scan's cost.
     """
 
     depth: torch.Tensor
     flow: torch.Tensor
     mask: torch.Tensor
-    winner: torch.Tensor
     uv_init: torch.Tensor
     uv_gt: torch.Tensor
     pixel: torch.Tensor
     visible: torch.Tensor
+    owner_key: torch.Tensor
+    owner_point: torch.Tensor
+
+    @property
+    def winner(self) -> torch.Tensor:
+        """``(B, H, W)`` long: index of the point owning each pixel, -1 if none."""
+        B, _, H, W = self.mask.shape
+        winner = torch.full((B * H * W,), -1, dtype=torch.long, device=self.mask.device)
+        winner[self.owner_key] = self.owner_point
+        return winner.view(B, H, W)
 
 
 def render_calibration_targets(
@@ -228,13 +255,15 @@ def render_calibration_targets(
     _check_scan_inputs(points, K, T_gt, T_init, point_mask)
     B, N = points.shape[:2]
     # Per-point work on contiguous (B, N) rows; the (B, N, 2) outputs are stacked once at the end.
-    (u_init, v_init, inv_init, valid_init), (u_gt, v_gt, _, valid_gt) = _project_pair_rows(
-        points, K, T_init, T_gt
-    )
+    (uv_init, inv_init, valid_init), (uv_gt, _, valid_gt) = _project_pair_rows(points, K, T_init, T_gt)
+    (u_init, v_init), (u_gt, v_gt) = uv_init.unbind(1), uv_gt.unbind(1)
     if point_mask is not None:
         valid_init = valid_init & point_mask
     pixel_inside = _pixel_indices_rows(u_init, v_init, valid_init, height, width)
-    zb = _zbuffer(None, inv_init, valid_init, height, width, pixel_inside)
+    flow = u_init.new_zeros(B, 2, height, width)
+    # The zeroed flow image (8 bytes per pixel in float32) doubles as the z-buffer's int64 scratch.
+    scratch = flow.view(-1).view(torch.int64) if flow.dtype == torch.float32 else None
+    zb = _zbuffer(None, inv_init, valid_init, height, width, pixel_inside, scratch)
     depth = _depth_image(inv_init, zb, height, width)
 
     # Flow only where the owning point is also in front of the camera under T_gt.
@@ -244,33 +273,35 @@ def render_calibration_targets(
     visible = torch.zeros(B * N, dtype=torch.bool, device=points.device)
     visible[owner] = True
     size, plane = B * height * width, height * width
-    flow = u_init.new_zeros(B, 2, height, width)
     at_u = key + zb.batch.index_select(0, has_flow) * plane  # b * 2HW + pixel: sample b's u plane
     for offset, (a, b) in ((0, (u_gt, u_init)), (plane, (v_gt, v_init))):
         values = a.reshape(-1).index_select(0, owner) - b.reshape(-1).index_select(0, owner)
         flow.view(-1).index_put_((at_u + offset,), values)
     mask = torch.zeros(size, dtype=torch.bool, device=points.device)
     mask[key] = True
-    uv_init, uv_gt = torch.stack((u_init, v_init), dim=-1), torch.stack((u_gt, v_gt), dim=-1)
     return CalibrationTargets(
-        depth, flow, mask.view(B, 1, height, width), zb.winner, uv_init, uv_gt, zb.pixel, visible.view(B, N)
-    )
+        depth, flow, mask.view(B, 1, height, width), uv_init.transpose(1, 2), uv_gt.transpose(1, 2),
+        zb.pixel, visible.view(B, N), zb.key, zb.point,
+    )  # fmt: skip
 
 
 def _project_pair_rows(points: torch.Tensor, K: torch.Tensor, T_a: torch.Tensor, T_b: torch.Tensor):
-    """:func:`_project_pair` as contiguous ``(B, N)`` rows: ``(u, v, inv_depth, valid)`` per transform.
+    """:func:`_project_pair` as rows: ``(uv (B, 2, N), inv_depth (B, N), valid (B, N))`` per transform.
 
     ``K [R | t]`` of both transforms as one ``(B, 6, 4)`` matrix times the ``(B, 3, N)`` points:
     a single product, and every per-point operation after it runs on contiguous rows (on
-    strided ``(B, N, 2)`` views they take ~1.5x longer).
+    strided ``(B, N, 2)`` views they take ~1.5x longer). ``u`` and ``v`` are written straight
+    into one ``(B, 2, N)`` buffer per transform, so no stacking copy follows.
     """
     P = torch.cat([K @ T_a[:, :3], K @ T_b[:, :3]], dim=1)  # (B, 6, 4)
     q = torch.baddbmm(P[:, :, 3:], P[:, :, :3], points.transpose(1, 2))  # (B, 6, N)
     out = []
-    for x, y, z in (q[:, 0:3].unbind(1), q[:, 3:6].unbind(1)):
+    for xyz in (q[:, 0:3], q[:, 3:6]):
+        z = xyz[:, 2]
         valid = z > MIN_DEPTH
         inv = 1.0 / torch.where(valid, z, MIN_DEPTH)  # finite behind the camera
-        out.append((x * inv, y * inv, torch.where(valid, inv, 0.0), valid))
+        uv = torch.mul(xyz[:, :2], inv[:, None])  # (B, 2, N)
+        out.append((uv, torch.where(valid, inv, 0.0), valid))
     return out
 
 
@@ -296,9 +327,8 @@ def _project_pair(points: torch.Tensor, K: torch.Tensor, T_a: torch.Tensor, T_b:
         ``(uv_a, uv_b)`` ``(B, N, 2)``, ``(inv_depth_a, inv_depth_b)`` ``(B, N)`` and
         ``(valid_a, valid_b)`` ``(B, N)`` bool.
     """
-    (u_a, v_a, inv_a, valid_a), (u_b, v_b, inv_b, valid_b) = _project_pair_rows(points, K, T_a, T_b)
-    uv_a, uv_b = torch.stack((u_a, v_a), dim=-1), torch.stack((u_b, v_b), dim=-1)
-    return (uv_a, uv_b), (inv_a, inv_b), (valid_a, valid_b)
+    (uv_a, inv_a, valid_a), (uv_b, inv_b, valid_b) = _project_pair_rows(points, K, T_a, T_b)
+    return (uv_a.transpose(1, 2), uv_b.transpose(1, 2)), (inv_a, inv_b), (valid_a, valid_b)
 
 
 class DepthAndFlow(NamedTuple):
