@@ -178,7 +178,7 @@ def test_calibration_targets_visibility_padding_and_gather():
 
 
 def test_renderer_projection_pass_equals_project_points():
-    from dxq_lightning.geometry.rasterize import _project_pair
+    from dxq_lightning.geometry.rasterize import _project_owner_rows, _project_rows
 
     g = torch.Generator().manual_seed(8)
     points = (torch.rand(2, 500, 3, generator=g, dtype=torch.float64) - 0.5) * 40
@@ -187,13 +187,20 @@ def test_renderer_projection_pass_equals_project_points():
     ).repeat(2, 1, 1)
     T_a = sample_perturbation(2, generator=g).double()
     T_b = sample_perturbation(2, generator=g).double()
-    (uv_a, uv_b), (inv_a, inv_b), (valid_a, valid_b) = _project_pair(points, K, T_a, T_b)
-    for T, uv, inv, valid in ((T_a, uv_a, inv_a, valid_a), (T_b, uv_b, inv_b, valid_b)):
+    subset = torch.nonzero(torch.rand(2 * 500, generator=g) < 0.3).squeeze(1)  # b * N + n, sorted
+    for T in (T_a, T_b):
+        uv_rows, inv, valid = _project_rows(points, K, T)
+        uv = uv_rows.transpose(1, 2)
         ref_uv, ref_inv, ref_valid = project_points(points, T, K)
         assert torch.equal(valid, ref_valid) and (~valid).any() and valid.any()
         torch.testing.assert_close(uv[valid], ref_uv[valid], rtol=1e-9, atol=1e-9)
         torch.testing.assert_close(inv, ref_inv, rtol=1e-12, atol=0)
         assert torch.isfinite(uv).all()
+        # the owners-only projection (one product per sample) gives the same rows
+        uv_s, inv_s, valid_s = _project_owner_rows(points, K, T, subset // 500, subset)
+        torch.testing.assert_close(uv_s.T, uv.reshape(-1, 2)[subset], rtol=1e-12, atol=1e-9)
+        assert torch.equal(valid_s, valid.reshape(-1)[subset])
+        torch.testing.assert_close(inv_s, inv.reshape(-1)[subset], rtol=1e-12, atol=0)
 
 
 def test_projection_honours_a_skewed_K():

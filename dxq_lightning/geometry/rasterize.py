@@ -199,26 +199,34 @@ class CalibrationTargets(NamedTuple):
         mask: ``(B, 1, H, W)`` bool, pixels that hold a flow.
         uv_init: ``(B, N, 2)`` pixels of the points under ``T_init`` (a view of ``(B, 2, N)`` rows,
             as :func:`gather_pixels` returns; ``.contiguous()`` where a flat copy is needed).
-        uv_gt: ``(B, N, 2)`` pixels of the points under ``T_gt`` (the same layout).
         pixel: ``(B, N)`` flat pixel index ``row * W + col`` of every point under ``T_init``.
         visible: ``(B, N)`` bool, the point owns its pixel and is in front of the camera under
             ``T_gt`` (the set ``S_v`` of the paper's pose layer).
         owner_key: ``(M,)`` flat index ``b * H * W + row * W + col`` of every owned pixel.
         owner_point: ``(M,)`` the index of the point that owns it.
+        points, K, T_gt: the inputs ``(B, N, 3)``, ``(B, 3, 3)``, ``(B, 4, 4)`` (references, no copy).
 
-    :attr:`winner` (the owner image) is built from the last two on demand: training never reads
-    it, and filling ``B * H * W`` longs is a large part of a full scan's cost.
+    Two outputs that training never reads are built on demand, since on a full scan they are a
+    large part of the cost: :attr:`winner` (the owner image, ``B * H * W`` longs to fill) and
+    :attr:`uv_gt` (every point under ``T_gt``; the flow needs only the pixel owners).
     """
 
     depth: torch.Tensor
     flow: torch.Tensor
     mask: torch.Tensor
     uv_init: torch.Tensor
-    uv_gt: torch.Tensor
     pixel: torch.Tensor
     visible: torch.Tensor
     owner_key: torch.Tensor
     owner_point: torch.Tensor
+    points: torch.Tensor
+    K: torch.Tensor
+    T_gt: torch.Tensor
+
+    @property
+    def uv_gt(self) -> torch.Tensor:
+        """``(B, N, 2)`` pixels of the points under ``T_gt`` (the layout of :attr:`uv_init`)."""
+        return _project_rows(self.points, self.K, self.T_gt)[0].transpose(1, 2)
 
     @property
     def winner(self) -> torch.Tensor:
@@ -254,9 +262,9 @@ def render_calibration_targets(
     """
     _check_scan_inputs(points, K, T_gt, T_init, point_mask)
     B, N = points.shape[:2]
-    # Per-point work on contiguous (B, N) rows; the (B, N, 2) outputs are stacked once at the end.
-    (uv_init, inv_init, valid_init), (uv_gt, _, valid_gt) = _project_pair_rows(points, K, T_init, T_gt)
-    (u_init, v_init), (u_gt, v_gt) = uv_init.unbind(1), uv_gt.unbind(1)
+    # Per-point work on contiguous (B, N) rows; uv_init is returned as a (B, N, 2) view of them.
+    uv_init, inv_init, valid_init = _project_rows(points, K, T_init)
+    u_init, v_init = uv_init.unbind(1)
     if point_mask is not None:
         valid_init = valid_init & point_mask
     pixel_inside = _pixel_indices_rows(u_init, v_init, valid_init, height, width)
@@ -266,43 +274,69 @@ def render_calibration_targets(
     zb = _zbuffer(None, inv_init, valid_init, height, width, pixel_inside, scratch)
     depth = _depth_image(inv_init, zb, height, width)
 
-    # Flow only where the owning point is also in front of the camera under T_gt.
+    # Only the pixel owners are projected under T_gt, and they get a flow where they are also in
+    # front of the camera there.
     owner = zb.batch * N + zb.point
-    has_flow = torch.nonzero(valid_gt.view(-1).index_select(0, owner)).squeeze(1)
+    uv_gt, _, valid_gt = _project_owner_rows(points, K, T_gt, zb.batch, owner)
+    has_flow = torch.nonzero(valid_gt).squeeze(1)
     owner, key = owner.index_select(0, has_flow), zb.key.index_select(0, has_flow)
     visible = torch.zeros(B * N, dtype=torch.bool, device=points.device)
     visible[owner] = True
     size, plane = B * height * width, height * width
     at_u = key + zb.batch.index_select(0, has_flow) * plane  # b * 2HW + pixel: sample b's u plane
-    for offset, (a, b) in ((0, (u_gt, u_init)), (plane, (v_gt, v_init))):
-        values = a.reshape(-1).index_select(0, owner) - b.reshape(-1).index_select(0, owner)
+    for offset, gt, init in ((0, uv_gt[0], u_init), (plane, uv_gt[1], v_init)):
+        values = gt.index_select(0, has_flow) - init.reshape(-1).index_select(0, owner)
         flow.view(-1).index_put_((at_u + offset,), values)
     mask = torch.zeros(size, dtype=torch.bool, device=points.device)
     mask[key] = True
     return CalibrationTargets(
-        depth, flow, mask.view(B, 1, height, width), uv_init.transpose(1, 2), uv_gt.transpose(1, 2),
-        zb.pixel, visible.view(B, N), zb.key, zb.point,
+        depth, flow, mask.view(B, 1, height, width), uv_init.transpose(1, 2), zb.pixel, visible.view(B, N),
+        zb.key, zb.point, points, K, T_gt,
     )  # fmt: skip
 
 
-def _project_pair_rows(points: torch.Tensor, K: torch.Tensor, T_a: torch.Tensor, T_b: torch.Tensor):
-    """:func:`_project_pair` as rows: ``(uv (B, 2, N), inv_depth (B, N), valid (B, N))`` per transform.
+def _project_rows(points: torch.Tensor, K: torch.Tensor, T: torch.Tensor):
+    """:func:`~dxq_lightning.geometry.project_points` as rows: ``uv (B, 2, N)``, ``inv_depth (B, N)``
+    and ``valid (B, N)``.
 
-    ``K [R | t]`` of both transforms as one ``(B, 6, 4)`` matrix times the ``(B, 3, N)`` points:
-    a single product, and every per-point operation after it runs on contiguous rows (on
-    strided ``(B, N, 2)`` views they take ~1.5x longer). ``u`` and ``v`` are written straight
-    into one ``(B, 2, N)`` buffer per transform, so no stacking copy follows.
+    The same pinhole model (``uv = K X / Z``, invalid where ``Z <= MIN_DEPTH``, their ``uv``
+    finite). ``K [R | t]`` as one ``(B, 3, 4)`` matrix times the ``(B, 3, N)`` points, and every
+    per-point operation after it runs on contiguous rows (on strided ``(B, N, 2)`` views they take
+    ~1.5x longer); ``u`` and ``v`` land in one ``(B, 2, N)`` buffer, so no stacking copy follows.
+    A test checks it against ``project_points``.
     """
-    P = torch.cat([K @ T_a[:, :3], K @ T_b[:, :3]], dim=1)  # (B, 6, 4)
-    q = torch.baddbmm(P[:, :, 3:], P[:, :, :3], points.transpose(1, 2))  # (B, 6, N)
-    out = []
-    for xyz in (q[:, 0:3], q[:, 3:6]):
-        z = xyz[:, 2]
-        valid = z > MIN_DEPTH
-        inv = 1.0 / torch.where(valid, z, MIN_DEPTH)  # finite behind the camera
-        uv = torch.mul(xyz[:, :2], inv[:, None])  # (B, 2, N)
-        out.append((uv, torch.where(valid, inv, 0.0), valid))
-    return out
+    P = K @ T[:, :3]  # (B, 3, 4)
+    xyz = torch.baddbmm(P[:, :, 3:], P[:, :, :3], points.transpose(1, 2))  # (B, 3, N)
+    return _divide_rows(xyz)
+
+
+def _divide_rows(xyz: torch.Tensor):
+    """``(x, y, z)`` rows ``(..., 3, M)`` -> ``uv (..., 2, M)``, ``inv_depth (..., M)``, ``valid (..., M)``."""
+    z = xyz[..., 2, :]
+    valid = z > MIN_DEPTH
+    inv = 1.0 / torch.where(valid, z, MIN_DEPTH)  # finite behind the camera
+    uv = torch.mul(xyz[..., :2, :], inv.unsqueeze(-2))
+    return uv, torch.where(valid, inv, 0.0), valid
+
+
+def _project_owner_rows(
+    points: torch.Tensor, K: torch.Tensor, T: torch.Tensor, batch: torch.Tensor, owner: torch.Tensor
+):
+    """:func:`_project_rows` of a subset: ``(M,)`` flat indices ``b * N + n`` sorted by ``batch``.
+
+    Returns ``uv (2, M)``, ``inv_depth (M,)`` and ``valid (M,)``. One product per sample on its own
+    points (the subset is sorted by sample, as the z-buffer's owner list is).
+    """
+    B, N = points.shape[:2]
+    P = K @ T[:, :3]  # (B, 3, 4)
+    chosen = points.reshape(B * N, 3).index_select(0, owner)  # (M, 3)
+    if B == 1:
+        xyz = torch.addmm(P[0, :, 3:], P[0, :, :3], chosen.T)
+    else:
+        counts = torch.bincount(batch, minlength=B).tolist()
+        parts = chosen.split(counts)
+        xyz = torch.cat([torch.addmm(P[b, :, 3:], P[b, :, :3], part.T) for b, part in enumerate(parts)], dim=1)
+    return _divide_rows(xyz)
 
 
 def _pixel_indices_rows(u: torch.Tensor, v: torch.Tensor, valid: torch.Tensor, height: int, width: int):
@@ -314,21 +348,6 @@ def _pixel_indices_rows(u: torch.Tensor, v: torch.Tensor, valid: torch.Tensor, h
         col, row = col.double(), row.double()
     flat = torch.where(inside, row * width + col, 0.0).long()
     return flat, inside
-
-
-def _project_pair(points: torch.Tensor, K: torch.Tensor, T_a: torch.Tensor, T_b: torch.Tensor):
-    """:func:`~dxq_lightning.geometry.project_points` under two extrinsics in one pass.
-
-    The same pinhole model (``uv = K X / Z``, invalid where ``Z <= MIN_DEPTH``, their ``uv``
-    finite), computed by :func:`_project_pair_rows` (the training renderer's hot path; full
-    scans take :func:`render_depth_and_flow`). A test checks it against ``project_points``.
-
-    Returns:
-        ``(uv_a, uv_b)`` ``(B, N, 2)``, ``(inv_depth_a, inv_depth_b)`` ``(B, N)`` and
-        ``(valid_a, valid_b)`` ``(B, N)`` bool.
-    """
-    (uv_a, inv_a, valid_a), (uv_b, inv_b, valid_b) = _project_pair_rows(points, K, T_a, T_b)
-    return (uv_a.transpose(1, 2), uv_b.transpose(1, 2)), (inv_a, inv_b), (valid_a, valid_b)
 
 
 class DepthAndFlow(NamedTuple):
@@ -418,7 +437,7 @@ def _render_one(points, P_init, P_gt, height, width, depth, flow, mask, point_ma
         keep &= point_mask
     point = torch.nonzero(keep).squeeze(1)
     candidates = points.index_select(0, point)
-    # Exact projection, as in _project_pair: uv = (x, y) * (1 / z), on (M,) rows.
+    # Exact projection, as in _project_rows: uv = (x, y) * (1 / z), on (M,) rows.
     x, y, z = _rows(P_init, candidates)
     inside = z > MIN_DEPTH
     inv = 1.0 / torch.where(inside, z, torch.ones_like(z))
