@@ -13,7 +13,7 @@
 # at this size; the evaluation sets too (the test table then runs at 192 x 624).
 trainer:
   max_epochs: -1
-  max_steps: 1024
+  max_steps: 640
   val_check_interval: 128
   default_root_dir: runs/recipe/stage5
   logger:
