@@ -7,7 +7,7 @@ through ``T_i``, the image of one pyramid level is sampled bilinearly at them, a
 frames' ``(intensity, grey)`` pairs go into one soft joint histogram. The depth-edge term
 (:mod:`~dxq_lightning.calibration.direct.edges`) adds ``edge_weight * (1 - edge contrast)``
 and the gradient-orientation term (:mod:`~dxq_lightning.calibration.direct.gradients`)
-``gradient_weight * (1 - alignment)``.
+``gradient_weight * (1 - alignment)``, optionally with near points down-weighted (:func:`range_weight`).
 """
 
 from __future__ import annotations
@@ -80,6 +80,10 @@ class JointObjective:
         edge_tau: fall-off of the edge score, pixels at this level.
         gradient_weight: weight of the gradient-orientation term (0: off).
         gradient_blur: Gaussian sigma (pixels at this level) before the image derivatives.
+        gradient_range_m: when > 0, a point's weight in the gradient term is
+            :func:`range_weight` of its range (near points count less; 0: all count the same).
+        keep: per view, ``(N_i,)`` bool, the points every term uses (default: all); see
+            :func:`~dxq_lightning.calibration.direct.views.in_view_throughout`.
     """
 
     def __init__(
@@ -95,28 +99,35 @@ class JointObjective:
         edge_tau: float = 3.0,
         gradient_weight: float = 0.0,
         gradient_blur: float = 1.0,
+        gradient_range_m: float = 0.0,
+        keep: Sequence[np.ndarray] | None = None,
     ) -> None:
         if measure not in MEASURES:
             raise ValueError(f"measure {measure!r}: must be one of {MEASURES}")
         self.level, self.bins, self.smoothing, self.measure = level, bins, smoothing, measure
         self.info_weight, self.edge_weight, self.gradient_weight = info_weight, edge_weight, gradient_weight
+        if keep is not None and len(keep) != len(views):
+            raise ValueError(f"keep: {len(keep)} masks for {len(views)} views")
+        kept = [np.ones(len(v.points), bool) if keep is None else np.asarray(k, bool)
+                for v, k in zip(views, keep or [None] * len(views))]  # fmt: skip
         step = point_step
         self.frames = [
-            (v.points[::step], v.intensity[::step], v.T_start, v.intrinsics(level), v.pyramid[level])
-            for v in views
+            (v.points[k][::step], v.intensity[k][::step], v.T_start, v.intrinsics(level), v.pyramid[level])
+            for v, k in zip(views, kept)
         ]
         self.edges = [
-            (v.points[v.edge], v.points[~v.edge][::BACKGROUND_STEP], v.T_start, v.intrinsics(level),
+            (v.points[v.edge & k], v.points[~v.edge & k][::BACKGROUND_STEP], v.T_start, v.intrinsics(level),
              edge_score_map(v.pyramid[level], edge_tau))
-            for v in views
+            for v, k in zip(views, kept)
             if edge_weight > 0
         ]  # fmt: skip
         self.gradients = [
-            (v.points[strong], v.gradient[strong], v.T_start, v.intrinsics(level),
+            (v.points[strong], v.gradient[strong] * range_weight(v.points[strong], gradient_range_m)[:, None],
+             v.T_start, v.intrinsics(level),
              *image_gradients(v.pyramid[level], gradient_blur))
-            for v in views
+            for v, k in zip(views, kept)
             if gradient_weight > 0
-            for strong in [_strong_gradients(v.gradient)]
+            for strong in [_strong_gradients(v.gradient) & k]  # the threshold does not depend on ``keep``
         ]  # fmt: skip
         self.evaluations = 0
 
@@ -180,6 +191,19 @@ class JointObjective:
         if self.gradient_weight > 0:
             value += self.gradient_weight * (1.0 - self.gradient_alignment(p))
         return value
+
+
+def range_weight(points: np.ndarray, range_m: float) -> np.ndarray:
+    """``(N,)`` ``min(1, r / range_m)^2`` of ``points (N, 3)`` at range ``r`` (all 1 when ``range_m <= 0``).
+
+    A translation error ``t`` moves a point at depth ``Z`` in the image by about ``t / Z`` radians,
+    a rotation error moves every point by the same angle: near points tell the rotation apart
+    from an unknown translation least, so they count less. (Scaling a point's LiDAR gradient scales
+    both of its sums in the alignment ratio, so this is its weight there.)
+    """
+    if range_m <= 0:
+        return np.ones(len(points))
+    return np.minimum(1.0, np.linalg.norm(points, axis=1) / range_m) ** 2
 
 
 def _strong_gradients(gradient: np.ndarray) -> np.ndarray:

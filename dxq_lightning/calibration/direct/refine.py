@@ -16,6 +16,11 @@ and once with the gradient-orientation term (each with the information term). Th
 a wide basin on streets but are pulled off by the silhouettes of vegetation; the gradient
 orientation is not, but its basin is narrow. The full-resolution sum of information and
 gradient orientation (:data:`ARBITER`) picks the better rotation, and only that branch goes on.
+
+Powell starts from the few best grid cells that are not neighbours (:data:`GRID_STARTS`). Poses degrees
+apart (grid cells, the ends of those starts, the branches) are compared on one fixed set of points, those
+in view under all of them (:mod:`~dxq_lightning.calibration.direct.overlap`): otherwise a pose can win
+only by moving poorly matching points out of the image.
 """
 
 from __future__ import annotations
@@ -29,12 +34,16 @@ from scipy.optimize import minimize
 
 from dxq_lightning.calibration.direct.curvature import AxisConfidence, axis_confidence
 from dxq_lightning.calibration.direct.objective import JointObjective, correction_matrix
+from dxq_lightning.calibration.direct.overlap import box_corners, in_view_throughout
 from dxq_lightning.calibration.direct.views import FrameView, prepare_view
 from dxq_lightning.data.frame import Frame
 
 logger = logging.getLogger(__name__)
 
 ESTIMATES = ("all", "rotation")
+GRID_STARTS = 3
+"""Powell starts from this many of a grid's best rotations (no two neighbours): the score has local minima
+a few degrees apart, and the best grid cell is not always in the true one's basin."""
 AXES = ("tx", "ty", "tz", "roll", "pitch", "yaw")
 
 
@@ -50,9 +59,10 @@ class Stage:
         radius: the stage searches within ``radius`` steps of where it starts (a trust region:
             a coarse level may move far, a fine one only refines).
         grid_deg: when > 0, the stage first evaluates the rotations ``{-n g .. n g}^3`` degrees
-            around where it starts (``n = grid_steps``) and searches from the best one (Powell
-            alone, from a start several degrees off, can settle in a local minimum).
-        info_weight, edge_weight, edge_tau, gradient_weight: the objective's terms
+            around where it starts (``n = grid_steps``) and searches from the :data:`GRID_STARTS` best
+            ones that are not neighbours (Powell alone, from a start several degrees off, can settle
+            in a local minimum).
+        info_weight, edge_weight, edge_tau, gradient_weight, gradient_range_m: the objective's terms
             (:class:`~dxq_lightning.calibration.direct.objective.JointObjective`).
     """
 
@@ -68,6 +78,7 @@ class Stage:
     edge_weight: float = 0.0
     edge_tau: float = 3.0
     gradient_weight: float = 0.0
+    gradient_range_m: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -89,6 +100,10 @@ W_INFO = 20.0
 """NID moves about 20 times less per degree than the edge contrast; this puts them on one scale."""
 W_GRADIENT = 1.0
 """The gradient-orientation term moves by about as much per degree as the scaled NID."""
+GRADIENT_RANGE_M = 15.0
+"""Points nearer than this count less in the gradient term
+(:func:`~dxq_lightning.calibration.direct.objective.range_weight`): a translation error of a few
+centimetres looks like a rotation error of a degree at a few metres."""
 
 
 def _edges_branch() -> Branch:
@@ -111,7 +126,7 @@ def _edges_branch() -> Branch:
 
 
 def _gradients_branch() -> Branch:
-    terms = dict(info_weight=W_INFO, gradient_weight=W_GRADIENT)
+    terms = dict(info_weight=W_INFO, gradient_weight=W_GRADIENT, gradient_range_m=GRADIENT_RANGE_M)
     return Branch(
         "gradients",
         search=(
@@ -133,7 +148,7 @@ DEFAULT_SCHEDULE = (
 )
 """The branches searched from the start; :data:`ARBITER` picks the one that continues."""
 ARBITER = Stage(0, point_step=1, step_m=0.01, step_deg=0.1, translation=False, info_weight=W_INFO,
-                gradient_weight=W_GRADIENT)  # fmt: skip
+                gradient_weight=W_GRADIENT, gradient_range_m=GRADIENT_RANGE_M)  # fmt: skip
 """Scores the branches' rotations at full resolution: information and gradient orientation, the two
 terms whose minimum lies at the true extrinsic on streets and on vegetation alike (no depth edges)."""
 
@@ -208,20 +223,35 @@ def viewing_axis(T_start: np.ndarray, min_cosine: float = 0.9) -> int | None:
     return axis if abs(optical[axis]) >= min_cosine else None
 
 
-def _best_of_grid(objective: JointObjective, p: np.ndarray, grid_deg: float, n: int = 2) -> np.ndarray:
-    """The best of the ``(2n + 1)^3`` rotation offsets ``{-n g, .., n g}^3`` degrees around ``p`` (ties: ``p``)."""
+def _grid_starts(
+    objective: JointObjective, p: np.ndarray, grid_deg: float, n: int = 2, count: int = 1
+) -> list[np.ndarray]:
+    """The ``count`` best of the ``(2n + 1)^3`` rotation offsets ``{-n g, .., n g}^3`` degrees around ``p``.
+
+    Best first (ties: ``p`` first); no two are neighbours on the grid (each is the best of its own
+    surroundings), so they start Powell in different basins.
+    """
     steps = [0.0] + [float(s * k) for k in range(1, n + 1) for s in (-1, 1)]
     grid = np.stack(np.meshgrid(steps, steps, steps, indexing="ij"), -1).reshape(-1, 3)
-    offsets = np.deg2rad(grid_deg) * grid
-    candidates = [np.concatenate([p[:3], p[3:] + o]) for o in offsets]
-    return min(candidates, key=objective)
+    values = np.array([objective(np.concatenate([p[:3], p[3:] + np.deg2rad(grid_deg) * o])) for o in grid])
+    chosen: list[np.ndarray] = []
+    for i in np.argsort(values, kind="stable"):
+        if all(np.abs(grid[i] - c).max() > 1 for c in chosen):
+            chosen.append(grid[i])
+        if len(chosen) == count:
+            break
+    return [np.concatenate([p[:3], p[3:] + np.deg2rad(grid_deg) * c]) for c in chosen]
 
 
-def _objective(views: Sequence[FrameView], stage: Stage, bins: int, measure: str) -> JointObjective:
+def _objective(
+    views: Sequence[FrameView], stage: Stage, bins: int, measure: str, poses: np.ndarray | None = None
+) -> JointObjective:
+    """The stage's objective on the points in view under every one of ``poses (M, 6)`` (None: all)."""
+    keep = None if poses is None else [in_view_throughout(v, poses) for v in views]
     return JointObjective(
         views, stage.level, bins, measure=measure, point_step=stage.point_step,
         info_weight=stage.info_weight, edge_weight=stage.edge_weight, edge_tau=stage.edge_tau,
-        gradient_weight=stage.gradient_weight,
+        gradient_weight=stage.gradient_weight, gradient_range_m=stage.gradient_range_m, keep=keep,
     )  # fmt: skip
 
 
@@ -249,16 +279,27 @@ def refine_views(
     def run(stages: Sequence[Stage], p: np.ndarray) -> np.ndarray:
         for stage in stages:
             free = moves & np.array([stage.translation] * 3 + [True] * 3)
+            starts = [p]
+            if stage.grid_deg > 0:  # rotations degrees apart: scored on the points in view under all
+                grid = np.array([0.0] * 3 + [np.deg2rad(stage.grid_deg * stage.grid_steps)] * 3)
+                objective = _objective(views, stage, bins, measure, box_corners(p, grid))
+                starts = _grid_starts(objective, p, stage.grid_deg, stage.grid_steps, GRID_STARTS)
+                evaluations[0] += objective.evaluations
+            # Powell moves a little at a time, so the set changes little from step to step: all points
             objective = _objective(views, stage, bins, measure)
-            if stage.grid_deg > 0:
-                p = _best_of_grid(objective, p, stage.grid_deg, stage.grid_steps)
-            p = _powell(objective, p, free, stage, bounds)
+            ends = [_powell(objective, q, free, stage, bounds) for q in starts]
             evaluations[0] += objective.evaluations
+            if len(ends) > 1:
+                judge = _objective(views, stage, bins, measure, np.stack(ends))
+                p = min(ends, key=judge)
+                evaluations[0] += judge.evaluations
+            else:
+                p = ends[0]
             logger.info("level %d: p = %s, %d evaluations", stage.level, p.round(5), objective.evaluations)
         return p
 
     found = [run(branch.search, np.zeros(6)) for branch in schedule]
-    arbiter = _objective(views, ARBITER, bins, measure)
+    arbiter = _objective(views, ARBITER, bins, measure, np.stack(found))
     scores = [arbiter(p) for p in found]
     best = int(np.argmin(scores))
     logger.info("branches %s scored %s: %s continues", [b.name for b in schedule], np.round(scores, 5),
