@@ -6,7 +6,8 @@ Times two vectorised torch paths against a plain per-point Python loop in the sa
   a full scan outside the camera view before projecting exactly, and projects only the pixel
   owners under the true extrinsic;
 - `render_calibration_targets` (what training uses): the same images plus `uv` of every point
-  under both extrinsics, the pixel of every point and visibility.
+  under `T_init`, the pixel of every point and visibility. Its two outputs that training never
+  reads, `uv` under `T_gt` and the owner image, are built on demand; their cost is printed too.
 
     python benchmarks/bench_projection.py [--data ../shared/data] [--repeats 50] [--threads 2]
 """
@@ -93,6 +94,9 @@ def main() -> None:
     args32 = (points, K, T_gt, T_init, H, W)
     vec_ms = median_ms(vectorised, args32, args.repeats)
     full_ms = median_ms(full_targets, args32, args.repeats)
+    targets = render_calibration_targets(*args32)
+    uv_gt_ms = median_ms(lambda: targets.uv_gt, (), args.repeats)
+    winner_ms = median_ms(lambda: targets.winner, (), args.repeats)
     mask = vectorised(*args32)[2]
 
     p64, K64 = points[0].double().numpy(), K[0].double().numpy()
@@ -120,6 +124,8 @@ def main() -> None:
     print(f"machine: {platform.machine()}, torch {torch.__version__}, threads {torch.get_num_threads()}")
     print(f"render_depth_and_flow      : median {vec_ms:.2f} ms over {args.repeats} runs")
     print(f"render_calibration_targets : median {full_ms:.2f} ms over {args.repeats} runs")
+    print(f"  on demand: .uv_gt {uv_gt_ms:.2f} ms, .winner {winner_ms:.2f} ms")
+    print(f"  ratio render_calibration_targets / render_depth_and_flow: {full_ms / vec_ms:.2f}")
     print(f"python loop reference      : median {loop_ms:.0f} ms over {args.loop_repeats} runs")
     print(
         f"speed-up vs the loop: {loop_ms / vec_ms:.0f}x (depth + flow), {loop_ms / full_ms:.0f}x (full "

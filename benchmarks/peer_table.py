@@ -41,7 +41,11 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--datasets", nargs="+", choices=list(DATASETS), default=list(DATASETS))
     p.add_argument("--estimate", choices=("all", "rotation"), default="all", help="direct method's axes")
     p.add_argument("--threads", type=int, default=1)
-    return p.parse_args()
+    p.add_argument("--skip-mi", action="store_true", help="leave out the direct method's own row (model rows only)")
+    args = p.parse_args()
+    if args.skip_mi and not args.ckpt:
+        p.error("--skip-mi leaves only the model rows, which need --ckpt")
+    return args
 
 
 def main() -> None:
@@ -78,9 +82,11 @@ def main() -> None:
             dT = sample_perturbation(1, 0.10, 5.0, generator=torch.Generator().manual_seed(seed))[0].numpy()
             starts = [T @ np.linalg.inv(dT) for T in truths]
             record("initial", starts, 0.0)
-            t0 = time.perf_counter()
-            mi = refine_extrinsic(frames, starts, estimate=args.estimate)
-            record("mi", mi.transforms(starts), time.perf_counter() - t0)
+            mi = None
+            if not args.skip_mi:
+                t0 = time.perf_counter()
+                mi = refine_extrinsic(frames, starts, estimate=args.estimate)
+                record("mi", mi.transforms(starts), time.perf_counter() - t0)
             if model is not None:
                 for row, solver in (("dxq", "gauss_newton"), ("base", "epnp_ransac")):
                     t0 = time.perf_counter()
@@ -89,9 +95,13 @@ def main() -> None:
                     if row == "dxq":  # its time includes the model's
                         both = refine_extrinsic(frames, [T] * len(frames), estimate=args.estimate)
                         record("dxq+mi", [both.T] * len(frames), time.perf_counter() - t0)
-            a, b = table["initial"][-1], table["mi"][-1]
-            line = f"E_r {a['E_r']:.2f} deg -> mi {b['E_r']:.2f} deg, E_t {a['E_t']:.1f} -> {b['E_t']:.1f} cm"
-            print(f"  {name} seed {seed}: start {line} ({times['mi'][-1]:.0f} s, {mi.branch} branch)", flush=True)
+            a = table["initial"][-1]
+            for row in ("mi", "dxq", "dxq+mi"):
+                if row in table:
+                    b = table[row][-1]
+                    line = f"E_r {a['E_r']:.2f} deg -> {row} {b['E_r']:.2f} deg, E_t {a['E_t']:.1f} -> {b['E_t']:.1f} cm"
+                    branch = f", {mi.branch} branch" if row == "mi" else ""
+                    print(f"  {name} seed {seed}: start {line} ({times[row][-1]:.0f} s{branch})", flush=True)
         print(f"\n### {title}, {len(args.seeds)} perturbation(s)\n")
         print("| row | " + " | ".join(COLUMNS) + " | s / calibration |")
         print("|---|" + "---:|" * (len(COLUMNS) + 1))

@@ -86,3 +86,26 @@ def test_recipe_stages_chain_through_init_from(tmp_path, capsys):
     data = yaml.safe_load(next(stage3.rglob("config.yaml")).read_text())["data"]
     assert data["residual_fraction"] == 0.5 and data["residual_max_rotation_deg"] == 1.0
     assert data["max_rotation_deg"] == [5.0, 5.0, 4.0]
+
+
+def test_every_stage_renders_at_the_size_it_trains_and_evaluates(capsys):
+    """Stages 1-3 run at 128 x 416, stage 5 and the base config (the shipped model) at 192 x 624: in
+    each, the training, validation and test scenes are rendered at the network's input size (a scene
+    rendered at another size would be resized, and sparse depth must never be resampled)."""
+    import pytest
+    import yaml
+
+    expected = {
+        None: [192, 624],
+        "configs/recipe/stage1_encoders.yaml": [128, 416],
+        "configs/recipe/stage2_full.yaml": [128, 416],
+        "configs/recipe/stage3_residual.yaml": [128, 416],
+        "configs/recipe/stage5_resolution.yaml": [192, 624],
+    }
+    for stage, size in expected.items():
+        argv = ["fit", "--config", "configs/synthetic_cpu.yaml"] + (["--config", stage] if stage else [])
+        with pytest.raises(SystemExit):
+            main(argv + ["--print_config"])
+        data = yaml.safe_load(capsys.readouterr().out)["data"]
+        sizes = [data["image_size"]] + [data[split]["render_size"] for split in ("train", "val", "test")]
+        assert sizes == [size] * 4, (stage, sizes)

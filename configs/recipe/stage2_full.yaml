@@ -34,4 +34,20 @@ data:
     scan: fov
     rig_rotation_deg: 3.0
     root: runs/recipe/data/train
+  # Stages 1-3 run at 128 x 416; configs/synthetic_cpu.yaml evaluates at the shipped model's 192 x 624.
+  val:
+    kind: synthetic
+    num_frames: 16
+    seed: 200
+    render_size: [128, 416]
+    scan: fov
+    rig_rotation_deg: 3.0
+  test:
+    kind: synthetic
+    num_frames: 32
+    seed: 300
+    render_size: [128, 416]
+    scan: fov
+    rig_rotation_deg: 3.0
+  image_size: [128, 416]
   max_points: null
