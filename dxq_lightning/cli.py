@@ -174,6 +174,16 @@ def _lightning_cli_class():
                 self._check_model_against_data()
             except (ValueError, DataError) as err:
                 self.parser.error(str(err))
+            self._drop_lr_monitor_without_logger()
+
+        def _drop_lr_monitor_without_logger(self) -> None:
+            """``--trainer.logger false`` is a valid choice: a run without a logger has no learning-rate
+            curve to write, so the monitor is dropped instead of failing the run at its start."""
+            from lightning.pytorch.callbacks import LearningRateMonitor
+
+            trainer = getattr(self, "trainer", None)
+            if trainer is not None and not trainer.loggers:
+                trainer.callbacks[:] = [c for c in trainer.callbacks if not isinstance(c, LearningRateMonitor)]
 
         def _check_model_against_data(self) -> None:
             """Errors that would otherwise end a started run: image size, ``init_from`` weights."""

@@ -69,6 +69,14 @@ def test_fit_test_predict_on_synthetic_scenes(tmp_path, capsys):
     )
 
 
+def test_fit_without_a_logger_runs(tmp_path, capsys):
+    """``--trainer.logger false``: no learning-rate monitor to feed, and still checkpoints."""
+    cfg = write_config(tmp_path / "tiny.yaml", tiny_config(tmp_path / "run", synthetic_data()))
+    code, _, err = _run(["fit", "--config", str(cfg), "--trainer.logger", "false"], capsys)
+    assert code == 0, err
+    assert any(p.name == "last.ckpt" for p in (tmp_path / "run").rglob("*.ckpt"))
+
+
 @pytest.mark.real_data
 def test_fit_and_test_on_real_frames(tmp_path, capsys, data_root):
     data = {
