@@ -43,7 +43,6 @@ class _ZBuffer(NamedTuple):
     batch: torch.Tensor  # (M,) batch index of each owned pixel
     point: torch.Tensor  # (M,) index of the point that owns it
     key: torch.Tensor  # (M,) flat pixel index including the batch offset, b * H * W + row * W + col
-    winner: torch.Tensor | None  # (B, H, W) point index per pixel, -1 where empty (None: not built)
     pixel: torch.Tensor  # (B, N) flat pixel index of every point (0 where not inside)
 
 
@@ -58,9 +57,9 @@ def _zbuffer(
 ) -> _ZBuffer:
     """``pixel_inside``: :func:`pixel_indices` of ``uv`` when the caller has it already.
 
-    ``scratch``: an all-zero int64 ``(B * H * W,)`` buffer for the z-buffer test; the winner
-    image is then not built (``winner`` None: filling B * H * W longs with -1 is a large part
-    of a full scan's cost) and the entries the test touched are zeroed again on return.
+    ``scratch``: an optional all-zero int64 ``(B * H * W,)`` buffer for the z-buffer test (saves an
+    allocation); the entries the test touched are zeroed again on return. The owner image is not
+    built here: :func:`_winner_image` makes it from the returned lists where it is wanted.
     """
     B, N = inv_depth.shape
     pixel, inside = pixel_indices(uv, valid, height, width) if pixel_inside is None else pixel_inside
@@ -75,21 +74,19 @@ def _zbuffer(
     values = inv_depth.detach().reshape(-1).index_select(0, flat_index)
 
     size = B * height * width
+    owns = _nearest_per_pixel(key, values, point, N, size, scratch)
     if scratch is not None:
-        owns = _nearest_per_pixel(key, values, point, N, size, scratch)
         scratch.index_fill_(0, key, 0)
-        winner = None
-    else:
-        winner = torch.full((size,), -1, dtype=torch.long, device=inv_depth.device)
-        # The winner image is the float32 z-buffer's scratch: -1 lies below every packed key,
-        # and every pixel a candidate touched gets its owner's index below.
-        owns = _nearest_per_pixel(key, values, point, N, size, winner)
     kept = torch.nonzero(owns).squeeze(1)
     batch, point, key = batch.index_select(0, kept), point.index_select(0, kept), key.index_select(0, kept)
-    if winner is not None:
-        winner[key] = point
-        winner = winner.view(B, height, width)
-    return _ZBuffer(batch, point, key, winner, pixel)
+    return _ZBuffer(batch, point, key, pixel)
+
+
+def _winner_image(key: torch.Tensor, point: torch.Tensor, batch: int, height: int, width: int) -> torch.Tensor:
+    """``(B, H, W)`` long owner image from a z-buffer's lists ``key`` / ``point`` ``(M,)``, -1 where empty."""
+    winner = torch.full((batch * height * width,), -1, dtype=torch.long, device=key.device)
+    winner[key] = point
+    return winner.view(batch, height, width)
 
 
 def _nearest_per_pixel(
@@ -163,7 +160,8 @@ def render_inverse_depth(
     """
     check_shape("inv_depth", inv_depth, uv.shape[0], uv.shape[1])
     zb = _zbuffer(uv, inv_depth, valid, height, width)
-    return _depth_image(inv_depth, zb, height, width), zb.winner
+    winner = _winner_image(zb.key, zb.point, uv.shape[0], height, width)
+    return _depth_image(inv_depth, zb, height, width), winner
 
 
 def _take_points(per_point: torch.Tensor, batch: torch.Tensor, point: torch.Tensor) -> torch.Tensor:
@@ -232,9 +230,7 @@ class CalibrationTargets(NamedTuple):
     def winner(self) -> torch.Tensor:
         """``(B, H, W)`` long: index of the point owning each pixel, -1 if none."""
         B, _, H, W = self.mask.shape
-        winner = torch.full((B * H * W,), -1, dtype=torch.long, device=self.mask.device)
-        winner[self.owner_key] = self.owner_point
-        return winner.view(B, H, W)
+        return _winner_image(self.owner_key, self.owner_point, B, H, W)
 
 
 def render_calibration_targets(

@@ -88,7 +88,8 @@ def grey_pyramid(image: np.ndarray, levels: int) -> list[np.ndarray]:
     return out
 
 
-def _project(points: np.ndarray, T: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def project(points: np.ndarray, T: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels ``uv (N, 2)`` and depths ``z (N,)`` of ``points (N, 3)`` under ``T (4, 4)`` and ``K (3, 3)``."""
     cam = points @ T[:3, :3].T + T[:3, 3]
     z = cam[:, 2]
     uv = (cam @ K.T)[:, :2] / np.maximum(z, 1e-6)[:, None]
@@ -131,7 +132,7 @@ def prepare_view(frame: Frame, T_start: np.ndarray, levels: int = 4) -> FrameVie
     H, W = frame.image_size
     name = f"frame {frame.frame_id}"
     xyz = frame.points[:, :3].astype(np.float64)
-    uv, z = _project(xyz, T_start, frame.K)
+    uv, z = project(xyz, T_start, frame.K)
     inside = _within(uv, z, W, H, 0.0, 0.0)
     in_view = int(inside.sum())
     if in_view == 0:
