@@ -89,23 +89,27 @@ def test_recipe_stages_chain_through_init_from(tmp_path, capsys):
 
 
 def test_every_stage_renders_at_the_size_it_trains_and_evaluates(capsys):
-    """Stages 1-3 run at 128 x 416, stage 5 and the base config (the shipped model) at 192 x 624: in
+    """Stages 1-3 run at 128 x 416, stages 5-7 and the base config (the shipped model) at 192 x 624: in
     each, the training, validation and test scenes are rendered at the network's input size (a scene
     rendered at another size would be resized, and sparse depth must never be resampled)."""
     import pytest
     import yaml
 
+    stage5 = "configs/recipe/stage5_resolution.yaml"
     expected = {
-        None: [192, 624],
-        "configs/recipe/stage1_encoders.yaml": [128, 416],
-        "configs/recipe/stage2_full.yaml": [128, 416],
-        "configs/recipe/stage3_residual.yaml": [128, 416],
-        "configs/recipe/stage5_resolution.yaml": [192, 624],
+        (): [192, 624],
+        ("configs/recipe/stage1_encoders.yaml",): [128, 416],
+        ("configs/recipe/stage2_full.yaml",): [128, 416],
+        ("configs/recipe/stage3_residual.yaml",): [128, 416],
+        (stage5,): [192, 624],
+        (stage5, "configs/recipe/stage7_more_scenes.yaml"): [192, 624],  # stacked on stage 5
     }
-    for stage, size in expected.items():
-        argv = ["fit", "--config", "configs/synthetic_cpu.yaml"] + (["--config", stage] if stage else [])
+    for stages, size in expected.items():
+        argv = ["fit", "--config", "configs/synthetic_cpu.yaml"]
+        for stage in stages:
+            argv += ["--config", stage]
         with pytest.raises(SystemExit):
             main(argv + ["--print_config"])
         data = yaml.safe_load(capsys.readouterr().out)["data"]
         sizes = [data["image_size"]] + [data[split]["render_size"] for split in ("train", "val", "test")]
-        assert sizes == [size] * 4, (stage, sizes)
+        assert sizes == [size] * 4, (stages, sizes)
