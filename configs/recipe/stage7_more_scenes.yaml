@@ -7,9 +7,9 @@
 # Why: stages 5 and 6 were still improving at their end (validation E_t fell in every late
 # interval), and each fresh one-cycle schedule at lr 2e-4 first undid part of the previous
 # stage. Half the peak avoids that bump; the 2,048 scenes (seed 100: the first 1,024 are stage
-# 5's) keep the longer run from seeing each scene more than three times.
+# 5's) mean that stages 5-7 show the first 1,024 scenes about 6.5 times each instead of 8.5.
 trainer:
-  max_steps: 1536
+  max_steps: 1024
   val_check_interval: 256
   default_root_dir: runs/recipe/stage7
   logger:

@@ -10,6 +10,7 @@ from typing import Any
 import lightning as L
 from torch.utils.data import DataLoader
 
+from dxq_lightning.data.augment import PhotometricAugmentation
 from dxq_lightning.data.dataset import CalibrationDataset, collate_calibration, render_batch_targets
 from dxq_lightning.data.sources import SourceConfig, build_sources, check_source_config
 from dxq_lightning.geometry import axis_ranges
@@ -47,6 +48,9 @@ class DXQDataModule(L.LightningDataModule):
         predict_perturbed: if False, ``predict`` starts from each frame's own calibration
             (an own rig: no ground truth, nothing to perturb).
         max_points: cap on LiDAR points per sample (None: all points near the view).
+        augment: photometric changes of the *training* images (exposure, colour, gamma, noise,
+            blur; never geometry), e.g. ``--data.augment.p 0.8`` or a YAML block; ``None``: off.
+            See :class:`~dxq_lightning.data.augment.PhotometricAugmentation`.
         batch_size: samples per device and step.
         num_workers: DataLoader worker processes.
     """
@@ -68,6 +72,7 @@ class DXQDataModule(L.LightningDataModule):
         test_perturbations_csv: str | None = None,
         predict_perturbed: bool = True,
         max_points: int | None = None,
+        augment: PhotometricAugmentation | None = None,
         batch_size: int = 8,
         num_workers: int = 4,
     ) -> None:
@@ -115,6 +120,8 @@ class DXQDataModule(L.LightningDataModule):
         self.max_points = max_points
         self.batch_size = batch_size
         self.num_workers = num_workers
+        self.augment = augment
+        self._augmenter = augment.build() if augment is not None else None
         self.datasets: dict[str, CalibrationDataset] = {}
 
     def prepare_data(self) -> None:
@@ -173,6 +180,10 @@ class DXQDataModule(L.LightningDataModule):
     def on_after_batch_transfer(self, batch: dict[str, Any], dataloader_idx: int) -> dict[str, Any]:
         # Depth image and ground-truth flow are rendered here, on the device and batched; the
         # module has no batch hook of its own (Lightning warns when both could apply).
+        if self._augmenter is not None and self.trainer is not None and self.trainer.training:
+            # after the transfer, so it runs batched on the device; the targets depend on the
+            # image's size only, so the order does not matter
+            batch = {**batch, "image": self._augmenter(batch["image"])}
         return render_batch_targets(batch)
 
     def train_dataloader(self) -> DataLoader:
