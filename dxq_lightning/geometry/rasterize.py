@@ -82,6 +82,12 @@ def _zbuffer(
     return _ZBuffer(batch, point, key, pixel)
 
 
+def _flow_as_scratch(flow: torch.Tensor) -> torch.Tensor | None:
+    """A zeroed float32 flow image ``(..., 2, H, W)`` seen as an all-zero int64 ``(B * H * W,)`` z-buffer
+    scratch (8 bytes per pixel, one allocation less); ``None`` for float64, which needs two passes."""
+    return flow.view(-1).view(torch.int64) if flow.dtype == torch.float32 else None
+
+
 def _winner_image(key: torch.Tensor, point: torch.Tensor, batch: int, height: int, width: int) -> torch.Tensor:
     """``(B, H, W)`` long owner image from a z-buffer's lists ``key`` / ``point`` ``(M,)``, -1 where empty."""
     winner = torch.full((batch * height * width,), -1, dtype=torch.long, device=key.device)
@@ -265,9 +271,7 @@ def render_calibration_targets(
         valid_init = valid_init & point_mask
     pixel_inside = _pixel_indices_rows(u_init, v_init, valid_init, height, width)
     flow = u_init.new_zeros(B, 2, height, width)
-    # The zeroed flow image (8 bytes per pixel in float32) doubles as the z-buffer's int64 scratch.
-    scratch = flow.view(-1).view(torch.int64) if flow.dtype == torch.float32 else None
-    zb = _zbuffer(None, inv_init, valid_init, height, width, pixel_inside, scratch)
+    zb = _zbuffer(None, inv_init, valid_init, height, width, pixel_inside, _flow_as_scratch(flow))
     depth = _depth_image(inv_init, zb, height, width)
 
     # Only the pixel owners are projected under T_gt, and they get a flow where they are also in
@@ -447,14 +451,10 @@ def _render_one(points, P_init, P_gt, height, width, depth, flow, mask, point_ma
     key = torch.where(inside, row * width + col, 0.0).long()
     inv = torch.where(inside, inv, 0.0)
     size = height * width
-    if inv.dtype == torch.float32:
-        # The zeroed flow image (8 bytes per pixel) doubles as the z-buffer's int64 scratch;
-        # the entries the z-buffer touched are zeroed again before the flow is written.
-        scratch = flow.view(torch.int64).view(size)
-        owns = _nearest_per_pixel(key, inv, point, points.shape[0], size, scratch)
+    scratch = _flow_as_scratch(flow)
+    owns = _nearest_per_pixel(key, inv, point, points.shape[0], size, scratch)
+    if scratch is not None:  # zeroed again before the flow is written
         scratch.index_fill_(0, key, 0)
-    else:
-        owns = _nearest_per_pixel(key, inv, point, points.shape[0], size)
     owner = torch.nonzero(owns & inside).squeeze(1)
     key, inv = key.index_select(0, owner), inv.index_select(0, owner)
     depth.scatter_(0, key, inv)
