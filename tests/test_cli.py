@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import subprocess
 import sys
 
@@ -75,6 +76,25 @@ def test_fit_without_a_logger_runs(tmp_path, capsys):
     code, _, err = _run(["fit", "--config", str(cfg), "--trainer.logger", "false"], capsys)
     assert code == 0, err
     assert any(p.name == "last.ckpt" for p in (tmp_path / "run").rglob("*.ckpt"))
+
+
+def test_test_under_bf16_mixed_precision_runs_and_keeps_the_geometry_exact(tiny_trained_run, tmp_path, capsys):
+    """``--trainer.precision bf16-mixed``: the network runs in bfloat16, the rendering and the pose
+    layer do not, so the initial errors (ground truth and perturbations only) match float32's to
+    the printed digit and the calibrated ones are finite."""
+    cfg, ckpt = tiny_trained_run
+    rows = {}
+    for precision in ("32-true", "bf16-mixed"):
+        root = tmp_path / precision
+        argv = ["test", "--config", str(cfg), "--ckpt_path", str(ckpt), "--trainer.precision", precision]
+        code, out, err = _run(argv + ["--trainer.default_root_dir", str(root)], capsys)
+        assert code == 0, err
+        assert "| calibrated | Mean |" in out
+        rows[precision] = list(csv.DictReader(next(root.rglob("test_frames.csv")).open()))
+    assert len(rows["bf16-mixed"]) == len(rows["32-true"]) > 0
+    for full, mixed in zip(rows["32-true"], rows["bf16-mixed"]):
+        assert mixed["initial_E_r"] == full["initial_E_r"] and mixed["initial_E_t"] == full["initial_E_t"]
+        assert all(math.isfinite(float(mixed[k])) for k in ("calibrated_E_r", "calibrated_E_t"))
 
 
 @pytest.mark.real_data

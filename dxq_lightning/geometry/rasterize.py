@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import torch
@@ -239,6 +240,20 @@ class CalibrationTargets(NamedTuple):
         return _winner_image(self.owner_key, self.owner_point, B, H, W)
 
 
+def _autocast_off(render):
+    """Run a renderer with autocast disabled: under mixed precision a float16 / bfloat16 matmul
+    would move the projections by whole pixels (bfloat16 keeps 8 bits: at u = 600 a step is 4 px)
+    and index pixels off the image. Rendering is pixel bookkeeping, not a learnt op."""
+
+    @functools.wraps(render)
+    def wrapped(points, *args, **kwargs):
+        with torch.autocast(device_type=points.device.type, enabled=False):
+            return render(points, *args, **kwargs)
+
+    return wrapped
+
+
+@_autocast_off
 def render_calibration_targets(
     points: torch.Tensor,
     K: torch.Tensor,
@@ -369,6 +384,7 @@ class DepthAndFlow(NamedTuple):
 _CULL_MARGIN_PX = 1.0
 
 
+@_autocast_off
 def render_depth_and_flow(
     points: torch.Tensor,
     K: torch.Tensor,
