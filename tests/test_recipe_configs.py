@@ -102,7 +102,8 @@ def test_every_stage_renders_at_the_size_it_trains_and_evaluates(capsys):
         ("configs/recipe/stage2_full.yaml",): [128, 416],
         ("configs/recipe/stage3_residual.yaml",): [128, 416],
         (stage5,): [192, 624],
-        (stage5, "configs/recipe/stage7_more_scenes.yaml"): [192, 624],  # stacked on stage 5
+        (stage5, "configs/recipe/stage6_longer.yaml"): [192, 624],  # stacked on stage 5
+        (stage5, "configs/recipe/stage7_more_scenes.yaml"): [192, 624],
     }
     for stages, size in expected.items():
         argv = ["fit", "--config", "configs/synthetic_cpu.yaml"]
