@@ -6,6 +6,7 @@ import csv
 
 import numpy as np
 import pytest
+import torch
 import yaml
 from test_calibration_cli import checkpoint, write_rig  # noqa: F401 -- checkpoint is a fixture
 
@@ -19,7 +20,13 @@ SMALL = {"image_size": (64, 208), "max_points": 3000, "overlays": 0, "progress":
 def test_a_drive_folder_calibrates_like_the_root_with_date_and_drive(checkpoint, data_root, tmp_path, capsys):
     drive = data_root / "kitti_raw" / "2011_09_26" / "2011_09_26_drive_unknown_sync"
     perturb = [0.04, 0.0, -0.02, 1.0, 0.5, -1.5]
-    run = calibrate(drive, tmp_path / "lib", checkpoint, frames=3, perturb=perturb, **SMALL)
+    # one thread, as the command line's --threads 1 below: float32 sums depend on the thread count
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        run = calibrate(drive, tmp_path / "lib", checkpoint, frames=3, perturb=perturb, **SMALL)
+    finally:
+        torch.set_num_threads(threads)
     assert isinstance(run, CalibrationRun) and run.extrinsic.shape == (4, 4)
     doc = yaml.safe_load((tmp_path / "lib" / "extrinsic.yaml").read_text())
     np.testing.assert_allclose(run.extrinsic, np.array(doc["T_cam_lidar"]), atol=1e-12)

@@ -12,6 +12,7 @@ import torch
 from dxq_lightning.cli import main
 from dxq_lightning.data.augment import PhotometricAugmentation
 from dxq_lightning.data.datamodule import DXQDataModule
+from dxq_lightning.data.dataset import collate_calibration
 from dxq_lightning.data.sources import SourceConfig
 from dxq_lightning.training import DXQNetModule
 
@@ -110,8 +111,6 @@ def _datamodule(augment):
 def test_the_geometry_is_untouched_and_only_training_batches_change():
     dm = _datamodule(PhotometricAugmentation(p=1.0))
     dm.setup("fit")
-    from dxq_lightning.data.dataset import collate_calibration
-
     batch = collate_calibration([dm.dataset("train")[i] for i in range(2)])
     dm.trainer = SimpleNamespace(training=False)
     plain = dm.on_after_batch_transfer(dict(batch), 0)
@@ -129,8 +128,6 @@ def test_the_geometry_is_untouched_and_only_training_batches_change():
 def test_off_by_default_draws_nothing_from_the_random_generator():
     dm = _datamodule(None)
     dm.setup("fit")
-    from dxq_lightning.data.dataset import collate_calibration
-
     batch = collate_calibration([dm.dataset("train")[0]])
     dm.trainer = SimpleNamespace(training=True)
     state = torch.get_rng_state()
