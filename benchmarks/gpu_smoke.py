@@ -7,7 +7,7 @@ peak memory and the learning curve. Nothing depends on it; the tests run it on t
     python benchmarks/gpu_smoke.py --out runs/gpu_smoke                      # CUDA, paper size, 16-mixed
     python benchmarks/gpu_smoke.py --out runs/gpu_smoke --devices 2          # + DDP on two GPUs
     python benchmarks/gpu_smoke.py --accelerator cpu --size small --precision 32-true \\
-        --image-size 64 208 --frames 4 --val-frames 2 --steps 4 --iterations 2 --out /tmp/smoke
+        --image-size 64 208 --frames 4 --val-frames 2 --steps 4 --iterations 2 --out runs/gpu_smoke_cpu
 
 Prints: the device, the precision, steps done, seconds per step and samples per second (steps
 after the first ``--warmup`` ones, which include cuDNN's autotuning and the allocator's growth),
@@ -109,10 +109,11 @@ def main(argv=None) -> int:
     )  # fmt: skip
     timer = StepTimer()
     logger = CSVLogger(str(args.out), name="csv")
+    steps_per_epoch = max(1, args.frames // (args.batch_size * args.devices))
     trainer = L.Trainer(
         accelerator=args.accelerator, devices=args.devices, precision=args.precision,
         strategy="ddp" if args.devices > 1 else "auto", max_steps=args.steps,
-        max_time={"minutes": args.minutes}, val_check_interval=min(args.val_every, max(1, args.frames // (args.batch_size * args.devices))),
+        max_time={"minutes": args.minutes}, val_check_interval=min(args.val_every, steps_per_epoch),
         check_val_every_n_epoch=None, logger=logger, log_every_n_steps=max(1, args.val_every // 10),
         enable_checkpointing=False, enable_progress_bar=False, callbacks=[timer],
     )  # fmt: skip
@@ -123,14 +124,15 @@ def main(argv=None) -> int:
 
 
 def report(args, trainer, timer: StepTimer, metrics: Path) -> None:
-    device = torch.cuda.get_device_name() if torch.cuda.is_available() and args.accelerator != "cpu" else "CPU"
+    on_gpu = torch.cuda.is_available() and args.accelerator != "cpu"
+    device = torch.cuda.get_device_name() if on_gpu else "CPU"
     timed = timer.seconds[args.warmup :] or timer.seconds
     per_step = sum(timed) / max(len(timed), 1)
     print(f"device: {device} x {args.devices}, precision {args.precision}, model {args.size}, "
           f"{args.iterations} iterations, {args.image_size[0]} x {args.image_size[1]}, batch {args.batch_size}/device")  # fmt: skip
     print(f"steps: {trainer.global_step} in {sum(timer.seconds):.0f} s; {per_step:.3f} s/step over {len(timed)} "
           f"steps = {args.batch_size * args.devices / per_step:.1f} samples/s")  # fmt: skip
-    if torch.cuda.is_available() and args.accelerator != "cpu":
+    if on_gpu:
         print(f"peak GPU memory (rank 0): {torch.cuda.max_memory_allocated() / 1024**3:.2f} GiB")
     rows = list(csv.DictReader(metrics.open())) if metrics.is_file() else []
     print("\n| step | train_loss | train_epe | val_E_t_mean (cm) | val_E_r_mean (deg) |\n|---:|---:|---:|---:|---:|")

@@ -120,7 +120,6 @@ class DXQDataModule(L.LightningDataModule):
         self.max_points = max_points
         self.batch_size = batch_size
         self.num_workers = num_workers
-        self.augment = augment
         self._augmenter = augment.build() if augment is not None else None
         self.datasets: dict[str, CalibrationDataset] = {}
 
