@@ -89,7 +89,7 @@ def test_recipe_stages_chain_through_init_from(tmp_path, capsys):
 
 
 def test_every_stage_renders_at_the_size_it_trains_and_evaluates(capsys):
-    """Stages 1-3 run at 128 x 416, stages 5-7 and the base config (the shipped model) at 192 x 624: in
+    """Stages 1-3 run at 128 x 416, stages 5-7 and the base config at 192 x 624, stage 8 at 256 x 832: in
     each, the training, validation and test scenes are rendered at the network's input size (a scene
     rendered at another size would be resized, and sparse depth must never be resampled)."""
     import pytest
@@ -104,6 +104,7 @@ def test_every_stage_renders_at_the_size_it_trains_and_evaluates(capsys):
         (stage5,): [192, 624],
         (stage5, "configs/recipe/stage6_longer.yaml"): [192, 624],  # stacked on stage 5
         (stage5, "configs/recipe/stage7_more_scenes.yaml"): [192, 624],
+        (stage5, "configs/recipe/stage8_resolution256.yaml"): [256, 832],
     }
     for stages, size in expected.items():
         argv = ["fit", "--config", "configs/synthetic_cpu.yaml"]
