@@ -82,6 +82,7 @@ def test_list_of_sources_is_read_as_one(data_root):
         (SourceConfig(kind="kitti_raw", root=".", sequences=["0001"]), r"needs 'date'"),
         (SourceConfig(kind="synthetic", num_frames=0), r"num_frames: must be >= 1"),
         (SourceConfig(kind="synthetic", repeat=0), r"repeat: must be >= 1"),
+        (SourceConfig(kind="synthetic", workers=0), r"data\.train\.workers: must be >= 1"),
         (
             SourceConfig(kind="synthetic", rig_rotation_deg=12.0),
             r"data\.train\.rig_rotation_deg: must be within",

@@ -459,6 +459,34 @@ def test_depth_camera_image_encodes_the_camera_depth_and_changes_nothing_else(tm
         check_source_config(SourceConfig(kind="synthetic", camera_image="clay"), "data.train")
 
 
+def test_a_synthetic_cache_written_by_two_processes_holds_the_same_files(tmp_path):
+    from dxq_lightning.data.sources import SourceConfig, build_source
+
+    def cache(name, workers):
+        cfg = SourceConfig(
+            kind="synthetic", root=str(tmp_path / name), num_frames=3, seed=8, render_size=[48, 160], workers=workers
+        )
+        build_source(cfg)
+        split = tmp_path / name / "training"
+        return {p.relative_to(split).as_posix(): p.read_bytes() for p in sorted(split.rglob("*")) if p.is_file()}
+
+    one, two = cache("one", 1), cache("two", 2)
+    assert len(one) == 9 and one == two
+    # the cache is a complete, reusable set: its marker is the same and a second build writes nothing
+    assert (tmp_path / "one/COMPLETE").read_text() == (tmp_path / "two/COMPLETE").read_text()
+    stamp = (tmp_path / "two/training/velodyne/000002.bin").stat().st_mtime_ns
+    build_source(SourceConfig(kind="synthetic", root=str(tmp_path / "two"), num_frames=3, seed=8, render_size=[48, 160]))
+    assert (tmp_path / "two/training/velodyne/000002.bin").stat().st_mtime_ns == stamp
+
+
+def test_writer_workers_need_a_sequence_and_a_positive_count(tmp_path):
+    scenes = SyntheticScenes(2, seed=1, image_size=SMALL, scan="fov")
+    with pytest.raises(ValueError, match="workers must be >= 1"):
+        write_kitti_object(scenes, tmp_path / "a", workers=0)
+    with pytest.raises(ValueError, match="needs a sequence"):
+        write_kitti_object(iter([scenes[0]]), tmp_path / "b", workers=2)
+
+
 def test_make_synthetic_writes_depth_images_on_request(tmp_path):
     out = tmp_path / "depth"
     args = ["--out", str(out), "--frames", "1", "--seed", "3", "--image-size", "48", "160", "--fov-scan"]

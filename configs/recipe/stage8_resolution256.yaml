@@ -31,6 +31,7 @@ data:
     scan: fov
     rig_rotation_deg: 3.0
     root: runs/recipe/data/train256
+    workers: 2                  # the first run writes the 1,024 scenes with 2 processes (6.5 min)
   val:
     kind: synthetic
     num_frames: 16

@@ -58,6 +58,8 @@ class SourceConfig:
         start, stop, step: keep frames ``[start:stop:step]`` of the source (a Python slice).
         repeat: list every frame this many times (ids ``<id>#<k>``), so that a small test set
             is evaluated under several fixed perturbations.
+        workers: ``synthetic`` with a ``root``: processes that write the cache the first time
+            (the files are the same for any count; 1 writes on the main process).
     """
 
     kind: SourceKind
@@ -77,6 +79,7 @@ class SourceConfig:
     stop: int | None = None
     step: int = 1
     repeat: int = 1
+    workers: int = 1
 
 
 class ConcatFrames:
@@ -167,6 +170,8 @@ def check_source_config(cfg: SourceConfig, name: str) -> None:
         raise ValueError(f"{name}.num_frames: must be >= 1, got {cfg.num_frames}")
     if cfg.repeat < 1:
         raise ValueError(f"{name}.repeat: must be >= 1, got {cfg.repeat}")
+    if cfg.workers < 1:
+        raise ValueError(f"{name}.workers: must be >= 1, got {cfg.workers}")
     if cfg.render_size is not None and len(cfg.render_size) != 2:
         raise ValueError(f"{name}.render_size: expected [H, W], got {cfg.render_size}")
     if cfg.rig_rotation_deg is not None and not 0.0 <= cfg.rig_rotation_deg <= 10.0:
@@ -234,6 +239,6 @@ def _synthetic_source(cfg: SourceConfig) -> Sequence[Frame]:
     if not marker.is_file() or marker.read_text() != recipe:
         # Written once (DXQDataModule.prepare_data does this on rank 0) and read back; the
         # marker records the recipe, so a changed config regenerates instead of reusing.
-        write_kitti_object(scenes, root, overwrite=True)
+        write_kitti_object(scenes, root, overwrite=True, workers=cfg.workers)
         marker.write_text(recipe)
     return KittiObject(root, split="training")

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from multiprocessing import get_context
 from pathlib import Path
 
 from tqdm import tqdm
@@ -13,7 +12,7 @@ from dxq_lightning.data.errors import DataError
 from dxq_lightning.data.synthetic.camera import CAMERA_IMAGES
 from dxq_lightning.data.synthetic.generator import SyntheticScenes
 from dxq_lightning.data.synthetic.rig import RIG_ROTATION_DEG
-from dxq_lightning.data.synthetic.writer import prepare_output, write_frame, write_metadata
+from dxq_lightning.data.synthetic.writer import write_kitti_object
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -68,20 +67,6 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-_SCENES: SyntheticScenes | None = None
-_SPLIT_DIR: Path | None = None
-
-
-def _init_worker(scenes: SyntheticScenes, split_dir: Path) -> None:
-    global _SCENES, _SPLIT_DIR
-    _SCENES, _SPLIT_DIR = scenes, split_dir
-
-
-def _write_one(index: int) -> int:
-    write_frame(_SCENES[index], _SPLIT_DIR, f"{index:06d}")
-    return index
-
-
 def make_synthetic_main(argv: list[str]) -> int:
     """Run ``dxq make-synthetic`` with the arguments after the sub-command; returns the exit code."""
     parser = _parser()
@@ -94,11 +79,6 @@ def make_synthetic_main(argv: list[str]) -> int:
         parser.error(f"--workers must be >= 1, got {args.workers}")
     if not 0.0 <= args.rig_rotation_deg <= 10.0:
         parser.error(f"--rig-rotation-deg must be within [0, 10], got {args.rig_rotation_deg}")
-    try:
-        split_dir = prepare_output(args.out, args.split, overwrite=args.overwrite)
-    except DataError as err:
-        sys.stderr.write(f"dxq make-synthetic: error: {err}\n")
-        return 2
     scenes = SyntheticScenes(
         args.frames,
         seed=args.seed,
@@ -108,16 +88,13 @@ def make_synthetic_main(argv: list[str]) -> int:
         rig_rotation_deg=args.rig_rotation_deg,
         camera_image=args.camera_image,
     )
-    with tqdm(total=args.frames, desc="make-synthetic", unit="frame") as bar:
-        if args.workers == 1:
-            _init_worker(scenes, split_dir)
-            for i in range(args.frames):
-                _write_one(i)
-                bar.update(1)
-        else:
-            with get_context("spawn").Pool(args.workers, _init_worker, (scenes, split_dir)) as pool:
-                for _ in pool.imap_unordered(_write_one, range(args.frames)):
-                    bar.update(1)
-    write_metadata(scenes, args.out, args.split, args.frames)
+    try:
+        with tqdm(total=args.frames, desc="make-synthetic", unit="frame") as bar:
+            split_dir = write_kitti_object(
+                scenes, args.out, args.split, args.overwrite, lambda _: bar.update(1), args.workers
+            )
+    except DataError as err:
+        sys.stderr.write(f"dxq make-synthetic: error: {err}\n")
+        return 2
     sys.stderr.write(f"wrote {args.frames} synthetic frames to {split_dir}\n")
     return 0

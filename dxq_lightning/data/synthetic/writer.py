@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable, Iterable, Sequence
+from multiprocessing import get_context
 from pathlib import Path
 
 import cv2
@@ -93,6 +94,7 @@ def write_kitti_object(
     split: str = "training",
     overwrite: bool = False,
     on_frame: Callable[[int], None] | None = None,
+    workers: int = 1,
 ) -> Path:
     """Write a Frame source to ``root`` in the KITTI object layout.
 
@@ -105,20 +107,50 @@ def write_kitti_object(
         root: dataset root to create.
         split: split folder name.
         overwrite: allow a non-empty ``root`` (its old frames of ``split`` are removed).
-        on_frame: called with the frame number after each frame is written (progress bars).
+        on_frame: called with the frame number after each frame is written (progress bars;
+            with ``workers > 1`` in the order the frames finish).
+        workers: processes that make and write the frames. Above 1, ``frames`` must be a
+            picklable sequence (such as :class:`SyntheticScenes`, whose frames are made on
+            access): each process makes its own frames, so the files are the same for any count.
 
     Returns:
         The split folder.
     """
+    if int(workers) < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    if workers > 1 and not isinstance(frames, Sequence):
+        raise ValueError("workers > 1 needs a sequence of frames (an iterable is read once, in order)")
     split_dir = prepare_output(root, split, overwrite)
-    count = 0
-    for i, frame in enumerate(frames):
-        write_frame(frame, split_dir, f"{i:06d}")
-        count += 1
-        if on_frame is not None:
-            on_frame(i)
+    if workers == 1:
+        count = 0
+        for i, frame in enumerate(frames):
+            write_frame(frame, split_dir, f"{i:06d}")
+            count += 1
+            if on_frame is not None:
+                on_frame(i)
+    else:
+        count = len(frames)
+        # spawn, not fork: the parent may hold torch threads, which a forked child inherits badly
+        with get_context("spawn").Pool(int(workers), _init_worker, (frames, split_dir)) as pool:
+            for i in pool.imap_unordered(_write_one, range(count)):
+                if on_frame is not None:
+                    on_frame(i)
     write_metadata(frames, root, split, count)
     return split_dir
+
+
+_WORKER_FRAMES: Sequence[Frame] | None = None
+_WORKER_SPLIT_DIR: Path | None = None
+
+
+def _init_worker(frames: Sequence[Frame], split_dir: Path) -> None:
+    global _WORKER_FRAMES, _WORKER_SPLIT_DIR
+    _WORKER_FRAMES, _WORKER_SPLIT_DIR = frames, split_dir
+
+
+def _write_one(index: int) -> int:
+    write_frame(_WORKER_FRAMES[index], _WORKER_SPLIT_DIR, f"{index:06d}")
+    return index
 
 
 def write_metadata(frames: object, root: str | Path, split: str, count: int) -> Path:
