@@ -1,5 +1,5 @@
 # The embedded default: procedural LiDAR-camera street scenes (dxq_lightning.data.synthetic), the
-# small DXQ-Net at 192 x 624 (the shipped model's size), and a held-out test set. No dataset, no GPU,
+# small DXQ-Net at 256 x 832 (the shipped model's size), and a held-out test set. No dataset, no GPU,
 # no download.
 #
 # The README's main job tests the shipped model on the held-out scenes (about a minute):
@@ -8,13 +8,13 @@
 #
 # The shipped model was trained from scratch by the recipe in checkpoints/README.md, which stacks a
 # stage config on this file (configs/recipe/stage*.yaml, hours on 2 CPU cores): stages 1-3 at
-# 128 x 416, stage 5 at 192 x 624. On its own, `dxq fit --config configs/synthetic_cpu.yaml` is a
+# 128 x 416, stages 5-7 at 192 x 624, stage 8 at 256 x 832. On its own, `dxq fit --config configs/synthetic_cpu.yaml` is a
 # short from-scratch run (5 epochs of 256 scenes cached under runs/synthetic_cpu/data), too short
 # to learn the horizontal flow; it has not been timed at this size.
 #
 # Differences from the paper's recipe, all for CPU-scale training (docs/design.md §8):
-#   - the small network (1.5 M parameters) at 192 x 624 with 6 GRU iterations (stages 1-3 of the
-#     recipe at 128 x 416);
+#   - the small network (1.5 M parameters) at 256 x 832 with 6 GRU iterations (stages 1-3 of the
+#     recipe at 128 x 416, stages 5-7 at 192 x 624);
 #   - every LiDAR point in view (max_points: null) and a 3 x 3 depth max filter (depth_dilation):
 #     a random subset of a few thousand points makes the depth image speckle;
 #   - beta-NLL (nll_beta: 1) so the flow gets the plain L1 gradient while sigma is learnt;
@@ -26,8 +26,9 @@
 #     about a third even for perfect flow;
 #   - inference_weighting: weighted: the pose layer weights the points by 1/sigma^2 at inference
 #     too, as in training, instead of the paper's 0.5 gate (better on the validation scenes);
-#   - refinement_rounds: 2: evaluation runs the network again from the first round's estimate
-#     (stages 3 and 5 of the recipe train on such residual errors, data.residual_fraction);
+#   - refinement_rounds: 4: evaluation runs the network again from each round's estimate
+#     (stages 3 and 5-8 of the recipe train on such residual errors, data.residual_fraction;
+#     chosen on the validation scenes: each round lowers E_t a little, mostly the lateral axis);
 #   - learning rate 4e-4 instead of 3e-5 (thousands of steps, not 80 epochs).
 #
 # Every scene's true camera is turned by N(0, 3 deg) per axis about the nominal rig
@@ -55,7 +56,7 @@ model:
   pose_weight: 10.0
   pose_prior_strength: 0.3        # the shipped model's inference setting (stage 2 trains with 0.1)
   inference_weighting: weighted   # GN weights 1/sigma^2 at inference too, as in training
-  refinement_rounds: 2            # evaluation: a second round from the first round's estimate
+  refinement_rounds: 4            # evaluation: three more rounds, each from the previous estimate
   depth_dilation: 3
   feature_loss_weight: 0.5
   gn_iterations: 10
@@ -69,25 +70,25 @@ data:
     kind: synthetic
     num_frames: 256
     seed: 100
-    render_size: [192, 624]
+    render_size: [256, 832]
     scan: fov
     rig_rotation_deg: 3.0
-    root: runs/synthetic_cpu/data/train_192x624   # cache: generated once, reused by later runs
+    root: runs/synthetic_cpu/data/train_256x832   # cache: generated once, reused by later runs
   val:
     kind: synthetic
     num_frames: 16
     seed: 200
-    render_size: [192, 624]
+    render_size: [256, 832]
     scan: fov
     rig_rotation_deg: 3.0
   test:
     kind: synthetic
     num_frames: 32
     seed: 300
-    render_size: [192, 624]
+    render_size: [256, 832]
     scan: fov
     rig_rotation_deg: 3.0
-  image_size: [192, 624]
+  image_size: [256, 832]
   max_translation: 0.10
   max_rotation_deg: 5.0
   test_seed: 0

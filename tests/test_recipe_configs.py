@@ -89,29 +89,34 @@ def test_recipe_stages_chain_through_init_from(tmp_path, capsys):
 
 
 def test_every_stage_renders_at_the_size_it_trains_and_evaluates(capsys):
-    """Stages 1-3 run at 128 x 416, stages 5-7 and the base config at 192 x 624, stage 8 at 256 x 832: in
-    each, the training, validation and test scenes are rendered at the network's input size (a scene
-    rendered at another size would be resized, and sparse depth must never be resampled)."""
+    """Stages 1-3 run at 128 x 416, 5-7 at 192 x 624, stage 8 and the base config (the shipped model) at
+    256 x 832: in each, the training, validation and test scenes are rendered at the network's input
+    size (a scene rendered at another size would be resized, and sparse depth must never be resampled),
+    and validation runs the refinement rounds the stage ran with."""
     import pytest
     import yaml
 
     stage5 = "configs/recipe/stage5_resolution.yaml"
+    # (input size, refinement rounds at evaluation): stages 1-2 ran with one round, 3-8 with two;
+    # the base config evaluates the shipped model with four
     expected = {
-        (): [192, 624],
-        ("configs/recipe/stage1_encoders.yaml",): [128, 416],
-        ("configs/recipe/stage2_full.yaml",): [128, 416],
-        ("configs/recipe/stage3_residual.yaml",): [128, 416],
-        (stage5,): [192, 624],
-        (stage5, "configs/recipe/stage6_longer.yaml"): [192, 624],  # stacked on stage 5
-        (stage5, "configs/recipe/stage7_more_scenes.yaml"): [192, 624],
-        (stage5, "configs/recipe/stage8_resolution256.yaml"): [256, 832],
+        (): ([256, 832], 4),
+        ("configs/recipe/stage1_encoders.yaml",): ([128, 416], 1),
+        ("configs/recipe/stage2_full.yaml",): ([128, 416], 1),
+        ("configs/recipe/stage3_residual.yaml",): ([128, 416], 2),
+        (stage5,): ([192, 624], 2),
+        (stage5, "configs/recipe/stage6_longer.yaml"): ([192, 624], 2),  # stacked on stage 5
+        (stage5, "configs/recipe/stage7_more_scenes.yaml"): ([192, 624], 2),
+        (stage5, "configs/recipe/stage8_resolution256.yaml"): ([256, 832], 2),
     }
-    for stages, size in expected.items():
+    for stages, (size, rounds) in expected.items():
         argv = ["fit", "--config", "configs/synthetic_cpu.yaml"]
         for stage in stages:
             argv += ["--config", stage]
         with pytest.raises(SystemExit):
             main(argv + ["--print_config"])
-        data = yaml.safe_load(capsys.readouterr().out)["data"]
+        config = yaml.safe_load(capsys.readouterr().out)
+        data = config["data"]
         sizes = [data["image_size"]] + [data[split]["render_size"] for split in ("train", "val", "test")]
         assert sizes == [size] * 4, (stages, sizes)
+        assert config["model"]["refinement_rounds"] == rounds, stages

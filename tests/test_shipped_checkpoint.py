@@ -17,7 +17,7 @@ def test_shipped_checkpoint_is_a_small_safe_release():
     checkpoint = torch.load(CHECKPOINT, map_location="cpu", weights_only=True)
     assert "optimizer_states" not in checkpoint
     assert checkpoint["hyper_parameters"]["size"] == "small"
-    assert checkpoint["hyper_parameters"]["refinement_rounds"] == 2  # stage 3 was trained for a second round
+    assert checkpoint["hyper_parameters"]["refinement_rounds"] == 4  # chosen on the validation scenes
 
 
 def test_shipped_checkpoint_corrects_held_out_scenes(tmp_path, capsys):
@@ -45,5 +45,5 @@ def test_shipped_checkpoint_corrects_held_out_scenes(tmp_path, capsys):
     assert mean("calibrated_E_yaw") < 0.5 * mean("initial_E_yaw")
     better = sum(float(r["calibrated_E_r"]) < float(r["initial_E_r"]) for r in rows)
     assert better >= 5
-    # the translation is lowered too, though far less (README: the open work)
-    assert mean("calibrated_E_t") < mean("initial_E_t")
+    # the translation at least a third lower on average (the held-out test sets: about half)
+    assert mean("calibrated_E_t") < (2 / 3) * mean("initial_E_t")

@@ -26,6 +26,7 @@ model:
   feature_warmup_steps: 2500
   lr: 1.0e-3
   panel_every_n_steps: 0
+  refinement_rounds: 1          # validation as in the run (the base config now evaluates 4 rounds)
 data:
   train:
     kind: synthetic

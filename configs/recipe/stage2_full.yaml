@@ -25,6 +25,7 @@ model:
   inference_weighting: gated   # validation as in the run that made the shipped model (its release sets weighted)
   lr: 4.0e-4
   panel_every_n_steps: 200
+  refinement_rounds: 1          # validation as in the run (the base config now evaluates 4 rounds)
 data:
   train:
     kind: synthetic
