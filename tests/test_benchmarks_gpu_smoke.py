@@ -18,7 +18,9 @@ def test_a_tiny_bf16_run_reports_its_steps_throughput_and_curve(tmp_path, capsys
     out = capsys.readouterr().out
     assert "precision bf16-mixed" in out and "steps: 4 in" in out and "over 3 steps" in out  # 4 minus 1 warm-up
     per_step, samples = (float(x) for x in out.split("s/step")[0].split()[-1:] + [out.split("= ")[1].split()[0]])
-    assert samples == pytest.approx(2 / per_step, rel=0.02)  # batch 2, one device
+    # batch 2, one device; samples/s is printed with one decimal and s/step with three (a slow, loaded
+    # machine makes a step take about a second, where that rounding alone is a few per cent)
+    assert samples == pytest.approx(2 / per_step, rel=0.02, abs=0.06)
     rows = list(csv.DictReader(next(tmp_path.rglob("metrics.csv")).open()))
     logged = [r for r in rows if r.get("val_E_r_mean")]
     assert len(logged) == 2  # validated after steps 2 and 4
