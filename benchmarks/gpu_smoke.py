@@ -29,7 +29,6 @@ from lightning.pytorch.loggers import CSVLogger
 
 from dxq_lightning.data.datamodule import DXQDataModule
 from dxq_lightning.data.sources import SourceConfig
-from dxq_lightning.data.synthetic.cli import make_synthetic_main
 from dxq_lightning.training import DXQNetModule
 
 
@@ -51,16 +50,6 @@ class StepTimer(L.Callback):
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
         self._sync(pl_module)
         self.seconds.append(time.perf_counter() - self._start)
-
-
-def make_scenes(root: Path, frames: int, seed: int, size: tuple[int, int], workers: int) -> Path:
-    """Procedural scenes in the KITTI object layout (all cores), reused when already there."""
-    if not (root / "training" / "velodyne").is_dir():
-        argv = ["--out", str(root), "--frames", str(frames), "--seed", str(seed), "--fov-scan"]
-        argv += ["--image-size", str(size[0]), str(size[1]), "--rig-rotation-deg", "3", "--workers", str(workers)]
-        if make_synthetic_main(argv) != 0:
-            raise SystemExit(f"gpu_smoke: could not write the scenes to {root}")
-    return root
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -92,14 +81,16 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     size = tuple(args.image_size)
     workers = max(1, (os.cpu_count() or 2) - 1)
-    train_root = make_scenes(args.out / "train", args.frames, 100, size, workers)
-    val_root = make_scenes(args.out / "val", args.val_frames, 200, size, workers)
 
-    def source(root: Path) -> SourceConfig:
-        return SourceConfig(kind="kitti_object", root=str(root), split="training")
+    def scenes(name: str, frames: int, seed: int) -> SourceConfig:
+        # the data module writes the cache once, on all but one core, and reuses it (its COMPLETE marker)
+        return SourceConfig(
+            kind="synthetic", root=str(args.out / name), num_frames=frames, seed=seed, render_size=list(size),
+            scan="fov", rig_rotation_deg=3.0, workers=workers,
+        )  # fmt: skip
 
     data = DXQDataModule(
-        train=source(train_root), val=source(val_root), image_size=size, batch_size=args.batch_size,
+        train=scenes("train", args.frames, 100), val=scenes("val", args.val_frames, 200), image_size=size, batch_size=args.batch_size,
         num_workers=min(workers, 8), max_rotation_deg=5.0, max_translation=0.10,
     )  # fmt: skip
     L.seed_everything(0, workers=True)
