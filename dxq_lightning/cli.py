@@ -85,7 +85,7 @@ def _lightning_cli_class():
     from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint
     from lightning.pytorch.cli import LightningCLI
 
-    from dxq_lightning.training.callbacks import PredictionWriter
+    from dxq_lightning.training.callbacks import LastCheckpoint, PredictionWriter
 
     class DXQLightningCLI(LightningCLI):
         """LightningCLI with DXQ-Net defaults, fail-fast config errors and printed test tables.
@@ -147,9 +147,10 @@ def _lightning_cli_class():
             )
             # The best model on the validation rotation error ...
             parser.add_lightning_class_args(ModelCheckpoint, "checkpoint")
-            # ... and last.ckpt after every epoch, for resuming. (Lightning 2.6's save_last only
-            # refreshes last.ckpt when a new best was saved, which loses the latest epochs.)
-            parser.add_lightning_class_args(ModelCheckpoint, "last_checkpoint")
+            # ... and last.ckpt after every epoch (or every_n_train_steps) and at the end of the run,
+            # for resuming. (Lightning 2.6's save_last only refreshes last.ckpt when a new best was
+            # saved, which loses the latest epochs.)
+            parser.add_lightning_class_args(LastCheckpoint, "last_checkpoint")
             parser.set_defaults(
                 {
                     "checkpoint.monitor": "val_E_r_mean",

@@ -78,6 +78,19 @@ def test_fit_without_a_logger_runs(tmp_path, capsys):
     assert any(p.name == "last.ckpt" for p in (tmp_path / "run").rglob("*.ckpt"))
 
 
+def test_last_checkpoint_holds_the_final_step_between_its_triggers(tmp_path, capsys):
+    """Saving every 2 steps, a 3-step run still ends with last.ckpt at step 3, not step 2
+    (Lightning alone saves at the multiples only: the final steps' weights would be lost)."""
+    import torch
+
+    cfg = write_config(tmp_path / "tiny.yaml", tiny_config(tmp_path / "run", synthetic_data(num_train=6)))
+    argv = ["fit", "--config", str(cfg), "--trainer.max_steps", "3", "--last_checkpoint.every_n_train_steps", "2"]
+    code, _, err = _run(argv, capsys)
+    assert code == 0, err
+    (last,) = [p for p in (tmp_path / "run").rglob("*.ckpt") if p.name == "last.ckpt"]
+    assert torch.load(last, map_location="cpu", weights_only=True)["global_step"] == 3
+
+
 def test_test_under_bf16_mixed_precision_runs_and_keeps_the_geometry_exact(tiny_trained_run, tmp_path, capsys):
     """``--trainer.precision bf16-mixed``: the network runs in bfloat16, the rendering and the pose
     layer do not, so the initial errors (ground truth and perturbations only) match float32's to

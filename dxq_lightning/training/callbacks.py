@@ -8,7 +8,7 @@ from typing import Any
 
 import lightning as L
 import torch
-from lightning.pytorch.callbacks import BasePredictionWriter
+from lightning.pytorch.callbacks import BasePredictionWriter, ModelCheckpoint
 
 from dxq_lightning.geometry import ERROR_KEYS, calibration_error, matrix_to_euler
 
@@ -90,3 +90,19 @@ class PredictionWriter(BasePredictionWriter):
 
 
 __all__ = ["PredictionWriter"]
+
+
+class LastCheckpoint(ModelCheckpoint):
+    """A :class:`ModelCheckpoint` that also saves when training ends between two of its triggers.
+
+    With ``every_n_train_steps: N`` Lightning saves at the multiples of N only, so a run whose
+    ``max_steps`` is not one would end with ``last.ckpt`` up to N - 1 steps behind its final weights
+    (and ``--model.init_from`` or an export would silently start from them). At the end of a fit this
+    callback saves once more, unless it already saved at that step. An interrupted run still keeps
+    the checkpoint of its last trigger; a sanity check or ``fast_dev_run`` saves nothing.
+    """
+
+    def on_train_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        super().on_train_end(trainer, pl_module)
+        if trainer.global_step > 0 and not self._should_skip_saving_checkpoint(trainer):
+            self._save_topk_checkpoint(trainer, self._monitor_candidates(trainer))
