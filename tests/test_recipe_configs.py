@@ -89,15 +89,15 @@ def test_recipe_stages_chain_through_init_from(tmp_path, capsys):
 
 
 def test_every_stage_renders_at_the_size_it_trains_and_evaluates(capsys):
-    """Stages 1-3 run at 128 x 416, 5-7 at 192 x 624, stages 8-9 and the base config (the shipped model) at
+    """Stages 1-3 run at 128 x 416, 5-7 at 192 x 624, stage 8 and the base config (the shipped model) at
     256 x 832: in each, the training, validation and test scenes are rendered at the network's input
     size (a scene rendered at another size would be resized, and sparse depth must never be resampled),
     and validation runs the refinement rounds the stage ran with."""
     import pytest
     import yaml
 
-    stage5, stage8 = "configs/recipe/stage5_resolution.yaml", "configs/recipe/stage8_resolution256.yaml"
-    # (input size, refinement rounds at evaluation): stages 1-2 ran with one round, 3-9 with two;
+    stage5 = "configs/recipe/stage5_resolution.yaml"
+    # (input size, refinement rounds at evaluation): stages 1-2 ran with one round, 3-8 with two;
     # the base config evaluates the shipped model with four
     expected = {
         (): ([256, 832], 4),
@@ -107,8 +107,7 @@ def test_every_stage_renders_at_the_size_it_trains_and_evaluates(capsys):
         (stage5,): ([192, 624], 2),
         (stage5, "configs/recipe/stage6_longer.yaml"): ([192, 624], 2),  # stacked on stage 5
         (stage5, "configs/recipe/stage7_more_scenes.yaml"): ([192, 624], 2),
-        (stage5, stage8): ([256, 832], 2),
-        (stage5, stage8, "configs/recipe/stage9_longer256.yaml"): ([256, 832], 2),  # stacked on 5 and 8
+        (stage5, "configs/recipe/stage8_resolution256.yaml"): ([256, 832], 2),
     }
     for stages, (size, rounds) in expected.items():
         argv = ["fit", "--config", "configs/synthetic_cpu.yaml"]
@@ -121,8 +120,3 @@ def test_every_stage_renders_at_the_size_it_trains_and_evaluates(capsys):
         sizes = [data["image_size"]] + [data[split]["render_size"] for split in ("train", "val", "test")]
         assert sizes == [size] * 4, (stages, sizes)
         assert config["model"]["refinement_rounds"] == rounds, stages
-        if stages[-1:] == ("configs/recipe/stage9_longer256.yaml",):
-            # stage 9 continues on stage 8's scenes: the same cache, not a second one to write
-            assert data["train"]["root"] == "runs/recipe/data/train256"
-            assert (data["train"]["num_frames"], data["train"]["seed"]) == (1024, 100)
-            assert config["trainer"]["default_root_dir"] == "runs/recipe/stage9"
