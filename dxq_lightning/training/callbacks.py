@@ -89,9 +89,6 @@ class PredictionWriter(BasePredictionWriter):
         return self._path
 
 
-__all__ = ["PredictionWriter"]
-
-
 class LastCheckpoint(ModelCheckpoint):
     """A :class:`ModelCheckpoint` that also saves when training ends between two of its triggers.
 
@@ -106,3 +103,6 @@ class LastCheckpoint(ModelCheckpoint):
         super().on_train_end(trainer, pl_module)
         if trainer.global_step > 0 and not self._should_skip_saving_checkpoint(trainer):
             self._save_topk_checkpoint(trainer, self._monitor_candidates(trainer))
+
+
+__all__ = ["LastCheckpoint", "PredictionWriter"]
