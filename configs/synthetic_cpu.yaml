@@ -2,15 +2,16 @@
 # small DXQ-Net at 256 x 832 (the shipped model's size), and a held-out test set. No dataset, no GPU,
 # no download.
 #
-# The README's main job tests the shipped model on the held-out scenes (about a minute):
+# The README's main job tests the shipped model on the held-out scenes (2 min 40 s on 2 cores):
 #
 #   dxq test --config configs/synthetic_cpu.yaml --ckpt_path checkpoints/dxq_small_synthetic.ckpt
 #
 # The shipped model was trained from scratch by the recipe in checkpoints/README.md, which stacks a
 # stage config on this file (configs/recipe/stage*.yaml, hours on 2 CPU cores): stages 1-3 at
-# 128 x 416, stages 5-7 at 192 x 624, stage 8 at 256 x 832. On its own, `dxq fit --config configs/synthetic_cpu.yaml` is a
-# short from-scratch run (5 epochs of 256 scenes cached under runs/synthetic_cpu/data), too short
-# to learn the horizontal flow; it has not been timed at this size.
+# 128 x 416, stages 5-7 at 192 x 624, stage 8 at 256 x 832. On its own,
+# `dxq fit --config configs/synthetic_cpu.yaml` is a short from-scratch run (5 epochs of 256 scenes
+# cached under runs/synthetic_cpu/data), too short to learn the horizontal flow; it has not been
+# timed at this size.
 #
 # Differences from the paper's recipe, all for CPU-scale training (docs/design.md §8):
 #   - the small network (1.5 M parameters) at 256 x 832 with 6 GRU iterations (stages 1-3 of the

@@ -101,7 +101,8 @@ class LastCheckpoint(ModelCheckpoint):
 
     def on_train_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         super().on_train_end(trainer, pl_module)
-        if trainer.global_step > 0 and not self._should_skip_saving_checkpoint(trainer):
+        # the skip also covers a run of no steps (nothing saved yet counts as step 0)
+        if not self._should_skip_saving_checkpoint(trainer):
             self._save_topk_checkpoint(trainer, self._monitor_candidates(trainer))
 
 
