@@ -394,3 +394,40 @@ def test_bad_extrinsic_files_name_the_file(tmp_path):
         with pytest.raises(DataError) as err:
             read_extrinsic(tmp_path / name)
         assert str(err.value).startswith(str(tmp_path / name)), name
+
+
+def test_flip_averaging_runs_the_network_on_the_mirrored_inputs_too(checkpoint, tmp_path, monkeypatch):
+    from dxq_lightning.model import DXQNet
+
+    rig = write_rig(tmp_path / "rig", n=2)
+    seen = []
+    forward = DXQNet.forward
+
+    def counting(self, image, depth, *args, **kwargs):
+        seen.append(image.detach().clone())
+        return forward(self, image, depth, *args, **kwargs)
+
+    monkeypatch.setattr(DXQNet, "forward", counting)
+    results = {}
+    for flag in ("off", "on"):
+        seen.clear()
+        out = tmp_path / f"out_{flag}"
+        argv = base_argv(checkpoint, rig, out, "--flip-averaging", flag, "--batch-size", "2",
+                         "--image-check-frames", "0", "--overlays", "0")  # fmt: skip
+        assert calibrate_main(argv) == 0
+        results[flag] = (len(seen), list(seen), read_rows(out / "frames.csv"))
+    calls_off, calls_on = results["off"][0], results["on"][0]
+    assert calls_off == 1 and calls_on == 2  # one batch of two frames, one round
+    plain, mirrored = results["on"][1]
+    assert torch.equal(mirrored, plain.flip(-1))
+    T_off = [frame_T(r) for r in results["off"][2]]
+    T_on = [frame_T(r) for r in results["on"][2]]
+    assert all(not np.allclose(a, b, atol=1e-9) for a, b in zip(T_off, T_on))
+
+
+def test_flip_averaging_needs_on_or_off_and_a_model(checkpoint, tmp_path, capsys):
+    rig = write_rig(tmp_path / "rig", n=1)
+    assert calibrate_main(base_argv(checkpoint, rig, tmp_path / "o1", "--flip-averaging", "yes")) == 2
+    assert "argument --flip-averaging: expected on or off, got 'yes'" in capsys.readouterr().err  # argparse usage
+    argv = ["--method", "mi", "--data", str(rig), "--out", str(tmp_path / "o2"), "--flip-averaging", "on"]
+    assert "--flip-averaging" in run_bad(argv, capsys)

@@ -102,6 +102,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--device", default="auto", help="cpu, cuda, cuda:1 ... (default: auto, cuda when available)"
     )
+    p.add_argument(
+        "--flip-averaging", type=_on_off, metavar="{on,off}",
+        help="also run the network on the left-right mirrored inputs and fuse the two flows (twice the "
+        "network's time, a less noisy flow; default: the checkpoint's setting)",
+    )  # fmt: skip
     p.add_argument("--threads", type=int, help="CPU threads for torch (default: torch's choice)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
@@ -110,6 +115,12 @@ def build_parser() -> argparse.ArgumentParser:
         "should change the result (default: 16; 0 turns the check off)",
     )  # fmt: skip
     return p
+
+
+def _on_off(value: str) -> bool:
+    if value not in ("on", "off"):
+        raise argparse.ArgumentTypeError(f"expected on or off, got {value!r}")
+    return value == "on"
 
 
 def _warn(message: str) -> None:

@@ -99,6 +99,8 @@ class CalibrateOptions:
     device: str = "auto"
     progress: bool = True
     image_check_frames: int = 16
+    flip_averaging: bool | None = None
+    """Also run the network on the mirrored inputs and fuse the flows; ``None``: the checkpoint's setting."""
     command: str = "dxq_lightning.calibration.calibrate(...)"
     """How the run was started, as the report and ``extrinsic.yaml`` record it."""
 
@@ -318,8 +320,11 @@ def _calibrate_into(out: Path, args: CalibrateOptions, warn: Callable[[str], Non
     calibrator = checkpoint = None
     try:
         methods = round_methods(resolve_method(args.method, args.ckpt), args.iterations)
+        if args.flip_averaging is not None and "dxq" not in methods:
+            raise CalibrateError("--flip-averaging: applies to the model, and --method mi uses none")
         if "dxq" in methods:
-            calibrator, checkpoint = load_model(args.ckpt, device)
+            overrides = {} if args.flip_averaging is None else {"flip_averaging": bool(args.flip_averaging)}
+            calibrator, checkpoint = load_model(args.ckpt, device, **overrides)
     except ValueError as err:
         raise CalibrateError(str(err)) from None
     source, kind, camera = open_source(args)

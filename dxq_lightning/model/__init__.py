@@ -44,6 +44,8 @@ __all__ = [
     "build_correlation",
     "convex_upsample",
     "count_parameters",
+    "fuse_flows",
+    "mirrored_flow",
     "resolve_size",
     "solve_pnp_ransac",
     "weights_from_uncertainty",
@@ -52,4 +54,4 @@ __all__ = [
 from dxq_lightning.model.gate import weights_from_uncertainty
 from dxq_lightning.model.gauss_newton import GaussNewtonPose
 from dxq_lightning.model.pnp_ransac import solve_pnp_ransac
-from dxq_lightning.model.calibrator import CalibrationResult, CalibratorSettings, DXQCalibrator
+from dxq_lightning.model.calibrator import CalibrationResult, CalibratorSettings, DXQCalibrator, fuse_flows, mirrored_flow

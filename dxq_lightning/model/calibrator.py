@@ -27,7 +27,14 @@ from dxq_lightning.model.gate import weights_from_uncertainty
 from dxq_lightning.model.gauss_newton import GaussNewtonPose
 from dxq_lightning.model.pnp_ransac import solve_pnp_ransac
 
-__all__ = ["CalibrationResult", "CalibratorSettings", "DXQCalibrator", "NETWORK_HPARAMS"]
+__all__ = [
+    "CalibrationResult",
+    "CalibratorSettings",
+    "DXQCalibrator",
+    "NETWORK_HPARAMS",
+    "fuse_flows",
+    "mirrored_flow",
+]
 
 NETWORK_HPARAMS = (
     "size",
@@ -49,6 +56,43 @@ POSE_LAYER_HPARAMS = {
 """Checkpoint hyper-parameter -> :class:`GaussNewtonPose` argument."""
 
 
+def mirrored_flow(flow: torch.Tensor) -> torch.Tensor:
+    """A flow map predicted on left-right mirrored inputs, expressed in the unmirrored image.
+
+    Mirroring maps column ``x`` to ``W - 1 - x`` and a horizontal displacement ``u`` to ``-u``; the
+    vertical component is unchanged. Its own inverse. (An uncertainty map mirrors back with a plain
+    ``flip(-1)``: it has no sign.)
+
+    Args:
+        flow: ``(B, 2, H, W)`` flow ``(u, v)`` in pixels, on the mirrored image's pixel grid.
+
+    Returns:
+        ``(B, 2, H, W)`` the same flow on the original grid.
+    """
+    flow = flow.flip(-1)
+    return torch.cat([-flow[:, :1], flow[:, 1:]], dim=1)
+
+
+def fuse_flows(
+    flow_a: torch.Tensor, sigma_a: torch.Tensor, flow_b: torch.Tensor, sigma_b: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Two flow estimates of the same pixels combined per component by inverse variance.
+
+    ``flow = (w_a flow_a + w_b flow_b) / (w_a + w_b)`` with ``w = 1 / sigma^2``, and
+    ``sigma = (w_a + w_b)^(-1/2)``: the estimate the pose layer's ``1 / sigma^2`` weights would make
+    of two independent Gaussian measurements. Equal sigmas give the plain mean.
+
+    Args:
+        flow_a, sigma_a, flow_b, sigma_b: ``(B, 2, H, W)`` flows (pixels) and their sigma (> 0).
+
+    Returns:
+        ``(flow, sigma)`` each ``(B, 2, H, W)``.
+    """
+    w_a, w_b = sigma_a.pow(-2), sigma_b.pow(-2)
+    total = w_a + w_b
+    return (w_a * flow_a + w_b * flow_b) / total, total.rsqrt()
+
+
 @dataclass(frozen=True)
 class CalibratorSettings:
     """How the correspondences become a pose (the inference settings of a checkpoint).
@@ -64,6 +108,9 @@ class CalibratorSettings:
             as in training).
         ransac_reprojection_px: EPnP-RANSAC inlier threshold in pixels.
         refinement_rounds: rounds; round ``k > 1`` re-renders through round ``k - 1``'s estimate.
+        flip_averaging: run the network a second time on the mirrored image and depth image (left
+            to right) and fuse the two flows by their uncertainty (:func:`mirrored_flow`,
+            :func:`fuse_flows`); twice the network's cost, for a less noisy flow (not in the paper).
     """
 
     pose_solver: Literal["gauss_newton", "epnp_ransac"] = "gauss_newton"
@@ -74,6 +121,7 @@ class CalibratorSettings:
     inference_weighting: Literal["gated", "weighted"] = "gated"
     ransac_reprojection_px: float = 3.0
     refinement_rounds: int = 1
+    flip_averaging: bool = False
 
     def __post_init__(self) -> None:
         if self.pose_solver not in ("gauss_newton", "epnp_ransac"):
@@ -93,8 +141,9 @@ class CalibratorSettings:
             raise ValueError(f"unknown calibrator settings {unknown}; known: {sorted(names)}")
         values = {k: hparams[k] for k in names if k in hparams and hparams[k] is not None}
         values.update(overrides)
-        if "gate_per_axis" in values:
-            values["gate_per_axis"] = bool(values["gate_per_axis"])
+        for flag in ("gate_per_axis", "flip_averaging"):
+            if flag in values:
+                values[flag] = bool(values[flag])
         return cls(**values)
 
 
@@ -120,7 +169,7 @@ class CalibrationResult:
         mean_sigma_kept: ``(B,)`` mean sigma (pixels) of the kept points.
         diagnostics: ``(B,)`` tensors ``rms_px`` (NaN for EPnP), ``effective_points`` (the RANSAC
             inlier count for EPnP), ``ok`` and, for Gauss-Newton, ``condition``.
-        flow_map: ``(B, 2, H, W)`` the network's last flow (round 1).
+        flow_map: ``(B, 2, H, W)`` the network's last flow (round 1; with ``flip_averaging``, fused).
         sigma_map: ``(B, 2, H, W)`` its uncertainty (round 1).
         rounds: ``[(B, 4, 4)]`` the estimate after each round.
         features: ``(f_depth, f_rgb)`` each ``(B, C, H/8, W/8)`` (round 1), with ``return_features``.
@@ -231,6 +280,31 @@ class DXQCalibrator(nn.Module):
         return self.net.smallest_input
 
     # -- the steps ---------------------------------------------------------------------------
+    def predict(
+        self, image: torch.Tensor, depth: torch.Tensor, return_features: bool = False
+    ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, torch.Tensor] | None]:
+        """The network's last flow and uncertainty maps (fused with the mirrored input's
+        prediction when ``flip_averaging`` is set, :func:`fuse_flows`).
+
+        The mirrored scene is as plausible an input as the original (a street seen in a mirror,
+        a LiDAR scan symmetric in azimuth), and the network's errors on the two are only partly
+        the same, so their mean is a less noisy flow.
+
+        Args:
+            image: ``(B, 3, H, W)`` in ``[0, 1]``; depth: ``(B, 1, H, W)`` sparse inverse depth.
+            return_features: also return the correlation features of the unmirrored pass.
+
+        Returns:
+            ``(flow (B, 2, H, W), sigma (B, 2, H, W), features)``, ``features`` ``(f_depth, f_rgb)``
+            each ``(B, C, H/8, W/8)`` or ``None``.
+        """
+        out = self.net(image, depth, return_features=True) if return_features else self.net(image, depth)
+        flow, sigma = out[0][-1], out[1][-1]
+        if self.settings.flip_averaging:
+            flows_m, sigmas_m = self.net(image.flip(-1), depth.flip(-1))[:2]
+            flow, sigma = fuse_flows(flow, sigma, mirrored_flow(flows_m[-1]), sigmas_m[-1].flip(-1))
+        return flow, sigma, (out[2] if return_features else None)
+
     @staticmethod
     def render(
         points: torch.Tensor,
@@ -379,9 +453,8 @@ class DXQCalibrator(nn.Module):
         """
         size = tuple(image.shape[-2:])
         targets = self.render(points, K, T_init, size, point_mask)
-        out = self.net(image, targets.depth, return_features=True) if return_features else self.net(image, targets.depth)
-        flows, sigmas = out[0], out[1]
-        T_pred, diagnostics, first = self.solve_from_maps(points, K, T_init, targets, flows[-1], sigmas[-1])
+        flow_map, sigma_map, features = self.predict(image, targets.depth, return_features)
+        T_pred, diagnostics, first = self.solve_from_maps(points, K, T_init, targets, flow_map, sigma_map)
         T_pred, diagnostics, rounds = self.refine(image, points, K, T_pred, diagnostics, point_mask)
         kept = self.kept_points(first["sigma"], first["visible"])
         mean_sigma = (first["sigma"].mean(-1) * kept).sum(1) / kept.sum(1).clamp(min=1)
@@ -398,10 +471,10 @@ class DXQCalibrator(nn.Module):
             kept_points=kept.sum(1),
             mean_sigma_kept=mean_sigma,
             diagnostics=diagnostics,
-            flow_map=flows[-1],
-            sigma_map=sigmas[-1],
+            flow_map=flow_map,
+            sigma_map=sigma_map,
             rounds=rounds,
-            features=out[2] if return_features else None,
+            features=features,
         )
 
     def refine(
@@ -429,8 +502,8 @@ class DXQCalibrator(nn.Module):
         for _ in range(int(self.settings.refinement_rounds) - 1):
             start = T_pred.to(dtype)
             targets = self.render(points, K, start, tuple(image.shape[-2:]), point_mask)
-            flows, sigmas = self.net(image, targets.depth)
-            T_pred, diagnostics, _ = self.solve_from_maps(points, K, start, targets, flows[-1], sigmas[-1])
+            flow_map, sigma_map, _ = self.predict(image, targets.depth)
+            T_pred, diagnostics, _ = self.solve_from_maps(points, K, start, targets, flow_map, sigma_map)
             rounds.append(T_pred)
         return T_pred, diagnostics, rounds
 

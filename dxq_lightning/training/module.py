@@ -103,6 +103,9 @@ class DXQNetModule(L.LightningModule):
             paper, which runs once): round ``k > 1`` re-renders the depth image through round
             ``k - 1``'s estimate and runs the network and the pose layer again from there. Train
             with ``data.residual_fraction`` so the network has seen the small errors of later rounds.
+        flip_averaging: at evaluation and in ``dxq calibrate``, also run the network on the
+            left-right mirrored image and depth image and fuse the two flows by their uncertainty
+            (not in the paper; twice the network's cost). Training never mirrors.
         ransac_reprojection_px: EPnP-RANSAC inlier threshold in pixels.
         lr: peak learning rate of AdamW + OneCycle (paper: 3e-5).
         weight_decay: AdamW weight decay (paper: 4e-4).
@@ -140,6 +143,7 @@ class DXQNetModule(L.LightningModule):
         gate_per_axis: bool = False,
         inference_weighting: Literal["gated", "weighted"] = "gated",
         refinement_rounds: int = 1,
+        flip_averaging: bool = False,
         ransac_reprojection_px: float = 3.0,
         lr: float = 3e-5,
         weight_decay: float = 4e-4,
