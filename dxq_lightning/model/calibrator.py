@@ -52,6 +52,7 @@ POSE_LAYER_HPARAMS = {
     "gn_iterations": "iterations",
     "pose_prior_strength": "prior_strength",
     "pose_prior_sigmas": "prior_sigmas",
+    "pose_huber_delta": "huber_delta",
 }
 """Checkpoint hyper-parameter -> :class:`GaussNewtonPose` argument."""
 

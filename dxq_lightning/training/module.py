@@ -88,6 +88,10 @@ class DXQNetModule(L.LightningModule):
             too noisy to observe the translation (short CPU training).
         pose_prior_sigmas: the prior's ``(sigma_t, sigma_r)`` in metres and radians (default:
             the standard deviation of uniform +-10 cm / +-5 deg perturbations).
+        pose_huber_delta: Huber kernel of the pose layer on each point's residual (pixels at the
+            network's input size; not in the paper, ``None`` disables): a point whose corrected
+            pixel stays more than ``delta`` from its reprojection pulls with weight ``delta / |r|``,
+            so the few points with a gross flow error cannot drag the pose. Used in training too.
         gate_threshold: inference gate on the normalised uncertainty (paper: 0.5).
         gate_normalisation: ``"rank"`` (default) or ``"minmax"``, see
             :func:`~dxq_lightning.model.weights_from_uncertainty`.
@@ -138,6 +142,7 @@ class DXQNetModule(L.LightningModule):
         gn_iterations: int = 10,
         pose_prior_strength: float = 0.0,
         pose_prior_sigmas: tuple[float, float] = DEFAULT_PRIOR_SIGMAS,
+        pose_huber_delta: float | None = None,
         gate_threshold: float = 0.5,
         gate_normalisation: Literal["rank", "minmax"] = "rank",
         gate_per_axis: bool = False,
@@ -158,6 +163,8 @@ class DXQNetModule(L.LightningModule):
             raise ValueError(f"model.pose_translation_weight must be >= 0, got {pose_translation_weight}")
         if int(refinement_rounds) < 1:
             raise ValueError(f"model.refinement_rounds must be >= 1, got {refinement_rounds}")
+        if pose_huber_delta is not None and not pose_huber_delta > 0:  # also rejects NaN
+            raise ValueError(f"model.pose_huber_delta must be > 0 or null, got {pose_huber_delta}")
         self.save_hyperparameters()
         # The inference pipeline's parts are registered here, so the checkpoint keys stay
         # ``net.*`` / ``pose_layer.*``; :attr:`calibrator` runs them.
