@@ -15,9 +15,10 @@ import torch
 
 from dxq_lightning.data.dataset import CalibrationDataset, collate_calibration
 from dxq_lightning.data.synthetic import SyntheticScenes
-from dxq_lightning.geometry import calibration_error, render_calibration_targets
+from dxq_lightning.geometry import calibration_error
 from dxq_lightning.model import DXQCalibrator
 from dxq_lightning.training.module import DXQNetModule
+from oracle_render import render_the_truth_into
 
 SIZE = (64, 208)
 
@@ -48,15 +49,7 @@ def _calibrate(batch, monkeypatch, huber_delta):
     calibrator = DXQCalibrator.from_hparams(hparams)
     assert calibrator.pose_layer.huber_delta == huber_delta
     oracle = calibrator.net = CorruptedOracle()
-    T_gt = batch["T_gt"].float()
-
-    def rendering_the_truth(points, K, T_init, image_size, point_mask=None):
-        oracle.targets = render_calibration_targets(
-            points.float(), K.float(), T_gt, T_init.float(), *image_size, point_mask=point_mask
-        )
-        return oracle.targets
-
-    monkeypatch.setattr(DXQCalibrator, "render", staticmethod(rendering_the_truth))
+    render_the_truth_into(oracle, batch["T_gt"], monkeypatch)
     result = calibrator(batch["image"], batch["points"], batch["K"], batch["T_init"], batch["point_mask"])
     return calibration_error(result.T_pred.double(), batch["T_gt"].double())
 

@@ -13,9 +13,10 @@ import torch
 
 from dxq_lightning.data.dataset import CalibrationDataset, collate_calibration
 from dxq_lightning.data.synthetic import SyntheticScenes
-from dxq_lightning.geometry import calibration_error, render_calibration_targets
+from dxq_lightning.geometry import calibration_error
 from dxq_lightning.model import DXQCalibrator, GaussNewtonPose
 from dxq_lightning.training.module import DXQNetModule
+from oracle_render import render_the_truth_into
 
 
 class OracleNet(torch.nn.Module):
@@ -42,16 +43,7 @@ def batch():
 def _rounds(batch, monkeypatch, scale: float, rounds: int):
     oracle = OracleNet(scale)
     calibrator = DXQCalibrator(oracle, GaussNewtonPose(prior_strength=0.0), refinement_rounds=rounds)
-    T_gt = batch["T_gt"].float()
-
-    def rendering_the_truth(points, K, T_init, image_size, point_mask=None):
-        # what the calibrator renders, plus the true flow the oracle returns
-        oracle.targets = render_calibration_targets(
-            points.float(), K.float(), T_gt, T_init.float(), *image_size, point_mask=point_mask
-        )
-        return oracle.targets
-
-    monkeypatch.setattr(DXQCalibrator, "render", staticmethod(rendering_the_truth))
+    render_the_truth_into(oracle, batch["T_gt"], monkeypatch)  # what the calibrator renders + the true flow
     result = calibrator(batch["image"], batch["points"], batch["K"], batch["T_init"], batch["point_mask"])
     assert oracle.calls == rounds and result.diagnostics["ok"].all() and len(result.rounds) == rounds
     return calibration_error(result.T_pred.double(), batch["T_gt"].double())
