@@ -8,7 +8,7 @@ import pytest
 import torch
 from pose_scenes import F64, all_true, make_scene, max_errors
 
-from dxq_lightning.geometry import calibration_error, inverse_transform, project_points, se3_exp
+from dxq_lightning.geometry import calibration_error, inverse_transform, project_points, se3_exp, se3_log
 from dxq_lightning.model.gauss_newton import GaussNewtonPose
 
 # The exact-algebra tests compare against float64 references to ~1e-12: float64 Jacobian and
@@ -440,3 +440,18 @@ def test_prior_arguments_are_checked():
         GaussNewtonPose(prior_strength=float("nan"))
     with pytest.raises(ValueError, match="prior_sigmas"):
         GaussNewtonPose(prior_sigmas=(0.05, 0.0))
+
+
+def test_with_huber_the_prior_is_relative_to_the_weight_after_the_kernel():
+    # Reference: at its fixed point, Huber IRLS with a prior is the plain weighted MAP problem with
+    # the kernel's weights w_i * min(1, delta / |r_i|) frozen at the solution, whose prior scales
+    # with the sum of those weights. A noisy flow (3 px, delta 1 px) leaves most points beyond delta.
+    points, targets, K, T_gt, T_init = make_scene(2, 300, seed=31, noise_px=3.0)
+    w = torch.ones(2, 300, dtype=F64)
+    layer = dict(iterations=60, prior_strength=0.3, damping=0.0, tolerance=0.0, jacobian_dtype=F64)
+    robust, _ = GaussNewtonPose(huber_delta=1.0, **layer)(points, targets, w, all_true(2, 300), K, T_init)
+    uv, _, _ = project_points(points, robust, K)
+    kernel = torch.clamp(1.0 / (targets - uv).norm(dim=-1), max=1.0)
+    assert kernel.mean() < 0.6  # the kernel is active on most points
+    frozen, _ = GaussNewtonPose(**layer)(points, targets, w * kernel, all_true(2, 300), K, T_init)
+    assert (se3_log(inverse_transform(frozen) @ robust)).abs().max() < 1e-7

@@ -45,7 +45,8 @@ estimate with a zero-mean Gaussian prior on the correction ``xi = log(dT)``::
     1/2 sum_ic w_ic r_ic^2  +  1/2 xi^T Lambda xi,
     Lambda = prior_strength * (sum_i w_i) * diag(1/sigma_t^2 (x3), 1/sigma_r^2 (x3))
 
-(``w_i`` the mean of a point's component weights, so the prior keeps its relative strength
+(``w_i`` the mean of a point's component weights -- with a Huber kernel, after the kernel, at every
+iteration -- so the prior keeps its relative strength
 whatever the number of points and the scale of the weights). Linearising
 ``log(dT exp(delta)) ~ xi + delta`` (the SE(3) Jacobian taken as the identity, exact to first
 order in ``|xi|``), each step solves ``(H + Lambda) delta = J^T W r - Lambda xi``.
@@ -319,17 +320,20 @@ class GaussNewtonPose(nn.Module):
             context = torch.no_grad() if it < n_free else nullcontext()
             with context:
                 if len(chunks) == 1:
-                    H_a, g_a = self._normal_equations(problem, T)
+                    H_a, g_a, used_weight = self._normal_equations(problem, T)
                 else:
                     parts = [self._normal_equations(sub, T[rows]) for rows, sub in chunks]
-                    H_a = torch.cat([p[0] for p in parts])
-                    g_a = torch.cat([p[1] for p in parts])
+                    H_a, g_a, used_weight = (torch.cat([p[k] for p in parts]) for k in range(3))
                 M = problem.row_map @ adjoint(T)
                 H = M.transpose(1, 2) @ H_a @ M
                 g = M.transpose(1, 2) @ g_a
                 diag = torch.diagonal(H, dim1=1, dim2=2)
                 H_damped = H + torch.diag_embed(self.damping * diag) + self.damping_abs * eye
                 if prior is not None:
+                    if self.huber_delta is not None:
+                        # relative to the weight the points pull with after the kernel, so that
+                        # large residuals (a poor flow) do not hand the pose to the prior
+                        prior = self.prior_strength * used_weight * precision
                     xi = se3_log(T_init_inv @ T)
                     H_damped = H_damped + torch.diag_embed(prior)
                     g = g - (prior * xi).unsqueeze(-1)
@@ -365,7 +369,8 @@ class GaussNewtonPose(nn.Module):
 
     def _normal_equations(self, problem: PoseProblem, T: torch.Tensor):
         """``A Omega A^T (B, 6, 6)`` and ``A W' r (B, 6, 1)`` at ``T`` in float64, i.e. ``J^T W J``
-        and ``J^T W r`` before the change of basis ``M = L^T Ad_T`` (``J = (A^T / Z) M``)."""
+        and ``J^T W r`` before the change of basis ``M = L^T Ad_T`` (``J = (A^T / Z) M``), and the
+        points' summed weight ``(B, 1)`` after the Huber kernel (the mean of a point's two components)."""
         X, inv_z, uv_c, residual, _ = self._project(problem, T)
         B, N = inv_z.shape
         w = problem.weights
@@ -409,7 +414,8 @@ class GaussNewtonPose(nn.Module):
         ).view(B, 6, 2 * N)
         H_a = ((A * omega.to(jd).unsqueeze(1)) @ A.transpose(1, 2)).to(torch.float64)
         g_a = (A @ (w_z * residual).to(jd).unsqueeze(-1)).to(torch.float64)
-        return H_a, g_a
+        used_weight = ((w[:, :N] + w[:, N:]) / 2).sum(dim=1, keepdim=True).to(torch.float64)
+        return H_a, g_a, used_weight
 
     @torch.no_grad()
     def _diagnostics(self, problem: PoseProblem, chunks, T, H, ok):
