@@ -2,7 +2,7 @@
 # small DXQ-Net at 256 x 832 (the shipped model's size), and a held-out test set. No dataset, no GPU,
 # no download.
 #
-# The README's main job tests the shipped model on the held-out scenes (2 min 40 s on 2 cores):
+# The README's main job tests the shipped model on the held-out scenes (1.5-2.7 min on 2 cores):
 #
 #   dxq test --config configs/synthetic_cpu.yaml --ckpt_path checkpoints/dxq_small_synthetic.ckpt
 #

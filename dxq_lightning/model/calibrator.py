@@ -111,7 +111,7 @@ class CalibratorSettings:
         refinement_rounds: rounds; round ``k > 1`` re-renders through round ``k - 1``'s estimate.
         flip_averaging: run the network a second time on the mirrored image and depth image (left
             to right) and fuse the two flows by their uncertainty (:func:`mirrored_flow`,
-            :func:`fuse_flows`); twice the network's cost, for a less noisy flow (not in the paper).
+            :func:`fuse_flows`); twice the network's cost (not in the paper).
     """
 
     pose_solver: Literal["gauss_newton", "epnp_ransac"] = "gauss_newton"
@@ -289,7 +289,8 @@ class DXQCalibrator(nn.Module):
 
         The mirrored scene is as plausible an input as the original (a street seen in a mirror,
         a LiDAR scan symmetric in azimuth), and the network's errors on the two are only partly
-        the same, so their mean is a less noisy flow.
+        the same, so their fusion can be less noisy (on the synthetic test sets the pose changed
+        within the noise: BENCHMARKS.md, "Flip averaging").
 
         Args:
             image: ``(B, 3, H, W)`` in ``[0, 1]``; depth: ``(B, 1, H, W)`` sparse inverse depth.
