@@ -415,13 +415,13 @@ def test_flip_averaging_runs_the_network_on_the_mirrored_inputs_too(checkpoint, 
         argv = base_argv(checkpoint, rig, out, "--flip-averaging", flag, "--batch-size", "2",
                          "--image-check-frames", "0", "--overlays", "0")  # fmt: skip
         assert calibrate_main(argv) == 0
-        results[flag] = (len(seen), list(seen), read_rows(out / "frames.csv"))
-    calls_off, calls_on = results["off"][0], results["on"][0]
-    assert calls_off == 1 and calls_on == 2  # one batch of two frames, one round
-    plain, mirrored = results["on"][1]
+        results[flag] = (list(seen), read_rows(out / "frames.csv"))
+    (images_off, rows_off), (images_on, rows_on) = results["off"], results["on"]
+    assert len(images_off) == 1 and len(images_on) == 2  # one batch of two frames, one round
+    plain, mirrored = images_on
     assert torch.equal(mirrored, plain.flip(-1))
-    T_off = [frame_T(r) for r in results["off"][2]]
-    T_on = [frame_T(r) for r in results["on"][2]]
+    T_off = [frame_T(r) for r in rows_off]
+    T_on = [frame_T(r) for r in rows_on]
     assert all(not np.allclose(a, b, atol=1e-9) for a, b in zip(T_off, T_on))
 
 

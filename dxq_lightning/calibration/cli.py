@@ -105,7 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--flip-averaging", type=_on_off, metavar="{on,off}",
         help="also run the network on the left-right mirrored inputs and fuse the two flows (twice the "
-        "network's time, a less noisy flow; default: the checkpoint's setting)",
+        "network's time; default: the checkpoint's setting)",
     )  # fmt: skip
     p.add_argument("--threads", type=int, help="CPU threads for torch (default: torch's choice)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

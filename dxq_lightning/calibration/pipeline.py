@@ -323,7 +323,7 @@ def _calibrate_into(out: Path, args: CalibrateOptions, warn: Callable[[str], Non
         if args.flip_averaging is not None and "dxq" not in methods:
             raise CalibrateError("--flip-averaging: applies to the model, and --method mi uses none")
         if "dxq" in methods:
-            overrides = {} if args.flip_averaging is None else {"flip_averaging": bool(args.flip_averaging)}
+            overrides = {} if args.flip_averaging is None else {"flip_averaging": args.flip_averaging}
             calibrator, checkpoint = load_model(args.ckpt, device, **overrides)
     except ValueError as err:
         raise CalibrateError(str(err)) from None

@@ -45,9 +45,9 @@ estimate with a zero-mean Gaussian prior on the correction ``xi = log(dT)``::
     1/2 sum_ic w_ic r_ic^2  +  1/2 xi^T Lambda xi,
     Lambda = prior_strength * (sum_i w_i) * diag(1/sigma_t^2 (x3), 1/sigma_r^2 (x3))
 
-(``w_i`` the mean of a point's component weights -- with a Huber kernel, after the kernel, at every
-iteration -- so the prior keeps its relative strength
-whatever the number of points and the scale of the weights). Linearising
+(``w_i`` the mean of a point's component weights, after the Huber kernel when there is one, at every
+iteration; so the prior keeps its relative strength whatever the number of points, the scale of the
+weights or the size of the residuals). Linearising
 ``log(dT exp(delta)) ~ xi + delta`` (the SE(3) Jacobian taken as the identity, exact to first
 order in ``|xi|``), each step solves ``(H + Lambda) delta = J^T W r - Lambda xi``.
 
@@ -305,12 +305,10 @@ class GaussNewtonPose(nn.Module):
         chunks = [(slice(i, i + chunk), problem.narrow(i, chunk)) for i in range(0, B, chunk)]
 
         eye = torch.eye(6, dtype=f64, device=points.device)
-        prior = None
+        precision = None
         if self.prior_strength > 0:
             sigma_t, sigma_r = self.prior_sigmas
             precision = torch.tensor([sigma_t**-2] * 3 + [sigma_r**-2] * 3, dtype=f64, device=points.device)
-            weight_sum = ((weights[:, :N] + weights[:, N:]) / 2).sum(dim=1, keepdim=True)
-            prior = self.prior_strength * weight_sum * precision  # (B, 6), diagonal of Lambda
             T_init_inv = inverse_transform(T_init)
         T = T_init
         n_free = 0 if self.grad_iterations is None else self.iterations - self.grad_iterations
@@ -329,11 +327,10 @@ class GaussNewtonPose(nn.Module):
                 g = M.transpose(1, 2) @ g_a
                 diag = torch.diagonal(H, dim1=1, dim2=2)
                 H_damped = H + torch.diag_embed(self.damping * diag) + self.damping_abs * eye
-                if prior is not None:
-                    if self.huber_delta is not None:
-                        # relative to the weight the points pull with after the kernel, so that
-                        # large residuals (a poor flow) do not hand the pose to the prior
-                        prior = self.prior_strength * used_weight * precision
+                if precision is not None:
+                    # Lambda's diagonal (B, 6), relative to the weight the points pull with (after a
+                    # Huber kernel: large residuals, a poor flow, do not hand the pose to the prior)
+                    prior = self.prior_strength * used_weight * precision
                     xi = se3_log(T_init_inv @ T)
                     H_damped = H_damped + torch.diag_embed(prior)
                     g = g - (prior * xi).unsqueeze(-1)
