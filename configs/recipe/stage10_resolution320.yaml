@@ -1,0 +1,48 @@
+# Stage 10 of the CPU training recipe (checkpoints/README.md): stage 8's settings at 320 x 1024
+# (5/4 of stage 8's linear size), stacked on stage 5's config, from stage 8's weights.
+#
+#   dxq fit --config configs/synthetic_cpu.yaml --config configs/recipe/stage5_resolution.yaml \
+#       --config configs/recipe/stage10_resolution320.yaml --model.init_from STAGE8.ckpt
+#
+# Why: the translation has moved with each step in input size (stage 5 at 192 x 624, stage 8 at
+# 256 x 832) and not with more steps at one size (stages 6, 7 and 9). The lateral error is still the
+# largest part of E_t after stage 8; at 320 x 1024 a 5 cm lateral shift moves a point at 10 m by
+# 3.0 px instead of 2.4 px. A first 128-step trial adapted more slowly than stage 8 did (validation
+# 5.87 cm at step 128 against stage 8's 5.69), so this stage runs stage 8's full length.
+# The first 1,024 scenes of stages 5-8 (seed 100), rendered at this size; validation and test too.
+trainer:
+  max_steps: 384
+  val_check_interval: 128
+  default_root_dir: runs/recipe/stage10
+  logger:
+    - class_path: lightning.pytorch.loggers.TensorBoardLogger
+      init_args: {save_dir: runs/recipe/stage10}
+    - class_path: lightning.pytorch.loggers.CSVLogger
+      init_args: {save_dir: runs/recipe/stage10, name: csv}
+model:
+  lr: 1.0e-4
+data:
+  train:
+    kind: synthetic
+    num_frames: 1024
+    seed: 100
+    render_size: [320, 1024]
+    scan: fov
+    rig_rotation_deg: 3.0
+    root: runs/recipe/data/train320
+    workers: 2                  # the first run writes the 1,024 scenes with 2 processes (10 min)
+  val:
+    kind: synthetic
+    num_frames: 16
+    seed: 200
+    render_size: [320, 1024]
+    scan: fov
+    rig_rotation_deg: 3.0
+  test:
+    kind: synthetic
+    num_frames: 32
+    seed: 300
+    render_size: [320, 1024]
+    scan: fov
+    rig_rotation_deg: 3.0
+  image_size: [320, 1024]
