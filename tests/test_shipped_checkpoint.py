@@ -5,17 +5,30 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
+import pytest
 import torch
 
 from dxq_lightning.cli import main
+from dxq_lightning.training.checkpoints import load_network_weights
+from dxq_lightning.training.module import DXQNetModule
 
 CHECKPOINT = Path(__file__).resolve().parents[1] / "checkpoints" / "dxq_small_synthetic.ckpt"
 
 
-def test_shipped_checkpoint_is_a_small_safe_release():
-    assert CHECKPOINT.stat().st_size < 10 * 1024**2
-    checkpoint = torch.load(CHECKPOINT, map_location="cpu", weights_only=True)
+@pytest.mark.parametrize("path", sorted(CHECKPOINT.parent.glob("*.ckpt")), ids=lambda path: path.name)
+def test_every_committed_checkpoint_is_small_and_loads_safely(path):
+    # the shipped model and any stage kept as the start of the next one (checkpoints/README.md)
+    assert path.stat().st_size < 10 * 1024**2
+    checkpoint = torch.load(path, map_location="cpu", weights_only=True)
     assert "optimizer_states" not in checkpoint
+    # what `--model.init_from` does with it: the weights fit the network its hyper-parameters describe
+    module = DXQNetModule(size=checkpoint["hyper_parameters"]["size"])
+    load_network_weights(module, path)
+    assert len(checkpoint["datamodule_hyper_parameters"]["image_size"]) == 2  # `dxq calibrate` reads it
+
+
+def test_shipped_checkpoint_holds_its_inference_settings():
+    checkpoint = torch.load(CHECKPOINT, map_location="cpu", weights_only=True)
     assert checkpoint["hyper_parameters"]["size"] == "small"
     assert checkpoint["hyper_parameters"]["refinement_rounds"] == 4  # chosen on the validation scenes
 

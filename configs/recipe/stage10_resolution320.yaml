@@ -1,5 +1,8 @@
-# Stage 10 of the CPU training recipe (checkpoints/README.md): stage 8's settings at 320 x 1024
-# (5/4 of stage 8's linear size), stacked on stage 5's config, from stage 8's weights.
+# Stage 10 of the CPU training recipe (checkpoints/README.md), tried and NOT kept: the shipped model
+# ends at stage 8. Stage 8's settings at 320 x 1024 (5/4 of stage 8's linear size), stacked on stage
+# 5's config, from stage 8's weights. Result (2026-12-22, 384 steps, 95 min on 2 threads): 4.57 cm on
+# 32 validation scenes against stage 8's 4.39; its weights are checkpoints/stage10_320x1024.ckpt, the
+# start of a longer trial at this size (docs/experiments.md).
 #
 #   dxq fit --config configs/synthetic_cpu.yaml --config configs/recipe/stage5_resolution.yaml \
 #       --config configs/recipe/stage10_resolution320.yaml --model.init_from STAGE8.ckpt
@@ -30,7 +33,7 @@ data:
     scan: fov
     rig_rotation_deg: 3.0
     root: runs/recipe/data/train320
-    workers: 2                  # the first run writes the 1,024 scenes with 2 processes (10 min)
+    workers: 2                  # the first run writes the 1,024 scenes with 2 processes (4-10 min)
   val:
     kind: synthetic
     num_frames: 16
