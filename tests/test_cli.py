@@ -222,3 +222,33 @@ def test_the_main_job_config_runs_shrunk(tmp_path, capsys):
     assert (tmp_path / "cache" / "COMPLETE").is_file()
     hparams = yaml.safe_load(_single_run_dir(tmp_path / "run").joinpath("hparams.yaml").read_text())
     assert hparams["pose_prior_strength"] > 0 and hparams["nll_beta"] == 1.0
+
+
+@pytest.mark.parametrize("subcommand", ["validate", "test"])
+def test_evaluation_does_not_write_the_training_cache(tmp_path, capsys, subcommand):
+    """Only `fit` reads the training scenes: `dxq validate` / `dxq test` must not spend minutes
+    rendering them into `data.train.root` (nor race another run writing the same cache)."""
+    tiny = "[64, 208]"
+    argv = [
+        subcommand,
+        "--config", "configs/synthetic_cpu.yaml",
+        "--trainer.default_root_dir", str(tmp_path / "run"),
+        "--trainer.enable_progress_bar", "false",
+        "--model.iterations", "2",
+        "--data.train.root", str(tmp_path / "train_cache"),
+        "--data.train.render_size", tiny,
+        "--data.val.num_frames", "2",
+        "--data.val.render_size", tiny,
+        "--data.val.root", str(tmp_path / "val_cache"),
+        "--data.test.num_frames", "2",
+        "--data.test.render_size", tiny,
+        "--data.test.root", str(tmp_path / "test_cache"),
+        "--data.image_size", tiny,
+        "--data.batch_size", "2",
+    ]  # fmt: skip
+    code, _, _ = _run(argv, capsys)
+    assert code == 0
+    assert not (tmp_path / "train_cache").exists()
+    read = {"validate": "val_cache", "test": "test_cache"}[subcommand]
+    assert (tmp_path / read / "COMPLETE").is_file()  # the block it evaluates on is still cached
+    assert not (tmp_path / ({"val_cache", "test_cache"} - {read}).pop()).exists()

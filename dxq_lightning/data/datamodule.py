@@ -18,6 +18,13 @@ from dxq_lightning.geometry import axis_ranges
 logger = logging.getLogger(__name__)
 
 STAGE_SPLIT = {"train": "train", "val": "test", "test": "test", "predict": "test"}
+# the data blocks each trainer entry point reads
+STAGE_BLOCKS = {
+    "fit": ("train", "val"),
+    "validate": ("val",),
+    "test": ("test",),
+    "predict": ("predict",),
+}
 """Validation, test and prediction all use fixed perturbations (``split="test"``)."""
 
 
@@ -124,22 +131,26 @@ class DXQDataModule(L.LightningDataModule):
         self.datasets: dict[str, CalibrationDataset] = {}
 
     def prepare_data(self) -> None:
-        # Synthetic caches are written here, once, on the main process.
-        for blocks in self.configs.values():
-            for cfg in blocks or []:
+        # Synthetic caches are written here, once, on the main process; only those of the blocks
+        # this run reads (`dxq test` does not write the training scenes).
+        for name in self._blocks_for(self._trainer_stage()):
+            for cfg in self.configs[name] or []:
                 if cfg.kind == "synthetic" and cfg.root is not None:
                     build_sources(cfg)
 
     def setup(self, stage: str | None = None) -> None:
-        wanted = {
-            "fit": ("train", "val"),
-            "validate": ("val",),
-            "test": ("test",),
-            "predict": ("predict",),
-        }.get(stage or "", tuple(self.configs))
-        for name in wanted:
+        for name in self._blocks_for(stage):
             if name not in self.datasets and self.configs[name] is not None:
                 self.datasets[name] = self._make_dataset(name)
+
+    def _blocks_for(self, stage: str | None) -> tuple[str, ...]:
+        """The data blocks a trainer stage reads; every block when the stage is unknown."""
+        return STAGE_BLOCKS.get(stage or "", tuple(self.configs))
+
+    def _trainer_stage(self) -> str | None:
+        """``fit`` / ``validate`` / ``test`` / ``predict`` while a Trainer runs this module, else None."""
+        fn = getattr(getattr(self.trainer, "state", None), "fn", None)
+        return None if fn is None else str(getattr(fn, "value", fn))
 
     def _make_dataset(self, name: str) -> CalibrationDataset:
         source = build_sources(self.configs[name])
