@@ -18,14 +18,10 @@ from dxq_lightning.geometry import axis_ranges
 logger = logging.getLogger(__name__)
 
 STAGE_SPLIT = {"train": "train", "val": "test", "test": "test", "predict": "test"}
-# the data blocks each trainer entry point reads
-STAGE_BLOCKS = {
-    "fit": ("train", "val"),
-    "validate": ("val",),
-    "test": ("test",),
-    "predict": ("predict",),
-}
 """Validation, test and prediction all use fixed perturbations (``split="test"``)."""
+
+STAGE_BLOCKS = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("predict",)}
+"""The data blocks each trainer entry point reads (and whose synthetic caches it writes)."""
 
 
 class DXQDataModule(L.LightningDataModule):
