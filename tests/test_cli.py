@@ -179,44 +179,37 @@ def test_bad_configs_fail_fast_naming_the_key(tmp_path, override, message):
     assert not (tmp_path / "run").exists()  # nothing started
 
 
+def _shrunk_main_job(subcommand, tmp_path, *extra):
+    """``configs/synthetic_cpu.yaml`` made tiny: 64 x 208 scenes, two of each evaluation block."""
+    tiny = "[64, 208]"
+    return [
+        subcommand,
+        "--config", "configs/synthetic_cpu.yaml",
+        "--trainer.default_root_dir", str(tmp_path / "run"),
+        "--trainer.enable_progress_bar", "false",
+        "--model.iterations", "2",
+        "--data.train.render_size", tiny,
+        "--data.val.num_frames", "2",
+        "--data.val.render_size", tiny,
+        "--data.test.num_frames", "2",
+        "--data.test.render_size", tiny,
+        "--data.image_size", tiny,
+        "--data.batch_size", "2",
+        *extra,
+    ]  # fmt: skip
+
+
 def test_the_main_job_config_runs_shrunk(tmp_path, capsys):
     """configs/synthetic_cpu.yaml as shipped, only made tiny: every key it sets is valid, the
     training scenes are cached, the pose prior is on, and fit ends with the test table."""
-    tiny = "[64, 208]"
-    code, out, _ = _run(
-        [
-            "fit",
-            "--config",
-            "configs/synthetic_cpu.yaml",
-            "--trainer.max_epochs",
-            "1",
-            "--trainer.default_root_dir",
-            str(tmp_path / "run"),
-            "--trainer.enable_progress_bar",
-            "false",
-            "--model.iterations",
-            "2",
-            "--data.train.num_frames",
-            "4",
-            "--data.train.render_size",
-            tiny,
-            "--data.train.root",
-            str(tmp_path / "cache"),
-            "--data.val.num_frames",
-            "2",
-            "--data.val.render_size",
-            tiny,
-            "--data.test.num_frames",
-            "2",
-            "--data.test.render_size",
-            tiny,
-            "--data.image_size",
-            tiny,
-            "--data.batch_size",
-            "2",
-        ],
-        capsys,
-    )
+    argv = _shrunk_main_job(
+        "fit",
+        tmp_path,
+        "--trainer.max_epochs", "1",
+        "--data.train.num_frames", "4",
+        "--data.train.root", str(tmp_path / "cache"),
+    )  # fmt: skip
+    code, out, _ = _run(argv, capsys)
     assert code == 0
     assert "| calibrated | Mean |" in out
     assert (tmp_path / "cache" / "COMPLETE").is_file()
@@ -224,31 +217,22 @@ def test_the_main_job_config_runs_shrunk(tmp_path, capsys):
     assert hparams["pose_prior_strength"] > 0 and hparams["nll_beta"] == 1.0
 
 
-@pytest.mark.parametrize("subcommand", ["validate", "test"])
-def test_evaluation_does_not_write_the_training_cache(tmp_path, capsys, subcommand):
+@pytest.mark.parametrize(
+    ("subcommand", "read", "other"),
+    [("validate", "val_cache", "test_cache"), ("test", "test_cache", "val_cache")],
+)
+def test_evaluation_does_not_write_the_training_cache(tmp_path, capsys, subcommand, read, other):
     """Only `fit` reads the training scenes: `dxq validate` / `dxq test` must not spend minutes
     rendering them into `data.train.root` (nor race another run writing the same cache)."""
-    tiny = "[64, 208]"
-    argv = [
+    argv = _shrunk_main_job(
         subcommand,
-        "--config", "configs/synthetic_cpu.yaml",
-        "--trainer.default_root_dir", str(tmp_path / "run"),
-        "--trainer.enable_progress_bar", "false",
-        "--model.iterations", "2",
+        tmp_path,
         "--data.train.root", str(tmp_path / "train_cache"),
-        "--data.train.render_size", tiny,
-        "--data.val.num_frames", "2",
-        "--data.val.render_size", tiny,
         "--data.val.root", str(tmp_path / "val_cache"),
-        "--data.test.num_frames", "2",
-        "--data.test.render_size", tiny,
         "--data.test.root", str(tmp_path / "test_cache"),
-        "--data.image_size", tiny,
-        "--data.batch_size", "2",
-    ]  # fmt: skip
+    )  # fmt: skip
     code, _, _ = _run(argv, capsys)
     assert code == 0
     assert not (tmp_path / "train_cache").exists()
-    read = {"validate": "val_cache", "test": "test_cache"}[subcommand]
     assert (tmp_path / read / "COMPLETE").is_file()  # the block it evaluates on is still cached
-    assert not (tmp_path / ({"val_cache", "test_cache"} - {read}).pop()).exists()
+    assert not (tmp_path / other).exists()

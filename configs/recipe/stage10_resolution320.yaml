@@ -1,6 +1,6 @@
 # Stage 10 of the CPU training recipe (checkpoints/README.md), tried and NOT kept: the shipped model
 # ends at stage 8. Stage 8's settings at 320 x 1024 (5/4 of stage 8's linear size), stacked on stage
-# 5's config, from stage 8's weights. Result (2026-12-22, 384 steps, 95 min on 2 threads): 4.57 cm on
+# 5's config, from stage 8's weights. Result (2026-12-22, 384 steps, 90 min on 2 threads): 4.57 cm on
 # 32 validation scenes against stage 8's 4.39; its weights are checkpoints/stage10_320x1024.ckpt, the
 # start of a longer trial at this size (docs/experiments.md).
 #

@@ -145,8 +145,9 @@ class DXQDataModule(L.LightningDataModule):
 
     def _trainer_stage(self) -> str | None:
         """``fit`` / ``validate`` / ``test`` / ``predict`` while a Trainer runs this module, else None."""
-        fn = getattr(getattr(self.trainer, "state", None), "fn", None)
-        return None if fn is None else str(getattr(fn, "value", fn))
+        if self.trainer is None or self.trainer.state.fn is None:
+            return None
+        return self.trainer.state.fn.value
 
     def _make_dataset(self, name: str) -> CalibrationDataset:
         source = build_sources(self.configs[name])
