@@ -479,6 +479,33 @@ def test_a_synthetic_cache_written_by_two_processes_holds_the_same_files(tmp_pat
     assert (tmp_path / "two/training/velodyne/000002.bin").stat().st_mtime_ns == stamp
 
 
+def test_a_run_waits_for_the_scene_cache_another_run_is_writing(tmp_path):
+    """Two runs on one cache folder: the second waits for the first one's lock, then reuses the
+    complete cache instead of deleting the scenes under the writer (the race of two ``dxq fit``)."""
+    import threading
+
+    from filelock import FileLock
+
+    from dxq_lightning.data.sources import SourceConfig, build_source, cache_lock_path
+
+    root = tmp_path / "cache"
+    cfg = SourceConfig(kind="synthetic", root=str(root), num_frames=2, seed=8, render_size=[48, 160])
+    assert cache_lock_path(root) == tmp_path / "cache.lock"
+    lock = FileLock(cache_lock_path(root))
+    result = {}
+    with lock:  # another run is writing
+        reader = threading.Thread(target=lambda: result.setdefault("frames", build_source(cfg)))
+        reader.start()
+        reader.join(timeout=3.0)
+        assert reader.is_alive() and not root.exists()  # it waits and writes nothing meanwhile
+    reader.join(timeout=120.0)
+    assert not reader.is_alive() and len(result["frames"]) == 2 and (root / "COMPLETE").is_file()
+    # once written, a second run takes the lock, sees the marker and writes nothing
+    stamp = (root / "training/velodyne/000001.bin").stat().st_mtime_ns
+    assert len(build_source(cfg)) == 2
+    assert (root / "training/velodyne/000001.bin").stat().st_mtime_ns == stamp
+
+
 def test_writer_workers_need_a_sequence_and_a_positive_count(tmp_path):
     scenes = SyntheticScenes(2, seed=1, image_size=SMALL, scan="fov")
     with pytest.raises(ValueError, match="workers must be >= 1"):

@@ -90,8 +90,8 @@ def test_recipe_stages_chain_through_init_from(tmp_path, capsys):
 
 def test_every_stage_renders_at_the_size_it_trains_and_evaluates(capsys):
     """Stages 1-3 run at 128 x 416, 5-7 at 192 x 624, stage 8 and the base config (the shipped model) at
-    256 x 832, stage 10 (tried, not kept) at 320 x 1024: in each, the training, validation and test
-    scenes are rendered at the network's input size (a scene rendered at another size would be
+    256 x 832, stage 10 (tried, not kept) at 320 x 1024, stage 11 (stacked on stage 8) at 256 x 832: in
+    each, the training, validation and test scenes are rendered at the network's input size (a scene rendered at another size would be
     resized, and sparse depth must never be resampled), and validation runs the refinement rounds the
     stage ran with."""
     import pytest
@@ -110,6 +110,10 @@ def test_every_stage_renders_at_the_size_it_trains_and_evaluates(capsys):
         (stage5, "configs/recipe/stage7_more_scenes.yaml"): ([192, 624], 2),
         (stage5, "configs/recipe/stage8_resolution256.yaml"): ([256, 832], 2),
         (stage5, "configs/recipe/stage10_resolution320.yaml"): ([320, 1024], 2),
+        (stage5, "configs/recipe/stage8_resolution256.yaml", "configs/recipe/stage11_pose_weight.yaml"): (
+            [256, 832],
+            2,
+        ),
     }
     for stages, (size, rounds) in expected.items():
         argv = ["fit", "--config", "configs/synthetic_cpu.yaml"]

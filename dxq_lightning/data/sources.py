@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
+from filelock import FileLock
+
 from dxq_lightning.data.frame import Frame
 
 SourceKind = Literal["kitti_odometry", "kitti_object", "kitti_raw", "kitti360", "synthetic", "folder"]
@@ -236,9 +238,19 @@ def _synthetic_source(cfg: SourceConfig) -> Sequence[Frame]:
     marker = root / "COMPLETE"
     recipe = f"frames={cfg.num_frames} seed={cfg.seed} size={list(size)} scan={cfg.scan}"
     recipe += "".join(f" {k}={v}" for k, v in options.items()) + "\n"  # unchanged for old caches
-    if not marker.is_file() or marker.read_text() != recipe:
-        # Written once (DXQDataModule.prepare_data does this on rank 0) and read back; the
-        # marker records the recipe, so a changed config regenerates instead of reusing.
-        write_kitti_object(scenes, root, overwrite=True, workers=cfg.workers)
-        marker.write_text(recipe)
+    # Written once (DXQDataModule.prepare_data does this on rank 0) and read back; the marker
+    # records the recipe, so a changed config regenerates instead of reusing. The lock beside the
+    # folder makes a second run on the same folder wait for the first one's writing and then
+    # reuse it, instead of deleting the scenes under it (two `dxq fit` or `dxq test` side by side).
+    root.parent.mkdir(parents=True, exist_ok=True)
+    with FileLock(cache_lock_path(root)):
+        if not marker.is_file() or marker.read_text() != recipe:
+            write_kitti_object(scenes, root, overwrite=True, workers=cfg.workers)
+            marker.write_text(recipe)
     return KittiObject(root, split="training")
+
+
+def cache_lock_path(root: str | Path) -> Path:
+    """The lock file that guards the writing of the scene cache ``root``: ``<root>.lock``, beside it."""
+    root = Path(root)
+    return root.with_name(root.name + ".lock")
