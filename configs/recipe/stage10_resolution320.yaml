@@ -1,8 +1,8 @@
 # Stage 10 of the CPU training recipe (checkpoints/README.md), tried and NOT kept: the shipped model
-# ends at stage 8. Stage 8's settings at 320 x 1024 (5/4 of stage 8's linear size), stacked on stage
+# ends at stage 11. Stage 8's settings at 320 x 1024 (5/4 of stage 8's linear size), stacked on stage
 # 5's config, from stage 8's weights. Result (2026-12-22, 384 steps, 90 min on 2 threads): 4.57 cm on
-# 32 validation scenes against stage 8's 4.39; its weights are checkpoints/stage10_320x1024.ckpt, the
-# start of a longer trial at this size (docs/experiments.md).
+# 32 validation scenes against stage 8's 4.39; its weights were checkpoints/stage10_320x1024.ckpt
+# (git history) until stage 11 was shipped (docs/experiments.md).
 #
 #   dxq fit --config configs/synthetic_cpu.yaml --config configs/recipe/stage5_resolution.yaml \
 #       --config configs/recipe/stage10_resolution320.yaml --model.init_from STAGE8.ckpt
