@@ -8,7 +8,7 @@
 #
 # The shipped model was trained from scratch by the recipe in checkpoints/README.md, which stacks a
 # stage config on this file (configs/recipe/stage*.yaml, hours on 2 CPU cores): stages 1-3 at
-# 128 x 416, stages 5-7 at 192 x 624, stage 8 at 256 x 832. On its own,
+# 128 x 416, stages 5-7 at 192 x 624, stages 8 and 11 at 256 x 832. On its own,
 # `dxq fit --config configs/synthetic_cpu.yaml` is a short from-scratch run (5 epochs of 256 scenes
 # cached under runs/synthetic_cpu/data), too short to learn the horizontal flow; it has not been
 # timed at this size.

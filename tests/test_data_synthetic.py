@@ -500,10 +500,24 @@ def test_a_run_waits_for_the_scene_cache_another_run_is_writing(tmp_path):
         assert reader.is_alive() and not root.exists()  # it waits and writes nothing meanwhile
     reader.join(timeout=120.0)
     assert not reader.is_alive() and len(result["frames"]) == 2 and (root / "COMPLETE").is_file()
-    # once written, a second run takes the lock, sees the marker and writes nothing
+    # once written, a run reads it without waiting for the lock (a complete cache may be read-only)
     stamp = (root / "training/velodyne/000001.bin").stat().st_mtime_ns
-    assert len(build_source(cfg)) == 2
+    with lock:
+        reader = threading.Thread(target=lambda: result.update(again=build_source(cfg)))
+        reader.start()
+        reader.join(timeout=60.0)
+        assert not reader.is_alive() and len(result["again"]) == 2
     assert (root / "training/velodyne/000001.bin").stat().st_mtime_ns == stamp
+
+
+def test_a_scene_cache_that_cannot_be_written_is_one_clear_error(tmp_path):
+    from dxq_lightning.data.errors import DataError
+    from dxq_lightning.data.sources import SourceConfig, build_source
+
+    (tmp_path / "a_file").write_text("not a folder")
+    cfg = SourceConfig(kind="synthetic", root=str(tmp_path / "a_file" / "cache"), num_frames=1, seed=8)
+    with pytest.raises(DataError, match=r"a_file.cache: cannot write the synthetic scene cache there"):
+        build_source(cfg)
 
 
 def test_writer_workers_need_a_sequence_and_a_positive_count(tmp_path):

@@ -20,6 +20,7 @@ from typing import Literal
 
 from filelock import FileLock
 
+from dxq_lightning.data.errors import DataError
 from dxq_lightning.data.frame import Frame
 
 SourceKind = Literal["kitti_odometry", "kitti_object", "kitti_raw", "kitti360", "synthetic", "folder"]
@@ -242,12 +243,27 @@ def _synthetic_source(cfg: SourceConfig) -> Sequence[Frame]:
     # records the recipe, so a changed config regenerates instead of reusing. The lock beside the
     # folder makes a second run on the same folder wait for the first one's writing and then
     # reuse it, instead of deleting the scenes under it (two `dxq fit` or `dxq test` side by side).
-    root.parent.mkdir(parents=True, exist_ok=True)
-    with FileLock(cache_lock_path(root)):
-        if not marker.is_file() or marker.read_text() != recipe:
-            write_kitti_object(scenes, root, overwrite=True, workers=cfg.workers)
-            marker.write_text(recipe)
+    # A complete cache is read without the lock, so it may lie in a read-only folder.
+    if not _cache_is_complete(marker, recipe):
+        try:
+            root.parent.mkdir(parents=True, exist_ok=True)
+            lock = FileLock(cache_lock_path(root))
+            lock.acquire()
+        except OSError as err:
+            raise DataError(
+                root, f"cannot write the synthetic scene cache there ({err.strerror or err}); give a writable root"
+            ) from None
+        try:
+            if not _cache_is_complete(marker, recipe):  # another run may have written it meanwhile
+                write_kitti_object(scenes, root, overwrite=True, workers=cfg.workers)
+                marker.write_text(recipe)
+        finally:
+            lock.release()
     return KittiObject(root, split="training")
+
+
+def _cache_is_complete(marker: Path, recipe: str) -> bool:
+    return marker.is_file() and marker.read_text() == recipe
 
 
 def cache_lock_path(root: str | Path) -> Path:
