@@ -30,7 +30,9 @@
 #   - refinement_rounds: 4: evaluation runs the network again from each round's estimate
 #     (stages 3 and 5-8 of the recipe train on such residual errors, data.residual_fraction;
 #     chosen on the validation scenes: each round lowers E_t a little, mostly the lateral axis);
-#   - learning rate 4e-4 instead of 3e-5 (thousands of steps, not 80 epochs).
+#   - learning rate 4e-4 instead of 3e-5 (thousands of steps, not 80 epochs);
+#   - the geodesic loss weighted 10 (pose_weight; the paper gives none), 40 in the recipe's last
+#     stage (stage 11), where its gradient matches the flow loss's.
 #
 # Every scene's true camera is turned by N(0, 3 deg) per axis about the nominal rig
 # (rig_rotation_deg: 3). With a nearly fixed rig (the generator's default 0.6 deg, like KITTI) the
