@@ -245,21 +245,22 @@ def _synthetic_source(cfg: SourceConfig) -> Sequence[Frame]:
     # reuse it, instead of deleting the scenes under it (two `dxq fit` or `dxq test` side by side).
     # A complete cache is read without the lock, so it may lie in a read-only folder.
     if not _cache_is_complete(marker, recipe):
-        try:
-            root.parent.mkdir(parents=True, exist_ok=True)
-            lock = FileLock(cache_lock_path(root))
-            lock.acquire()
-        except OSError as err:
-            raise DataError(
-                root, f"cannot write the synthetic scene cache there ({err.strerror or err}); give a writable root"
-            ) from None
-        try:
+        with _acquire_cache_lock(root):
             if not _cache_is_complete(marker, recipe):  # another run may have written it meanwhile
                 write_kitti_object(scenes, root, overwrite=True, workers=cfg.workers)
                 marker.write_text(recipe)
-        finally:
-            lock.release()
     return KittiObject(root, split="training")
+
+
+def _acquire_cache_lock(root: Path):
+    """The cache's lock, held (a context manager that releases it); a folder we cannot write is a DataError."""
+    try:
+        root.parent.mkdir(parents=True, exist_ok=True)
+        return FileLock(cache_lock_path(root)).acquire()
+    except OSError as err:
+        raise DataError(
+            root, f"cannot write the synthetic scene cache there ({err.strerror or err}); give a writable root"
+        ) from None
 
 
 def _cache_is_complete(marker: Path, recipe: str) -> bool:
