@@ -8,10 +8,12 @@ from pathlib import Path
 from typing import Any
 
 import lightning as L
-from torch.utils.data import DataLoader
+from torch.utils.data import DataLoader, RandomSampler, SequentialSampler
 
 from dxq_lightning.data.augment import PhotometricAugmentation
+from dxq_lightning.data.buckets import SizeBucketBatchSampler
 from dxq_lightning.data.dataset import CalibrationDataset, collate_calibration, render_batch_targets
+from dxq_lightning.data.sizing import check_pixel_budget
 from dxq_lightning.data.sources import SourceConfig, build_sources, check_source_config
 from dxq_lightning.geometry import axis_ranges
 
@@ -37,7 +39,13 @@ class DXQDataModule(L.LightningDataModule):
             read as one (e.g. KITTI odometry and KITTI-360); ``None``: stage unavailable.
         root: dataset root used by every source that does not set its own ``root``
             (so ``--data.root /datasets/kitti`` points a whole config at your copy).
-        image_size: network input ``[H, W]``, both divisible by 8.
+        image_size: network input ``[H, W]``, both divisible by 8 (every image is scaled to cover
+            it and centre-cropped). Not used with a ``pixel_budget``.
+        pixel_budget: if set, every image is seen whole at its own camera's aspect, scaled to about
+            this many pixels (multiples of 8 per side; e.g. 212992 = 256 x 832), and batches group
+            images of one size (:class:`~dxq_lightning.data.buckets.SizeBucketBatchSampler`). For
+            rigs of many cameras. Under DDP, set ``trainer.use_distributed_sampler`` as usual: the
+            batch sampler takes Lightning's distributed sampler.
         max_translation: perturbation half-range per axis in metres (paper: 0.10), or one per
             axis ``[tx, ty, tz]`` (``[0, 0, 0]``: a translation known from CAD is not perturbed).
         max_rotation_deg: perturbation half-range per Euler angle in degrees (paper: 5), or
@@ -66,6 +74,7 @@ class DXQDataModule(L.LightningDataModule):
         predict: SourceConfig | list[SourceConfig] | None = None,
         root: str | None = None,
         image_size: tuple[int, int] = (256, 832),
+        pixel_budget: int | None = None,
         max_translation: float | list[float] = 0.10,
         max_rotation_deg: float | list[float] = 5.0,
         residual_fraction: float = 0.0,
@@ -104,6 +113,7 @@ class DXQDataModule(L.LightningDataModule):
         if test_perturbations_csv is not None and not Path(test_perturbations_csv).is_file():
             raise ValueError(f"data.test_perturbations_csv: file does not exist: {test_perturbations_csv}")
         self.image_size = (H, W)
+        self.pixel_budget = None if pixel_budget is None else check_pixel_budget(pixel_budget, "data.pixel_budget")
         self.max_translation = axis_ranges(max_translation, "data.max_translation")
         self.max_rotation_deg = axis_ranges(max_rotation_deg, "data.max_rotation_deg")
         if not 0.0 <= residual_fraction <= 1.0:
@@ -155,6 +165,7 @@ class DXQDataModule(L.LightningDataModule):
         return CalibrationDataset(
             source,
             image_size=self.image_size,
+            pixel_budget=self.pixel_budget,
             max_translation=self.max_translation if perturb else 0.0,
             max_rotation_deg=self.max_rotation_deg if perturb else 0.0,
             split=STAGE_SPLIT[name],
@@ -175,14 +186,15 @@ class DXQDataModule(L.LightningDataModule):
         return self.datasets[name]
 
     def _loader(self, name: str, shuffle: bool) -> DataLoader:
-        return DataLoader(
-            self.dataset(name),
-            batch_size=self.batch_size,
-            shuffle=shuffle,
-            num_workers=self.num_workers,
-            collate_fn=collate_calibration,
-            persistent_workers=self.num_workers > 0,
-        )
+        dataset = self.dataset(name)
+        common = {"num_workers": self.num_workers, "collate_fn": collate_calibration,
+                  "persistent_workers": self.num_workers > 0}
+        if self.pixel_budget is None:
+            return DataLoader(dataset, batch_size=self.batch_size, shuffle=shuffle, **common)
+        # images of many aspects: one size per batch
+        order = RandomSampler(dataset) if shuffle else SequentialSampler(dataset)
+        batches = SizeBucketBatchSampler(order, self.batch_size, drop_last=False, sizes=dataset.sizes())
+        return DataLoader(dataset, batch_sampler=batches, **common)
 
     def on_after_batch_transfer(self, batch: dict[str, Any], dataloader_idx: int) -> dict[str, Any]:
         # Depth image and ground-truth flow are rendered here, on the device and batched; the

@@ -19,6 +19,7 @@ import torch
 
 from dxq_lightning.data.errors import DataError
 from dxq_lightning.data.frame import Frame
+from dxq_lightning.data.sizing import check_pixel_budget, frame_image_size, network_image_size
 from dxq_lightning.geometry import (
     AxisRange,
     axis_ranges,
@@ -125,7 +126,12 @@ class CalibrationDataset(torch.utils.data.Dataset):
 
     Args:
         source: a sequence of :class:`Frame` (any reader, or synthetic scenes).
-        image_size: network input ``(H, W)``; both must be divisible by 8.
+        image_size: network input ``(H, W)``; both must be divisible by 8. Not used with a
+            ``pixel_budget``.
+        pixel_budget: if set, every frame's network input keeps its own camera's aspect at about
+            this many pixels (:func:`~dxq_lightning.data.sizing.network_image_size`) instead of
+            being cropped to ``image_size``; :meth:`size_of` gives each index's size, by which
+            :class:`~dxq_lightning.data.buckets.SizeBucketBatchSampler` batches.
         max_translation: perturbation half-range per axis, metres: one value or ``[tx, ty, tz]``.
         max_rotation_deg: perturbation half-range per Euler angle, degrees: one value or
             ``[roll, pitch, yaw]``.
@@ -156,6 +162,7 @@ class CalibrationDataset(torch.utils.data.Dataset):
         residual_fraction: float = 0.0,
         residual_max_translation: AxisRange | None = None,
         residual_max_rotation_deg: AxisRange | None = None,
+        pixel_budget: int | None = None,
     ) -> None:
         if split not in ("train", "test"):
             raise ValueError(f"split must be 'train' or 'test', got {split!r}")
@@ -168,6 +175,8 @@ class CalibrationDataset(torch.utils.data.Dataset):
             raise ValueError(f"residual_fraction must be in [0, 1], got {residual_fraction}")
         self.source = source
         self.image_size = (H, W)
+        self.pixel_budget = None if pixel_budget is None else check_pixel_budget(pixel_budget, "pixel_budget")
+        self._sizes: dict[int, tuple[int, int]] = {}
         self.max_translation = axis_ranges(max_translation, "max_translation")
         self.max_rotation_deg = axis_ranges(max_rotation_deg, "max_rotation_deg")
         self.residual_fraction = float(residual_fraction)
@@ -226,6 +235,19 @@ class CalibrationDataset(torch.utils.data.Dataset):
             params = scale_unit_parameters(unit[None], *ranges)[0]
         return perturbation_from_parameters(params[None])[0]
 
+    # -- sizes ----------------------------------------------------------------------------
+    def size_of(self, index: int) -> tuple[int, int]:
+        """The network input ``(H, W)`` of ``index``: ``image_size``, or its camera's aspect at ``pixel_budget``."""
+        if self.pixel_budget is None:
+            return self.image_size
+        if index not in self._sizes:
+            self._sizes[index] = network_image_size(*frame_image_size(self.source, index), self.pixel_budget)
+        return self._sizes[index]
+
+    def sizes(self) -> list[tuple[int, int]]:
+        """:meth:`size_of` of every index (read once; cheap for synthetic scenes and PNG files)."""
+        return [self.size_of(i) for i in range(len(self))]
+
     # -- items ----------------------------------------------------------------------------
     def __getitem__(self, index: int) -> dict[str, Any]:
         if not 0 <= index < len(self):
@@ -239,7 +261,10 @@ class CalibrationDataset(torch.utils.data.Dataset):
                     raise
                 logger.warning("skipping unreadable training frame %d: %s", position, err)
                 continue
-            sample = self._make_sample(frame, index)
+            size = self.size_of(index)
+            if self.pixel_budget is not None and network_image_size(*frame.image_size, self.pixel_budget) != size:
+                continue  # a stand-in for an unusable training frame must fit the same batch
+            sample = self._make_sample(frame, index, size)
             if sample is not None:
                 if attempt:
                     logger.warning("training frame %d replaced by %s", index, frame.frame_id)
@@ -257,13 +282,13 @@ class CalibrationDataset(torch.utils.data.Dataset):
             str(getattr(self.source, "root", "source")), "no frame is readable with enough points in view"
         )
 
-    def _make_sample(self, frame: Frame, index: int) -> dict[str, Any] | None:
-        image, K = resize_to_cover(frame.image, frame.K, self.image_size)
+    def _make_sample(self, frame: Frame, index: int, size: tuple[int, int]) -> dict[str, Any] | None:
+        image, K = resize_to_cover(frame.image, frame.K, size)
         T_gt = frame.T_cam_lidar
         xyz = frame.points[:, :3].astype(np.float64)
-        if points_in_image(xyz, T_gt, K, self.image_size) < self.min_points:
+        if points_in_image(xyz, T_gt, K, size) < self.min_points:
             return None
-        keep = np.flatnonzero(points_near_view(xyz, T_gt, K, self.image_size, self.view_margin))
+        keep = np.flatnonzero(points_near_view(xyz, T_gt, K, size, self.view_margin))
         if self.max_points is not None and len(keep) > self.max_points:
             rng = np.random.default_rng([self.seed, index, 1]) if self.split == "test" else None
             chosen = (

@@ -22,6 +22,7 @@ from filelock import FileLock
 
 from dxq_lightning.data.errors import DataError
 from dxq_lightning.data.frame import Frame
+from dxq_lightning.data.sizing import check_pixel_budget
 
 SourceKind = Literal["kitti_odometry", "kitti_object", "kitti_raw", "kitti360", "synthetic", "folder"]
 
@@ -58,6 +59,10 @@ class SourceConfig:
             degrees per axis (default: the generator's 0.6, KITTI-like; see ``SyntheticScenes``).
         camera_image: ``synthetic`` image kind, ``photo`` (default) or ``depth`` (the camera's own
             depth as a grey image: a diagnostic without the cross-modal gap; see ``SyntheticScenes``).
+        rig: ``synthetic`` rig, ``kitti`` (default: one KITTI-like camera and HDL-64E) or ``random``
+            (every frame draws its own camera, LiDAR and mount; see ``SyntheticScenes``).
+        pixel_budget: ``synthetic`` with ``rig: random``: pixels of every image, each at its
+            camera's aspect (default 256 x 832 = 212,992).
         start, stop, step: keep frames ``[start:stop:step]`` of the source (a Python slice).
         repeat: list every frame this many times (ids ``<id>#<k>``), so that a small test set
             is evaluated under several fixed perturbations.
@@ -78,6 +83,8 @@ class SourceConfig:
     scan: Literal["full", "fov"] = "fov"
     rig_rotation_deg: float | None = None
     camera_image: Literal["photo", "depth"] | None = None
+    rig: Literal["kitti", "random"] | None = None
+    pixel_budget: int | None = None
     start: int = 0
     stop: int | None = None
     step: int = 1
@@ -183,6 +190,10 @@ def check_source_config(cfg: SourceConfig, name: str) -> None:
         )
     if cfg.camera_image is not None and cfg.camera_image not in ("photo", "depth"):
         raise ValueError(f"{name}.camera_image: must be 'photo' or 'depth', got {cfg.camera_image!r}")
+    if cfg.rig is not None and cfg.rig not in ("kitti", "random"):
+        raise ValueError(f"{name}.rig: must be 'kitti' or 'random', got {cfg.rig!r}")
+    if cfg.pixel_budget is not None:
+        check_pixel_budget(cfg.pixel_budget, f"{name}.pixel_budget")
 
 
 def build_source(cfg: SourceConfig) -> Sequence[Frame]:
@@ -227,8 +238,9 @@ def _synthetic_source(cfg: SourceConfig) -> Sequence[Frame]:
     size = tuple(cfg.render_size) if cfg.render_size is not None else (375, 1242)
     # options left at None are not passed, so the recipe of an older cache stays unchanged
     options = {} if cfg.rig_rotation_deg is None else {"rig_rotation_deg": cfg.rig_rotation_deg}
-    if cfg.camera_image is not None:
-        options["camera_image"] = cfg.camera_image
+    for key in ("camera_image", "rig", "pixel_budget"):
+        if getattr(cfg, key) is not None:
+            options[key] = getattr(cfg, key)
     scenes = SyntheticScenes(cfg.num_frames, seed=cfg.seed, image_size=size, scan=cfg.scan, **options)
     if cfg.root is None:
         return scenes

@@ -11,11 +11,14 @@ import numpy as np
 from dxq_lightning.data.frame import Frame
 from dxq_lightning.data.synthetic.camera import CAMERA_IMAGES, CameraRender, depth_shaded_image, render_camera
 from dxq_lightning.data.synthetic.lidar import Scan, camera_view_rays, scan_lidar
+from dxq_lightning.data.synthetic.lidar_models import HDL64E
+from dxq_lightning.data.synthetic.random_rig import DEFAULT_PIXEL_BUDGET, RigDraw, draw_rig
 from dxq_lightning.data.synthetic.rig import RIG_ROTATION_DEG, kitti_extrinsic, kitti_intrinsics
-from dxq_lightning.data.synthetic.scene import Scene
+from dxq_lightning.data.synthetic.scene import LIDAR_HEIGHT, Scene
 from dxq_lightning.data.synthetic.street import generate_scene
 
 CAMERA = "image_2"
+RIGS = ("kitti", "random")
 
 
 @dataclass
@@ -27,12 +30,14 @@ class SyntheticSample:
         scene: the world it was rendered from.
         camera: the image's per-pixel depth, primitive and material.
         scan: the scan's per-point primitive, material, beam and azimuth column.
+        rig: the drawn rig (``rig="random"``), ``None`` for the KITTI-like rig.
     """
 
     frame: Frame
     scene: Scene
     camera: CameraRender
     scan: Scan
+    rig: RigDraw | None = None
 
 
 def _rigid_inverse(T: np.ndarray) -> np.ndarray:
@@ -50,6 +55,8 @@ def generate_sample(
     shadows: bool = True,
     rig_rotation_deg: float = RIG_ROTATION_DEG,
     camera_image: Literal["photo", "depth"] = "photo",
+    rig: Literal["kitti", "random"] = "kitti",
+    pixel_budget: int = DEFAULT_PIXEL_BUDGET,
 ) -> SyntheticSample:
     """Generate frame ``index`` of the set ``seed`` (a pure function of its arguments).
 
@@ -57,20 +64,31 @@ def generate_sample(
     does not depend on ``image_size``, ``scan`` or ``camera_image``); sensor noise is drawn
     from streams spawned from it. ``camera_image="depth"`` replaces the photograph by
     :func:`~dxq_lightning.data.synthetic.camera.depth_shaded_image` of the camera's depth.
+    ``rig="random"`` draws the camera, the LiDAR and the mount per frame
+    (:func:`~dxq_lightning.data.synthetic.random_rig.draw_rig`); the image then has the drawn
+    camera's aspect at ``pixel_budget`` pixels and ``image_size`` is not used.
     """
     # default_rng([seed, index]) seeds from this SeedSequence; its children are the
     # streams (Generator.spawn needs NumPy >= 1.25)
     streams = np.random.SeedSequence([seed, index]).spawn(4)
     scene_rng, rig_rng, camera_rng, lidar_rng = (np.random.default_rng(s) for s in streams)
     scene = generate_scene(scene_rng)
-    K = kitti_intrinsics(image_size, rig_rng)
-    T_cam_lidar = kitti_extrinsic(rig_rng, rig_rotation_deg)
+    drawn, lidar_model = None, HDL64E
+    if rig == "random":
+        drawn = draw_rig(rig_rng, pixel_budget, rig_rotation_deg)
+        image_size, K, T_cam_lidar, lidar_model = drawn.image_size, drawn.K, drawn.T_cam_lidar, drawn.lidar
+        T_world_lidar = scene.T_world_lidar.copy()
+        T_world_lidar[2, 3] += drawn.lidar_height - LIDAR_HEIGHT
+        scene = replace(scene, T_world_lidar=T_world_lidar)
+    else:
+        K = kitti_intrinsics(image_size, rig_rng)
+        T_cam_lidar = kitti_extrinsic(rig_rng, rig_rotation_deg)
     T_world_cam = scene.T_world_lidar @ _rigid_inverse(T_cam_lidar)
     render = render_camera(scene, K, T_world_cam, image_size, camera_rng, shadows=shadows)
     if camera_image == "depth":
         render = replace(render, image=depth_shaded_image(render.depth))
-    view = camera_view_rays(K, T_cam_lidar, image_size) if scan == "fov" else None
-    lidar = scan_lidar(scene, int(lidar_rng.integers(0, 2**31 - 1)), view)
+    view = camera_view_rays(K, T_cam_lidar, image_size, model=lidar_model) if scan == "fov" else None
+    lidar = scan_lidar(scene, int(lidar_rng.integers(0, 2**31 - 1)), view, lidar_model)
     frame = Frame(
         image=render.image,
         points=lidar.points,
@@ -79,7 +97,7 @@ def generate_sample(
         frame_id=f"synthetic/s{seed}/{index:06d}",
         camera=CAMERA,
     )
-    return SyntheticSample(frame, scene, render, lidar)
+    return SyntheticSample(frame, scene, render, lidar, drawn)
 
 
 class SyntheticScenes(Sequence):
@@ -108,6 +126,11 @@ class SyntheticScenes(Sequence):
         camera_image: ``"photo"`` (default) or ``"depth"``: the camera's own depth as a grey image
             (:func:`~dxq_lightning.data.synthetic.camera.depth_shaded_image`), a diagnostic that
             takes the cross-modal part out of the matching. The scan and the geometry are the same.
+        rig: ``"kitti"`` (default: the KITTI-like camera and HDL-64E above) or ``"random"``: every
+            frame draws its own camera (field of view, aspect, principal point), LiDAR (16 to 128
+            beams) and mount (:mod:`~dxq_lightning.data.synthetic.random_rig`); ``image_size`` is
+            then replaced by the drawn camera's aspect at ``pixel_budget`` pixels.
+        pixel_budget: ``rig="random"``: pixels of every image (multiples of 8 per side).
     """
 
     def __init__(
@@ -119,6 +142,8 @@ class SyntheticScenes(Sequence):
         shadows: bool = True,
         rig_rotation_deg: float = RIG_ROTATION_DEG,
         camera_image: Literal["photo", "depth"] = "photo",
+        rig: Literal["kitti", "random"] = "kitti",
+        pixel_budget: int = DEFAULT_PIXEL_BUDGET,
     ) -> None:
         if int(num_frames) < 0:
             raise ValueError(f"num_frames must be >= 0, got {num_frames}")
@@ -130,6 +155,12 @@ class SyntheticScenes(Sequence):
             raise ValueError(f"rig_rotation_deg must be within [0, 10] degrees, got {rig_rotation_deg}")
         if camera_image not in CAMERA_IMAGES:
             raise ValueError(f"camera_image must be one of {CAMERA_IMAGES}, got {camera_image!r}")
+        if rig not in RIGS:
+            raise ValueError(f"rig must be one of {RIGS}, got {rig!r}")
+        if not 64 * 64 <= int(pixel_budget) <= 1920 * 1200:
+            raise ValueError(f"pixel_budget must be within [{64 * 64}, {1920 * 1200}], got {pixel_budget}")
+        self.rig = rig
+        self.pixel_budget = int(pixel_budget)
         self.rig_rotation_deg = float(rig_rotation_deg)
         self.camera_image = camera_image
         self.num_frames = int(num_frames)
@@ -154,6 +185,13 @@ class SyntheticScenes(Sequence):
         """``"synthetic/s<seed>/<index:06d>"`` of every frame."""
         return [f"synthetic/s{self.seed}/{i:06d}" for i in range(self.num_frames)]
 
+    def image_size_of(self, index: int) -> tuple[int, int]:
+        """``(H, W)`` of frame ``index``'s image, without rendering it (random rigs draw only the rig)."""
+        if self.rig == "kitti":
+            return self.image_size
+        rig_stream = np.random.SeedSequence([self.seed, self._index(index)]).spawn(4)[1]
+        return draw_rig(np.random.default_rng(rig_stream), self.pixel_budget, self.rig_rotation_deg).image_size
+
     def sample(self, index: int) -> SyntheticSample:
         """The frame with its ground truth (scene, depth and primitive maps, per-point labels)."""
         return generate_sample(
@@ -164,6 +202,8 @@ class SyntheticScenes(Sequence):
             self.shadows,
             self.rig_rotation_deg,
             self.camera_image,
+            self.rig,
+            self.pixel_budget,
         )
 
     def __getitem__(self, index):  # type: ignore[override]
@@ -175,5 +215,6 @@ class SyntheticScenes(Sequence):
         return (
             f"SyntheticScenes(num_frames={self.num_frames}, seed={self.seed}, "
             f"image_size={self.image_size}, scan={self.scan!r}, shadows={self.shadows}, "
-            f"rig_rotation_deg={self.rig_rotation_deg}, camera_image={self.camera_image!r})"
+            f"rig_rotation_deg={self.rig_rotation_deg}, camera_image={self.camera_image!r}, "
+            f"rig={self.rig!r}, pixel_budget={self.pixel_budget})"
         )
