@@ -162,6 +162,9 @@ def test_random_rig_frames_are_deterministic_and_sized_as_announced():
         a, b = scenes[i], scenes[i]
         assert a.image.tobytes() == b.image.tobytes() and a.points.tobytes() == b.points.tobytes()
         assert a.image.shape[:2] == scenes.image_size_of(i) == frame_image_size(scenes, i)
+        drawn, rendered = scenes.rig_of(i), scenes.sample(i).rig
+        assert drawn.family == rendered.family and np.array_equal(drawn.T_cam_lidar, a.T_cam_lidar)
+    assert SyntheticScenes(1).rig_of(0) is None
     with pytest.raises(ValueError, match="rig must be one of"):
         SyntheticScenes(1, rig="kitti360")
 

@@ -185,12 +185,17 @@ class SyntheticScenes(Sequence):
         """``"synthetic/s<seed>/<index:06d>"`` of every frame."""
         return [f"synthetic/s{self.seed}/{i:06d}" for i in range(self.num_frames)]
 
+    def rig_of(self, index: int) -> RigDraw | None:
+        """Frame ``index``'s drawn rig without rendering the frame (``None`` for the KITTI-like rig)."""
+        if self.rig == "kitti":
+            return None
+        rig_stream = np.random.SeedSequence([self.seed, self._index(index)]).spawn(4)[1]
+        return draw_rig(np.random.default_rng(rig_stream), self.pixel_budget, self.rig_rotation_deg)
+
     def image_size_of(self, index: int) -> tuple[int, int]:
         """``(H, W)`` of frame ``index``'s image, without rendering it (random rigs draw only the rig)."""
-        if self.rig == "kitti":
-            return self.image_size
-        rig_stream = np.random.SeedSequence([self.seed, self._index(index)]).spawn(4)[1]
-        return draw_rig(np.random.default_rng(rig_stream), self.pixel_budget, self.rig_rotation_deg).image_size
+        rig = self.rig_of(index)
+        return self.image_size if rig is None else rig.image_size
 
     def sample(self, index: int) -> SyntheticSample:
         """The frame with its ground truth (scene, depth and primitive maps, per-point labels)."""

@@ -1,0 +1,120 @@
+"""Held-out randomized rigs, by family: does a checkpoint calibrate cameras and LiDARs it never saw?
+
+Draws ``--frames`` synthetic scenes with randomized rigs (``rig: random``: 40-120 deg cameras of
+aspect 4:3 to 4:1, LiDARs of 16 to 128 beams, mounts facing every way; seed 9100 by default, used
+by no training or validation set), perturbs each by a fixed uniform ±10 cm / ±5 deg, and runs every
+``--ckpt`` on the same samples. Each checkpoint sees the images as it was trained: whole at their
+aspect (a model trained with ``data.pixel_budget``) or scaled and centre-cropped to its training
+size (``--crop`` forces that for every checkpoint).
+
+Prints, per checkpoint, markdown tables of the mean and median E_t (cm) and E_r (deg), at the start
+and after calibration, and the share of frames made worse than their start, for all frames and per
+rig family: by LiDAR model, by camera facing, by aspect (rounded), and by horizontal field of view.
+
+    python benchmarks/random_rigs.py --ckpt checkpoints/dxq_small_synthetic.ckpt [--ckpt other.ckpt]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import platform
+import time
+from collections import defaultdict
+from datetime import date
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dxq_lightning.calibration.estimate import load_model, training_image_size, training_pixel_budget
+from dxq_lightning.data.dataset import CalibrationDataset, collate_calibration
+from dxq_lightning.data.synthetic import SyntheticScenes
+from dxq_lightning.geometry import calibration_error
+
+
+def family_keys(scenes: SyntheticScenes, index: int) -> dict[str, str]:
+    """The groups frame ``index`` is reported in."""
+    rig = scenes.rig_of(index)
+    H, W = rig.image_size
+    hfov = math.degrees(2 * math.atan(W / 2 / rig.K[0, 0]))
+    fov_bin = "40-70" if hfov < 70 else "70-95" if hfov < 95 else "95-120"
+    return {"lidar": rig.lidar.name, "facing": rig.facing, "aspect": f"{W / H:.1f}", "hfov_deg": fov_bin}
+
+
+def evaluate(ckpt: Path, scenes: SyntheticScenes, crop, batch_size: int, rounds: int | None):
+    overrides = {} if rounds is None else {"refinement_rounds": rounds}
+    calibrator, checkpoint = load_model(ckpt, **overrides)
+    budget = None if crop else training_pixel_budget(checkpoint, ckpt)
+    size = tuple(crop) if crop else training_image_size(checkpoint, ckpt) or (256, 832)
+    dataset = CalibrationDataset(
+        scenes, image_size=size, pixel_budget=budget, split="test", seed=7, min_points=200
+    )
+    by_size: dict[tuple[int, int], list[int]] = defaultdict(list)
+    for i in range(len(dataset)):
+        by_size[dataset.size_of(i)].append(i)
+    start_err, final_err = {}, {}
+    for indices in by_size.values():
+        for k in range(0, len(indices), batch_size):
+            batch = collate_calibration([dataset[i] for i in indices[k : k + batch_size]])
+            result = calibrator.calibrate_batch(batch)
+            e0 = calibration_error(batch["T_init"].double(), batch["T_gt"].double())
+            e1 = calibration_error(result.T_pred.double().cpu(), batch["T_gt"].double())
+            for j, i in enumerate(batch["index"].tolist()):
+                start_err[i] = (e0["E_t"][j].item(), e0["E_r"][j].item())
+                final_err[i] = (e1["E_t"][j].item(), e1["E_r"][j].item())
+    view = "whole image at its aspect" if budget else f"cropped to {size[0]}x{size[1]}"
+    return start_err, final_err, view
+
+
+def table(title: str, groups: dict[str, list[int]], start: dict, final: dict) -> list[str]:
+    lines = [f"\n{title}\n", "| group | frames | E_t start | E_t mean | E_t median | E_r start | E_r mean | "
+             "E_r median | worse than start |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for name in sorted(groups):
+        idx = groups[name]
+        s = np.array([start[i] for i in idx])
+        f = np.array([final[i] for i in idx])
+        worse = np.mean((f[:, 0] > s[:, 0]) | (f[:, 1] > s[:, 1]))
+        lines.append(
+            f"| {name} | {len(idx)} | {s[:, 0].mean():.2f} | {f[:, 0].mean():.2f} | {np.median(f[:, 0]):.2f} | "
+            f"{s[:, 1].mean():.2f} | {f[:, 1].mean():.2f} | {np.median(f[:, 1]):.2f} | {100 * worse:.0f} % |"
+        )
+    return lines
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--ckpt", type=Path, action="append", required=True, help="a checkpoint (repeat to compare)")
+    parser.add_argument("--frames", type=int, default=96)
+    parser.add_argument("--seed", type=int, default=9100, help="scene seed (9100: held out from every recipe stage)")
+    parser.add_argument("--pixel-budget", type=int, default=256 * 832, help="pixels of every drawn image")
+    parser.add_argument("--crop", type=int, nargs=2, metavar=("H", "W"), help="crop every image to this size")
+    parser.add_argument("--rounds", type=int, help="refinement rounds (default: the checkpoint's)")
+    parser.add_argument("--batch-size", type=int, default=4)
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
+    for path in args.ckpt:
+        if not path.is_file():
+            parser.error(f"--ckpt {path}: no such file")
+    torch.set_num_threads(args.threads)
+    scenes = SyntheticScenes(args.frames, seed=args.seed, scan="fov", rig="random", pixel_budget=args.pixel_budget,
+                             rig_rotation_deg=3.0)
+    print(f"machine: {platform.machine()}, torch {torch.__version__}, threads {torch.get_num_threads()}, {date.today()}")
+    print(f"scenes: {args.frames} random rigs, seed {args.seed}, {args.pixel_budget} pixels; start uniform "
+          "±10 cm / ±5 deg per axis (test seed 7)")
+    keys = {i: family_keys(scenes, i) for i in range(args.frames)}
+    for path in args.ckpt:
+        t0 = time.perf_counter()
+        start, final, view = evaluate(path, scenes, args.crop, args.batch_size, args.rounds)
+        print(f"\n### {path} ({view}; {time.perf_counter() - t0:.0f} s)")
+        lines = table("all frames", {"all": sorted(final)}, start, final)
+        for family in ("lidar", "facing", "aspect", "hfov_deg"):
+            groups: dict[str, list[int]] = defaultdict(list)
+            for i in final:
+                groups[keys[i][family]].append(i)
+            lines += table(f"by {family}", groups, start, final)
+        print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
