@@ -14,6 +14,7 @@ import torch
 import yaml
 
 from dxq_lightning.calibration.cli import calibrate_main
+from dxq_lightning.calibration.visualize import BAR_HEIGHT
 from dxq_lightning.calibration.direct import refine_extrinsic
 from dxq_lightning.data.kitti import KittiObject
 from dxq_lightning.data.synthetic import SyntheticScenes, write_kitti_object
@@ -52,11 +53,14 @@ def test_mi_without_a_checkpoint_recovers_the_rotation(synthetic_root, tmp_path,
     rows = rows_of(out)
     assert [r["round"] for r in rows] == ["1"] * 3 and {r["status"] for r in rows} == {"inlier"}
     html = (out / "report.html").read_text()
-    assert "Direct refinement" in html and "figures/quality.png" in html
-    # before / after / ground-truth overlays, as for the dxq rounds (no uncertainty rows: no network)
-    assert "figures/overlay_0.png" in html and "figures/overlay_2.png" in html
+    # no model: no sigma chart or text, the per-frame edge agreement instead
+    assert "Direct refinement" in html and "figures/edge_agreement.png" in html
+    assert "figures/quality.png" not in html and "sigma" not in html.lower()
+    # before / after / ground-truth overlays at the frames' own size, the depth colour bar under them
+    assert "figures/overlay_0.png" in html and "figures/overlay_2.png" in html and "figures/edges_0.png" in html
+    assert "figures/uncertainty_0.png" not in html  # no network, no uncertainty figure
     panel = cv2.imread(str(out / "figures" / "overlay_0.png"))
-    assert panel.shape[:2] == (3 * (188 // 8 * 8), 621 // 8 * 8)  # drawn at the largest multiple of 8
+    assert panel.shape[:2] == (3 * 188 + BAR_HEIGHT, 621)
     printed = capsys.readouterr().out
     assert "direct refinement resolution per axis (" in printed and "tx fixed" in printed
 
@@ -69,7 +73,7 @@ def test_dxq_then_mi_adds_a_direct_round_after_the_model(synthetic_root, tmp_pat
                 "pytorch-lightning_version": lightning.__version__}, ckpt)  # fmt: skip
     out = tmp_path / "out"
     extra = ("--ckpt", str(ckpt), "--method", "dxq+mi", "--image-size", "64", "256", "--perturb", *PERTURB,
-             "--estimate", "rotation", "--image-check-frames", "0", "--overlays", "1")  # fmt: skip
+             "--estimate", "rotation", "--image-check-frames", "0", "--start-check", "off", "--overlays", "1")  # fmt: skip
     assert calibrate_main(argv(synthetic_root, out, *extra)) == 0
     rows = rows_of(out)
     assert [r["round"] for r in rows] == ["1"] * 3 + ["2"] * 3

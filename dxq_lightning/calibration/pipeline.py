@@ -30,7 +30,6 @@ import torch
 
 from dxq_lightning.calibration.aggregate import quality_weights, robust_se3_mean
 from dxq_lightning.calibration.direct.calibrate_round import (
-    direct_frame_views,
     direct_round,
     frame_image_size,
     resolve_method,
@@ -41,7 +40,6 @@ from dxq_lightning.calibration.errors import CalibrateError
 from dxq_lightning.calibration.estimate import (
     FrameEstimate,
     estimate_frames,
-    frame_views,
     load_model,
     prepare_sample,
     training_image_size,
@@ -58,6 +56,7 @@ from dxq_lightning.calibration.outputs import (
     write_outputs,
 )
 from dxq_lightning.calibration.report import write_report
+from dxq_lightning.calibration.report_frames import NetworkViews, frame_edge_agreements, report_drawings
 from dxq_lightning.data.errors import DataError
 from dxq_lightning.data.layout import layout_source_config
 from dxq_lightning.data.sources import DEFAULT_CAMERA, build_source
@@ -344,7 +343,7 @@ def _calibrate_into(out: Path, args: CalibrateOptions, warn: Callable[[str], Non
     image_check: ImageCheck | None = None
     start = policy.start
     for r, round_method in enumerate(methods, start=1):
-        direct = direct_round(source, indices, start, args.estimate, args.min_points, args.data) if round_method == "mi" else None
+        direct = direct_round(source, indices, start, args.estimate, args.min_points, args.data, args.progress) if round_method == "mi" else None
         estimates = direct.estimates if direct else estimate_frames(
             calibrator, source, indices, start, image_size, batch_size=args.batch_size,
             min_points=args.min_points, max_points=args.max_points, progress=args.progress,
@@ -389,19 +388,12 @@ def _calibrate_into(out: Path, args: CalibrateOptions, warn: Callable[[str], Non
     )
     summary["image_check"] = None if image_check is None else image_check.as_dict()
     paths = write_outputs(out, summary, rows)
-    overlays = []
     last = [row for row in rows if row["round"] == len(methods)]
-    for row in pick_overlays(last, args.overlays):
-        i = int(row["index"])
-        T_first = first_starts.get(i, summary["initial"]["T"])
-        size = image_size if calibrator else tuple(s // 8 * 8 for s in image_size)  # mi: full size, /8 to draw
-        sample, _ = prepare_sample(
-            source, i, lambda index, frame, T=T_first: T, size, args.min_points, args.max_points
-        )
-        if sample is not None:
-            draw = frame_views if calibrator else lambda _, *rest: direct_frame_views(*rest)
-            overlays.append((str(row["frame_id"]), draw(calibrator, sample, mean, truth.get(i))))
-    paths.append(write_report(out, summary, rows, overlays))
+    network = NetworkViews(calibrator, image_size, args.min_points, args.max_points) if calibrator else None
+    drawings = report_drawings(source, pick_overlays(last, args.overlays), first_starts, mean, truth,
+                               network, args.progress)  # fmt: skip
+    agreements = frame_edge_agreements(source, last, first_starts, mean, progress=args.progress)
+    paths.append(write_report(out, summary, rows, drawings, methods, agreements))
     if direct is not None:  # the direct fit's per-axis confidence: extrinsic.yaml, report, terminal
         append_to_outputs(out, direct.result)
         summary["direct_lines"] = confidence_lines(direct.result)

@@ -1,15 +1,23 @@
 """The ``dxq calibrate`` report: one HTML page with its figures as PNG files beside it.
 
 ``report.html`` references ``figures/*.png`` by relative path, so the output folder can be
-zipped, mailed or opened straight from disk. Figures:
+zipped, mailed or opened straight from disk. At the top, the verdict and the 95 % uncertainty
+(when the summary has ``quality``); then the result, and for a few frames (all at the camera's
+full resolution, judged without a ground truth):
 
-- ``overlay_<k>.png``: for a few frames, the LiDAR points projected with the initial and
-  the calibrated extrinsic (and the ground truth when known), coloured by inverse depth;
-  the network's per-point uncertainty (points the gate kept drawn large, gated-out ones
-  small) and its dense uncertainty map;
-- ``quality.png``: per-frame quality (uncertainty, reprojection RMS, kept points, weight,
-  distance from the aggregate with the rejection threshold);
-- ``error_vs_quality.png`` (ground truth only): per-frame error against the quality numbers.
+- ``overlay_<k>.png``: the scan under the start and the result (and the ground truth when known),
+  small points coloured by depth, with the colour bar (:mod:`~dxq_lightning.calibration.overlay`);
+- ``edges_<k>.png``: image edges against the scan's depth edges, before and after
+  (:mod:`~dxq_lightning.calibration.edge_view`);
+- ``crops_<k>.png``: 4x crops where the correction moves the points most
+  (:mod:`~dxq_lightning.calibration.zoom_crops`);
+- ``uncertainty_<k>.png`` (the model only): its per-point and dense uncertainty
+  (:mod:`~dxq_lightning.calibration.uncertainty_view`).
+
+Per frame: ``edge_agreement.png`` (every method), and for a last round by the model ``quality.png``
+and, with a ground truth, ``error_vs_quality.png`` (:mod:`~dxq_lightning.calibration.report_charts`).
+A direct (``mi``) round has no sigma, weights or per-frame poses of its own: its text and table say
+what it has instead.
 """
 
 from __future__ import annotations
@@ -23,9 +31,16 @@ from typing import Any
 import cv2
 import numpy as np
 
-from dxq_lightning.calibration.visualize import colorize, label, overlay_points, stack_panels
+from dxq_lightning.calibration.edge_view import NEAR_EDGE_PX, edge_figure
+from dxq_lightning.calibration.frame_drawing import FrameDrawing
+from dxq_lightning.calibration.overlay import overlay_figure
+from dxq_lightning.calibration.report_charts import edge_agreement_chart, error_vs_quality_plot, quality_chart
+from dxq_lightning.calibration.uncertainty_view import uncertainty_figure
+from dxq_lightning.calibration.verdict_banner import BANNER_STYLE, verdict_banner
+from dxq_lightning.calibration.zoom_crops import ZOOM, crops_figure
 
 FIGURES = "figures"
+METHOD_NAMES = {"dxq": "DXQ-Net (the learned model)", "mi": "direct mutual information + edges (no model)"}
 
 
 def _float(value: Any) -> float:
@@ -43,136 +58,8 @@ def write_png(path: Path, rgb: np.ndarray) -> Path:
     return path
 
 
-def overlay_panel(views: dict[str, np.ndarray]) -> np.ndarray:
-    """Rows: before, after[, ground truth], uncertainty at the points, dense uncertainty map
-    (the two uncertainty rows only when ``views`` has the network's ``sigma``).
-
-    Args:
-        views: from :func:`~dxq_lightning.calibration.estimate.frame_views`.
-
-    Returns:
-        ``(R * H, W, 3)`` uint8 RGB.
-    """
-    image = views["image"]
-    inv_depth = views["inverse_depth"]
-    front = views["in_front"]
-    finite = inv_depth[front]
-    vmin, vmax = (
-        (float(np.percentile(finite, 2)), float(np.percentile(finite, 98))) if finite.size else (0.0, 1.0)
-    )
-
-    def draw(uv: np.ndarray, text: str) -> np.ndarray:
-        return label(overlay_points(image, uv[front], inv_depth[front], vmin=vmin, vmax=vmax), text)
-
-    rows = [draw(views["uv_before"], "before (initial)"), draw(views["uv_after"], "after (calibrated)")]
-    if "uv_truth" in views:
-        rows.append(draw(views["uv_truth"], "ground truth"))
-    if "sigma" not in views:  # a direct (--method mi) round has no network uncertainty
-        return stack_panels(rows)
-    log_sigma = np.log(np.clip(views["sigma"], 1e-6, None))
-    vis, kept = views["visible"], views["kept"]
-    lo, hi = (
-        (float(np.percentile(log_sigma[vis], 2)), float(np.percentile(log_sigma[vis], 98)))
-        if vis.any()
-        else (0, 1)
-    )
-    sparse = overlay_points(
-        image, views["uv_before"][vis & ~kept], log_sigma[vis & ~kept], radius=0, vmin=lo, vmax=hi
-    )
-    sparse = overlay_points(
-        sparse, views["uv_before"][kept], log_sigma[kept], radius=1, vmin=lo, vmax=hi, dim=1.0
-    )
-    rows.append(label(sparse, "uncertainty (red = high, large = kept)"))
-    dense = colorize(np.log(np.clip(views["sigma_map"], 1e-6, None)))
-    rows.append(label(dense, "dense uncertainty log(sigma)"))
-    return stack_panels(rows)
-
-
 def _rows_of_round(rows: Sequence[dict[str, Any]], round_number: int) -> list[dict[str, Any]]:
     return [r for r in rows if int(r["round"]) == round_number]
-
-
-def quality_chart(rows: Sequence[dict[str, Any]], path: Path, threshold_cm: float | None) -> Path:
-    """Per-frame quality of one round: sigma, RMS, kept points, weight, distance from the mean.
-
-    Args:
-        rows: the ``frames.csv`` rows of one round.
-        path: the PNG to write.
-        threshold_cm: the aggregate's rejection threshold (cm), drawn on the distance panel.
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    x = np.arange(len(rows))
-    get = lambda key: np.array([_float(r[key]) for r in rows])
-    status = [r["status"] for r in rows]
-    colours = ["tab:blue" if s == "inlier" else "tab:red" if s == "rejected" else "lightgrey" for s in status]
-    fig, axes = plt.subplots(4, 1, figsize=(max(6.0, 0.35 * len(rows) + 2), 9), sharex=True)
-    axes[0].plot(x, get("mean_sigma_px"), "o-", label="mean sigma of kept points")
-    axes[0].plot(x, get("rms_px"), "s-", label="reprojection RMS")
-    axes[0].set_ylabel("pixels")
-    axes[0].legend(fontsize=8)
-    axes[1].bar(x, get("kept_points"), color=colours)
-    axes[1].set_ylabel("kept points")
-    axes[2].bar(x, get("weight"), color=colours)
-    axes[2].set_ylabel("weight (sum 1)")
-    axes[3].bar(x, get("distance_cm"), color=colours)
-    if threshold_cm is not None and math.isfinite(threshold_cm):
-        axes[3].axhline(threshold_cm, color="tab:red", ls="--", label="rejection threshold")
-        axes[3].legend(fontsize=8)
-    axes[3].set_ylabel("distance from\naggregate (cm)")
-    axes[3].set_xticks(x)
-    axes[3].set_xticklabels([str(r["frame_id"]).split("/")[-1] for r in rows], rotation=90, fontsize=7)
-    axes[0].set_title("per-frame quality (blue: used, red: rejected, grey: skipped)", fontsize=10)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
-
-
-def error_vs_quality_plot(rows: Sequence[dict[str, Any]], path: Path, final_errors: dict[str, float]) -> Path:
-    """Per-frame errors against ground truth versus the model's uncertainty and the weight.
-
-    Args:
-        rows: the ``frames.csv`` rows of one round (with ``E_t``/``E_r`` columns).
-        path: the PNG to write.
-        final_errors: ``E_t`` (cm) and ``E_r`` (deg) of the aggregated extrinsic, drawn as lines.
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    used = [r for r in rows if r["status"] in ("inlier", "rejected")]
-    get = lambda key: np.array([_float(r[key]) for r in used])
-    inlier = np.array([r["status"] == "inlier" for r in used], dtype=bool)
-    fig, axes = plt.subplots(2, 2, figsize=(9, 6.5))
-    for col, (quality, xlabel) in enumerate(
-        [("mean_sigma_px", "mean sigma of kept points (px)"), ("weight", "weight")]
-    ):
-        q = get(quality)
-        for row, (error, ylabel) in enumerate(
-            [("E_t", "translation error E_t (cm)"), ("E_r", "rotation error E_r (deg)")]
-        ):
-            ax = axes[row, col]
-            e = get(error)
-            ax.scatter(q[inlier], e[inlier], c="tab:blue", label="used")
-            ax.scatter(q[~inlier], e[~inlier], c="tab:red", marker="x", label="rejected")
-            if math.isfinite(final_errors.get(error, math.nan)):
-                ax.axhline(final_errors[error], color="k", ls="--", label="aggregate")
-            ax.set_xlabel(xlabel)
-            ax.set_ylabel(ylabel)
-            if row == 0 and col == 0:
-                ax.legend(fontsize=8)
-    fig.suptitle("per-frame error vs quality (a useful uncertainty rises with the error)")
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
 
 
 def _table(header: Sequence[str], body: Sequence[Sequence[Any]]) -> str:
@@ -186,62 +73,27 @@ def _table(header: Sequence[str], body: Sequence[Sequence[Any]]) -> str:
     return f"<table><tr>{head}</tr>{rows}</table>"
 
 
+def _img(name: str, alt: str) -> str:
+    return f"<img src='{FIGURES}/{name}' alt='{html.escape(alt)}'>"
+
+
 STYLE = (
     "body{font-family:sans-serif;max-width:1300px;margin:2em auto;padding:0 1em}"
     "table{border-collapse:collapse;margin:1em 0;font-size:90%}td,th{border:1px solid #ccc;padding:3px 7px}"
     "th{background:#eee}img{max-width:100%;border:1px solid #ccc}.note{color:#555}.warn{color:#a00;font-weight:bold}"
+    + BANNER_STYLE
 )
 
 
-def write_report(
-    out_dir: str | Path,
-    summary: dict[str, Any],
-    rows: Sequence[dict[str, Any]],
-    overlays: Sequence[tuple[str, dict[str, np.ndarray]]],
-) -> Path:
-    """Write ``report.html`` and ``figures/*.png`` into ``out_dir``.
+def _methods_text(methods: Sequence[str]) -> str:
+    names = [METHOD_NAMES.get(m, m) for m in methods]
+    return ", then ".join(dict.fromkeys(names)) if names else ""
 
-    Args:
-        out_dir: the output folder.
-        summary: what ``dxq calibrate`` computed: ``command``, ``checkpoint``, ``data``,
-            ``image_size``, ``initial`` / ``final`` (``{"T", "translation_m",
-            "rotation_quaternion_wxyz", "rotation_vector_deg"}``), ``correction`` (from
-            :func:`~dxq_lightning.calibration.extrinsic_io.correction_fields`), ``rounds`` (list of
-            per-round dicts with ``correction_from_initial``), ``has_truth``, and with ground truth
-            ``initial_errors`` / ``final_errors`` (``E_t`` cm, ``E_r`` deg ...).
-        rows: the ``frames.csv`` rows (every round).
-        overlays: ``(title, views)`` of the frames to draw.
 
-    Returns:
-        The path of ``report.html``.
-    """
-    out = Path(out_dir)
-    figures = out / FIGURES
-    figures.mkdir(parents=True, exist_ok=True)
+def _result_section(summary: dict[str, Any]) -> list[str]:
+    """The result, the correction, the image-swap check, the errors (with a truth) and the rounds."""
+    parts: list[str] = []
     rounds = summary["rounds"]
-    last = _rows_of_round(rows, len(rounds))
-    parts = [
-        f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>dxq calibrate report</title><style>{STYLE}</style></head><body>"
-    ]
-    parts.append("<h1>LiDAR-camera calibration report</h1>")
-    parts.append(f"<p class='note'><code>{html.escape(summary['command'])}</code></p>")
-    frames = (
-        f"{summary['frames_used']} used of {summary['frames_total']} "
-        f"({summary['frames_skipped']} skipped, {summary['frames_rejected']} rejected as outliers)"
-    )
-    parts.append(
-        _table(
-            ["", "value"],
-            [
-                ["checkpoint", summary["checkpoint"]],
-                ["data", summary["data"]],
-                ["network image size (H x W)", f"{summary['image_size'][0]} x {summary['image_size'][1]}"],
-                ["frames", frames],
-                ["rounds", len(rounds)],
-            ],
-        )
-    )
-
     parts.append("<h2>Result</h2>")
     body = []
     for name in ("initial", "final"):
@@ -293,24 +145,76 @@ def write_report(
     parts.append("<h3>Rounds</h3>")
     parts.append("<p class='note'>Each round's aggregate as a correction of the initial extrinsic.</p>")
     parts.append(_table(header + (["E_t (cm)", "E_r (deg)"] if summary.get("has_truth") else []), body))
+    return parts
 
-    if overlays:
-        parts.append("<h2>Before / after</h2>")
+
+def _frame_section(figures: Path, k: int, drawing: FrameDrawing) -> list[str]:
+    """The figures of one frame: overlay, edge view, crops[, the model's uncertainty]."""
+    parts = [f"<h3>{html.escape(drawing.title)}</h3>"]
+    overlay, (vmin, vmax) = overlay_figure(drawing)
+    write_png(figures / f"overlay_{k}.png", overlay)
+    parts.append(_img(f"overlay_{k}.png", f"{drawing.title}: overlay"))
+    parts.append(f"<p class='note'>Depth colour range {vmin:g}-{vmax:g} m (the result's 2nd-98th percentile).</p>")
+    edges, agreement = edge_figure(drawing)
+    write_png(figures / f"edges_{k}.png", edges)
+    parts.append(_img(f"edges_{k}.png", f"{drawing.title}: edges"))
+    shares = ", ".join(
+        f"{html.escape(title)} {100 * share:.0f} %" for title, share in agreement.items() if math.isfinite(share)
+    )
+    if shares:
+        parts.append(f"<p class='note'>Depth edges within {NEAR_EDGE_PX:g} px of an image edge: {shares}.</p>")
+    crops = crops_figure(drawing, (vmin, vmax))
+    if crops is not None:
+        write_png(figures / f"crops_{k}.png", crops)
+        parts.append(_img(f"crops_{k}.png", f"{drawing.title}: zoomed crops"))
+    if drawing.network is not None:
+        write_png(figures / f"uncertainty_{k}.png", uncertainty_figure(drawing.network))
+        parts.append(_img(f"uncertainty_{k}.png", f"{drawing.title}: the model's uncertainty"))
+    return parts
+
+
+FRAMES_NOTE = (
+    "<p class='note'>All at the camera's own resolution. <b>Overlay</b>: points coloured by depth (colour bar "
+    "below each); well calibrated, a change of colour (a depth edge) sits on the image's outline of the "
+    "object: a pole, a car, a wall's corner. <b>Edges</b>: image edges (cyan) against the scan's depth "
+    "discontinuities (magenta); after a good correction the magenta dots follow the cyan lines and more "
+    "of them lie on one (the share is given for each panel; compare before with after, a busy image gives "
+    f"a high share to any scatter). <b>Crops</b> ({ZOOM}x): where the correction moves the points most, "
+    "before and after; the points should land on the edges they belong to after, not before.{model}</p>"
+)
+MODEL_NOTE = (
+    " <b>Uncertainty</b> (the model only, at its input size): where the network trusts its flow; the pose "
+    "comes from the large dots only."
+)
+
+
+def _per_frame_section(
+    figures: Path, summary: dict[str, Any], last: list[dict[str, Any]], method: str, agreements
+) -> list[str]:
+    """Per-frame charts and text for the last round's method (a direct round has no sigma)."""
+    parts = ["<h2>Per-frame quality</h2>"]
+    if agreements:
+        edge_agreement_chart(agreements, figures / "edge_agreement.png")
+        parts.append(_img("edge_agreement.png", "per-frame edge agreement"))
         parts.append(
-            "<p class='note'>Points coloured by inverse depth (red = near). Well calibrated, depth edges "
-            "follow image edges. The uncertainty rows (DXQ-Net only) show where the network trusts its "
-            "flow: the pose comes from the large dots only.</p>"
+            f"<p class='note'>Per frame (up to {len(agreements)}), the share of the scan's depth edges within "
+            f"{NEAR_EDGE_PX:g} px of an image edge at the start and at the result: it should rise on most frames; "
+            "a frame where it falls disagrees with the result (look at that frame).</p>"
         )
-        for k, (title, views) in enumerate(overlays):
-            name = f"overlay_{k}.png"
-            write_png(figures / name, overlay_panel(views))
+    if method == "mi":
+        parts.append(
+            "<p class='note'>The direct method fits one correction to all frames jointly (its objective and "
+            "per-axis resolution are in the section below): there is no per-frame pose, uncertainty or weight "
+            "to chart, every frame takes part with the same weight and none is rejected.</p>"
+        )
+        if summary.get("has_truth"):
             parts.append(
-                f"<h3>{html.escape(title)}</h3><img src='{FIGURES}/{name}' alt='{html.escape(title)}'>"
+                "<p class='note'>No error-vs-quality plot: with one joint correction every frame has the "
+                "same error (the errors are in the table above).</p>"
             )
-
-    parts.append("<h2>Per-frame quality</h2>")
-    quality_chart(last, figures / "quality.png", rounds[-1]["threshold_cm"])
-    parts.append(f"<img src='{FIGURES}/quality.png' alt='per-frame quality'>")
+        return parts
+    quality_chart(last, figures / "quality.png", summary["rounds"][-1]["threshold_cm"])
+    parts.append(_img("quality.png", "per-frame quality"))
     parts.append(
         "<p class='note'>sigma: the network's predicted pixel error of the points it kept; RMS: how "
         "well those points fit one rigid motion; weight ~ kept points / (sigma^2 + RMS^2). Frames far "
@@ -319,36 +223,98 @@ def write_report(
     if summary.get("has_truth"):
         error_vs_quality_plot(last, figures / "error_vs_quality.png", summary["final_errors"])
         parts.append("<h2>Error vs quality</h2>")
-        parts.append(f"<img src='{FIGURES}/error_vs_quality.png' alt='error vs quality'>")
+        parts.append(_img("error_vs_quality.png", "error vs quality"))
+    return parts
 
-    parts.append(f"<h2>Frames (round {len(rounds)})</h2>")
-    cols = [
-        "frame_id",
-        "status",
-        "mean_sigma_px",
-        "rms_px",
-        "kept_points",
-        "weight",
-        "distance_cm",
-        "residual_cm",
-        "residual_deg",
-    ]
-    cols += ["E_t", "E_r"] if summary.get("has_truth") else []
-    parts.append(
-        _table(
-            cols,
-            [[r.get(c, "") if c in ("frame_id", "status") else _float(r.get(c)) for c in cols] for r in last],
-        )
-    )
+
+def _frames_table(last: list[dict[str, Any]], method: str, has_truth: bool, agreements) -> list[str]:
+    if method == "mi":
+        cols = ["frame_id", "status", "kept_points"]
+    else:
+        cols = ["frame_id", "status", "mean_sigma_px", "rms_px", "kept_points", "weight", "distance_cm",
+                "residual_cm", "residual_deg"]  # fmt: skip
+    cols += ["E_t", "E_r"] if has_truth else []
+    shares = {str(a[0]): a[1:] for a in agreements}
+    header = cols + (["edges start (%)", "edges result (%)"] if shares else [])
+    body = []
+    for r in last:
+        cells = [r.get(c, "") if c in ("frame_id", "status") else _float(r.get(c)) for c in cols]
+        if shares:
+            cells += [100 * v for v in shares.get(str(r["frame_id"]), (math.nan, math.nan))]
+        body.append(cells)
+    parts = [_table(header, body)]
     skipped = [r for r in last if r["status"] == "skipped"]
     if skipped:
         parts.append("<h3>Skipped frames</h3><ul>")
         parts.extend(f"<li>{html.escape(r['message'])}</li>" for r in skipped)
         parts.append("</ul>")
+    return parts
+
+
+def write_report(
+    out_dir: str | Path,
+    summary: dict[str, Any],
+    rows: Sequence[dict[str, Any]],
+    drawings: Sequence[FrameDrawing],
+    methods: Sequence[str] | None = None,
+    agreements: Sequence[tuple[str, float, float]] = (),
+) -> Path:
+    """Write ``report.html`` and ``figures/*.png`` into ``out_dir``.
+
+    Args:
+        out_dir: the output folder.
+        summary: what ``dxq calibrate`` computed: ``command``, ``checkpoint``, ``data``,
+            ``image_size``, ``initial`` / ``final`` (``{"T", "translation_m",
+            "rotation_quaternion_wxyz", "rotation_vector_deg"}``), ``correction`` (from
+            :func:`~dxq_lightning.calibration.extrinsic_io.correction_fields`), ``rounds`` (list of
+            per-round dicts with ``correction_from_initial``), ``has_truth``, with ground truth
+            ``initial_errors`` / ``final_errors`` (``E_t`` cm, ``E_r`` deg ...), and optionally
+            ``quality`` (:mod:`~dxq_lightning.calibration.verdict_banner`).
+        rows: the ``frames.csv`` rows (every round).
+        drawings: the frames to draw (:func:`~dxq_lightning.calibration.report_frames.report_drawings`).
+        methods: what each round ran (``"dxq"`` or ``"mi"``); default: the model in every round.
+        agreements: per-frame edge agreement
+            (:func:`~dxq_lightning.calibration.report_frames.frame_edge_agreements`).
+
+    Returns:
+        The path of ``report.html``.
+    """
+    out = Path(out_dir)
+    figures = out / FIGURES
+    figures.mkdir(parents=True, exist_ok=True)
+    rounds = summary["rounds"]
+    methods = list(methods) if methods else ["dxq"] * len(rounds)
+    method = methods[-1]
+    last = _rows_of_round(rows, len(rounds))
+    parts = [
+        "<!DOCTYPE html><html><head><meta charset='utf-8'><title>dxq calibrate report</title>"
+        f"<style>{STYLE}</style></head><body>",
+        "<h1>LiDAR-camera calibration report</h1>",
+        verdict_banner(summary.get("quality")),
+        f"<p class='note'><code>{html.escape(summary['command'])}</code></p>",
+    ]
+    frames = (
+        f"{summary['frames_used']} used of {summary['frames_total']} "
+        f"({summary['frames_skipped']} skipped, {summary['frames_rejected']} rejected as outliers)"
+    )
+    size_name = "network image size (H x W)" if "dxq" in methods else "image size (H x W)"
+    info = [["method", _methods_text(methods)], ["checkpoint", summary["checkpoint"]], ["data", summary["data"]],
+            [size_name, f"{summary['image_size'][0]} x {summary['image_size'][1]}"], ["frames", frames],
+            ["rounds", len(rounds)]]  # fmt: skip
+    parts.append(_table(["", "value"], info))
+    parts += _result_section(summary)
+    if drawings:
+        parts.append("<h2>Before / after</h2>")
+        parts.append(FRAMES_NOTE.format(model=MODEL_NOTE if any(d.network is not None for d in drawings) else ""))
+        for k, drawing in enumerate(drawings):
+            parts += _frame_section(figures, k, drawing)
+    parts += _per_frame_section(figures, summary, last, method, agreements)
+    parts.append(f"<h2>Frames (round {len(rounds)})</h2>")
+    parts += _frames_table(last, method, bool(summary.get("has_truth")), agreements)
     parts.append("</body></html>")
     path = out / "report.html"
-    path.write_text("\n".join(parts))
+    path.write_text("\n".join(p for p in parts if p))
     return path
 
 
-__all__ = ["error_vs_quality_plot", "overlay_panel", "quality_chart", "write_png", "write_report"]
+__all__ = ["FIGURES", "write_png", "write_report"]

@@ -1,6 +1,6 @@
-"""Pictures for people: LiDAR points over images, colour maps, labelled panels.
+"""Pictures for people: LiDAR points over images, colour maps and colour bars, labelled panels.
 
-Pure NumPy/OpenCV on ``uint8`` arrays, so the same drawings serve TensorBoard panels,
+NumPy/OpenCV on ``uint8`` arrays (Matplotlib's colour maps), so the same drawings serve TensorBoard panels,
 ``dxq calibrate`` reports and the notebook.
 """
 
@@ -93,3 +93,107 @@ def stack_panels(panels: list[np.ndarray]) -> np.ndarray:
     width = max(p.shape[1] for p in panels)
     padded = [np.pad(p, ((0, 0), (0, width - p.shape[1]), (0, 0))) for p in panels]
     return np.concatenate(padded, axis=0)
+
+
+DEPTH_COLORMAP = "turbo_r"
+"""Matplotlib colour map of depth: reversed turbo, so near points are red and far ones blue."""
+BAR_HEIGHT = 64
+BAR_RAMP_ROWS = range(22, 42)
+
+
+def depth_range(depth: np.ndarray) -> tuple[float, float]:
+    """The colour range of depths: their 2nd to 98th percentile, widened to whole metres (at least 1 m).
+
+    Args:
+        depth: ``(N,)`` depths in metres of the points in view.
+
+    Returns:
+        ``(vmin, vmax)`` in metres, ``1 <= vmin < vmax``.
+    """
+    depth = np.asarray(depth, dtype=np.float64)
+    depth = depth[np.isfinite(depth)]
+    if not depth.size:
+        return 1.0, 2.0
+    lo = max(1.0, float(np.floor(np.percentile(depth, 2))))
+    hi = float(np.ceil(np.percentile(depth, 98)))
+    return lo, max(hi, lo + 1.0)
+
+
+def colour_fraction(values: np.ndarray, vmin: float, vmax: float, log: bool = False) -> np.ndarray:
+    """``(N,)`` scalars to their place in ``[0, 1]`` between ``vmin`` and ``vmax``, clipped (``log``: by ratios)."""
+    values = np.asarray(values, dtype=np.float64)
+    if log:  # vmin > 0: equal ratios get equal colour steps (2 -> 4 m as much as 20 -> 40 m)
+        values, vmin, vmax = np.log(np.maximum(values, 1e-12)), np.log(vmin), np.log(vmax)
+    return np.nan_to_num(np.clip((values - vmin) / max(vmax - vmin, 1e-12), 0.0, 1.0), nan=0.0)
+
+
+def colormap_colours(
+    values: np.ndarray, vmin: float, vmax: float, name: str = DEPTH_COLORMAP, log: bool = False
+) -> np.ndarray:
+    """``(N,)`` scalars to ``(N, 3)`` uint8 RGB through a Matplotlib colour map (:func:`colour_fraction`)."""
+    from matplotlib import colormaps
+
+    rgba = colormaps[name](colour_fraction(values, vmin, vmax, log))
+    return np.round(np.asarray(rgba)[..., :3] * 255).astype(np.uint8)
+
+
+def draw_points(image: np.ndarray, uv: np.ndarray, colours: np.ndarray, size: int = 2) -> np.ndarray:
+    """Draw ``size`` x ``size`` pixel squares at ``uv`` on a copy of ``image``, later points on top.
+
+    Args:
+        image: ``(H, W, 3)`` uint8 RGB, drawn on undimmed.
+        uv: ``(N, 2)`` pixel coordinates (pixel centres at integers; points outside are skipped).
+        colours: ``(N, 3)`` uint8 RGB.
+        size: side of each square in pixels (1: a single pixel).
+
+    Returns:
+        ``(H, W, 3)`` uint8 RGB.
+    """
+    out = image.copy()
+    H, W = out.shape[:2]
+    finite = np.isfinite(uv).all(axis=1)
+    cols = np.floor(uv[finite, 0] + 0.5).astype(np.int64)
+    rows = np.floor(uv[finite, 1] + 0.5).astype(np.int64)
+    colours = colours[finite]
+    for dr in range(-(size // 2), size - size // 2):
+        for dc in range(-(size // 2), size - size // 2):
+            r, c = rows + dr, cols + dc
+            inside = (r >= 0) & (r < H) & (c >= 0) & (c < W)
+            out[r[inside], c[inside]] = colours[inside]
+    return out
+
+
+def _ticks(vmin: float, vmax: float, log: bool) -> list[float]:
+    if not log:
+        from matplotlib.ticker import MaxNLocator
+
+        return [float(t) for t in MaxNLocator(nbins=8).tick_values(vmin, vmax) if vmin <= t <= vmax]
+    decades = range(int(np.floor(np.log10(vmin))), int(np.ceil(np.log10(vmax))) + 1)
+    return [m * 10.0**d for d in decades for m in (1, 2, 3, 5) if vmin <= m * 10.0**d <= vmax]
+
+
+def colour_bar(
+    width: int, vmin: float, vmax: float, title: str, name: str = DEPTH_COLORMAP, log: bool = False
+) -> np.ndarray:
+    """A horizontal colour bar: a title line, the ramp (``vmin`` at the left, ``vmax`` at the right), ticks.
+
+    Returns:
+        ``(BAR_HEIGHT, width, 3)`` uint8 RGB; rows ``BAR_RAMP_ROWS`` are the ramp, column ``c`` showing
+        the colour of the value whose :func:`colour_fraction` is ``c / (width - 1)``.
+    """
+    from matplotlib import colormaps
+
+    top, bottom = BAR_RAMP_ROWS.start, BAR_RAMP_ROWS.stop
+    out = np.full((BAR_HEIGHT, width, 3), 255, dtype=np.uint8)
+    ramp = colormaps[name](np.linspace(0.0, 1.0, width))[:, :3]
+    out[top:bottom] = np.round(ramp * 255).astype(np.uint8)[None]
+    font, scale = cv2.FONT_HERSHEY_SIMPLEX, 0.45
+    cv2.putText(out, title, (4, top - 6), font, scale, (0, 0, 0), 1, cv2.LINE_AA)
+    for tick in _ticks(vmin, vmax, log):
+        c = int(round(float(colour_fraction(np.array([tick]), vmin, vmax, log)[0]) * (width - 1)))
+        cv2.line(out, (c, bottom), (c, bottom + 4), (0, 0, 0), 1)
+        text = f"{tick:g}"
+        (w, _), _ = cv2.getTextSize(text, font, scale, 1)
+        x = int(np.clip(c - w // 2, 0, width - w))
+        cv2.putText(out, text, (x, BAR_HEIGHT - 4), font, scale, (0, 0, 0), 1, cv2.LINE_AA)
+    return out

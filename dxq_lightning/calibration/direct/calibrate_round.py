@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import torch
 import yaml
+from tqdm.auto import tqdm
 
 from dxq_lightning.calibration.aggregate import RobustMean, frame_distances
 from dxq_lightning.calibration.direct.curvature import AXES, UNITS
@@ -74,15 +75,25 @@ class DirectRound:
 
 
 def direct_round(
-    source: Sequence[Frame], indices: Sequence[int], start: StartFn, estimate: str, min_points: int, data: str
+    source: Sequence[Frame],
+    indices: Sequence[int],
+    start: StartFn,
+    estimate: str,
+    min_points: int,
+    data: str,
+    progress: bool = False,
 ) -> DirectRound:
     """Prepare every frame (bad ones are skipped, ``skipped`` says why) and refine them jointly.
+
+    ``progress``: tqdm bars (on stderr) for the frames and for the stages of the search, as the
+    model's rounds have (:func:`~dxq_lightning.calibration.estimate.estimate_frames`).
 
     Raises:
         DataError: naming ``data``, when no frame can be used.
     """
     estimates, views, used = [], [], []
-    for k, index in enumerate(indices):
+    frames_bar = tqdm(indices, desc="mi: preparing frames", unit="frame", disable=not progress, leave=False)
+    for k, index in enumerate(frames_bar):
         est = FrameEstimate(index=index, frame_id=_frame_id(source, index), file=frame_file(source, index))
         estimates.append(est)
         try:
@@ -108,7 +119,14 @@ def direct_round(
     if not views:
         reasons = "; ".join(e.skipped or "" for e in estimates[:3])
         raise DataError(data, f"no frame can be used by the direct method ({reasons})")
-    result = refine_views(views, estimate=estimate)
+    with tqdm(desc="mi: search", unit="stage", disable=not progress, leave=False) as bar:
+
+        def stage_done(done: int, total: int, step: str) -> None:
+            bar.total = total
+            bar.set_postfix_str(step, refresh=False)
+            bar.update(done - bar.n)
+
+        result = refine_views(views, estimate=estimate, progress=stage_done)
     for k in used:
         estimates[k].T_pred = estimates[k].T_start @ result.correction
         estimates[k].ok = True

@@ -26,7 +26,7 @@ only by moving poorly matching points out of the image.
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -264,8 +264,13 @@ def refine_views(
     max_rotation_deg: float = 10.0,
     max_translation_m: float = 0.3,
     hold_viewing_axis: bool = True,
+    progress: Callable[[int, int, str], None] | None = None,
 ) -> DirectResult:
-    """:func:`refine_extrinsic` on frames already prepared with :func:`prepare_view`."""
+    """:func:`refine_extrinsic` on frames already prepared with :func:`prepare_view`.
+
+    ``progress(done, total, step)``, when given, is called after every stage of the search (a long
+    run takes minutes); ``total`` is exact once the branch that continues is known.
+    """
     if estimate not in ESTIMATES:
         raise ValueError(f"estimate {estimate!r}: must be one of {ESTIMATES}")
     if not views:
@@ -275,6 +280,12 @@ def refine_views(
     held = viewing_axis(views[0].T_start) if hold_viewing_axis and estimate == "all" else None
     moves = np.array([estimate == "all" and i != held for i in range(3)] + [True] * 3)
     evaluations = [0]
+    done = [0, sum(len(b.search) for b in schedule) + max(len(b.finish) for b in schedule) + 2]
+
+    def tick(step: str) -> None:
+        done[0] += 1
+        if progress is not None:
+            progress(done[0], max(done), step)
 
     def run(stages: Sequence[Stage], p: np.ndarray) -> np.ndarray:
         for stage in stages:
@@ -296,6 +307,8 @@ def refine_views(
             else:
                 p = ends[0]
             logger.info("level %d: p = %s, %d evaluations", stage.level, p.round(5), objective.evaluations)
+            size = "full" if stage.level == 0 else f"1/{2**stage.level}"
+            tick(f"{'rotation + translation' if stage.translation else 'rotation'}, {size}-size image")
         return p
 
     found = [run(branch.search, np.zeros(6)) for branch in schedule]
@@ -304,10 +317,13 @@ def refine_views(
     best = int(np.argmin(scores))
     logger.info("branches %s scored %s: %s continues", [b.name for b in schedule], np.round(scores, 5),
                 schedule[best].name)  # fmt: skip
+    done[1] = done[0] + len(schedule[best].finish) + 2
+    tick(f"{schedule[best].name} branch chosen")
     p = run(schedule[best].finish, found[best])
     evaluations = evaluations[0] + arbiter.evaluations
     final = _objective(views, (schedule[best].search + schedule[best].finish)[-1], bins, measure)
     confidence = axis_confidence(final, p, moves)
+    tick("per-axis confidence")
     evaluations += final.evaluations
     if held is not None:
         confidence.warnings.insert(
