@@ -27,6 +27,8 @@ from dxq_lightning.training.module import DXQNetModule
 H, W = 80, 256
 K = np.array([[180.0, 0, 127.5], [0, 180.0, 39.5], [0, 0, 1]])
 T_TRUE = np.array([[0, -1, 0, 0.02], [0, 0, -1, -0.08], [1, 0, 0, -0.27], [0, 0, 0, 1.0]])
+NO_CHECKS = ("--image-check-frames", "0", "--start-check", "off")
+"""An untrained model fails the image-swap check; tests of the plumbing turn the checks off (verdict: uncertain)."""
 
 
 def save_checkpoint(module, path):
@@ -96,19 +98,32 @@ def se3_log_scipy(T):
 
 
 def check_outputs(out, n_rows, has_truth):
-    """Every output exists and parses; returns (extrinsic.yaml dict, frames.csv rows)."""
+    """Every output exists and parses; returns (extrinsic.yaml dict, frames.csv rows).
+
+    A failed verdict keeps the transform under ``rejected``: no ``T_cam_lidar``, no KITTI line,
+    and ``--initial`` refuses the file.
+    """
     doc = yaml.safe_load((out / "extrinsic.yaml").read_text())
-    T = np.array(doc["T_cam_lidar"])
+    assert list(doc)[0] == "quality" and doc["quality"]["verdict"] in ("ok", "uncertain", "failed")
+    failed = doc["quality"]["verdict"] == "failed"
+    pose = doc["rejected"] if failed else doc
+    assert ("T_cam_lidar" in doc) != failed
+    T = np.array(pose["T_cam_lidar"])
     assert T.shape == (4, 4)
     np.testing.assert_allclose(T[:3, :3].T @ T[:3, :3], np.eye(3), atol=1e-9)
     assert np.linalg.det(T[:3, :3]) == pytest.approx(1.0) and T[3].tolist() == [0, 0, 0, 1]
     t, rpy = translation_and_rpy(T)
-    np.testing.assert_allclose(doc["translation_m"], t)
-    np.testing.assert_allclose(doc["rotation_rpy_deg"], rpy)
-    np.testing.assert_array_equal(read_extrinsic(out / "extrinsic.yaml"), T)
-    tr = (out / "extrinsic_kitti.txt").read_text().strip()
-    assert tr.startswith("Tr: ") and len(tr.split()) == 13
-    np.testing.assert_allclose(read_extrinsic(out / "extrinsic_kitti.txt"), T, atol=1e-11)
+    np.testing.assert_allclose(pose["translation_m"], t)
+    np.testing.assert_allclose(pose["rotation_rpy_deg"], rpy)
+    if failed:
+        with pytest.raises(DataError, match="failed its quality check"):
+            read_extrinsic(out / "extrinsic.yaml")
+        assert not (out / "extrinsic_kitti.txt").exists()
+    else:
+        np.testing.assert_array_equal(read_extrinsic(out / "extrinsic.yaml"), T)
+        tr = (out / "extrinsic_kitti.txt").read_text().strip()
+        assert tr.startswith("Tr: ") and len(tr.split()) == 13
+        np.testing.assert_allclose(read_extrinsic(out / "extrinsic_kitti.txt"), T, atol=1e-11)
     rows = read_rows(out / "frames.csv")
     assert len(rows) == n_rows
     for col in (
@@ -144,8 +159,11 @@ def test_real_kitti_raw_with_a_known_perturbation(checkpoint, data_root, tmp_pat
             "--date", "2011_09_26", "--drive", "unknown", "--perturb", *map(str, perturb), "--out", str(out),
             "--image-size", "64", "208", "--max-points", "3000", "--batch-size", "10", "--overlays", "1",
             "--no-progress", "--threads", "1"]  # fmt: skip
-    assert calibrate_main(argv) == 0
+    # The untrained model's correction ignores the image: the image-swap check fails, and so does the run.
+    assert calibrate_main(argv) == 3
     doc, rows = check_outputs(out, n_rows=20, has_truth=True)
+    assert doc["quality"]["verdict"] == "failed"
+    assert "image_check_failed" in [r["code"] for r in doc["quality"]["reasons"]]
     assert len({r["frame_id"] for r in rows}) == 20 and all(
         r["status"] in ("inlier", "rejected") for r in rows
     )
@@ -159,7 +177,7 @@ def test_real_kitti_raw_with_a_known_perturbation(checkpoint, data_root, tmp_pat
     assert doc["errors"]["initial"]["E_t"] == pytest.approx(expected_E_t, rel=1e-6)
     # The final error is the aggregate's distance from the dataset's own calibration.
     T_gt = KittiRaw(data_root / "kitti_raw", "2011_09_26", "unknown")[0].T_cam_lidar
-    T = np.array(doc["T_cam_lidar"])
+    T = np.array(doc["rejected"]["T_cam_lidar"])
     assert doc["errors"]["final"]["E_t"] == pytest.approx(
         100 * np.linalg.norm((np.linalg.inv(T) @ T_gt)[:3, 3]), rel=1e-6
     )
@@ -167,11 +185,12 @@ def test_real_kitti_raw_with_a_known_perturbation(checkpoint, data_root, tmp_pat
     np.testing.assert_allclose(start, T_gt @ np.linalg.inv(dT), atol=1e-12)
     printed = capsys.readouterr().out
     assert "of 20 frames used" in printed and f"E_t {expected_E_t:.2f} ->" in printed
+    assert "quality: FAILED" in printed and "Tr: " not in printed
 
 
 def test_default_image_size_frame_selection_and_progress_bar(checkpoint, tmp_path, capsys):
     rig = write_rig(tmp_path / "rig", n=4)
-    argv = ["--data", str(rig), "--frames", "2", "--min-points", "200", "--overlays", "1", "--threads", "1"]
+    argv = ["--data", str(rig), "--frames", "2", "--min-points", "200", "--overlays", "1", "--threads", "1", *NO_CHECKS]
     # No training size known: the frame size rounded down to multiples of 8 (80 x 256).
     assert calibrate_main(["--ckpt", str(checkpoint), "--out", str(tmp_path / "a"), *argv]) == 0
     assert "round 1/1" in capsys.readouterr().err  # the progress bar
@@ -202,7 +221,8 @@ def test_rig_folder_two_rounds_and_the_aggregate_is_the_weighted_inlier_mean(che
     out = tmp_path / "out"
     argv = ["--ckpt", str(checkpoint), "--data", str(rig), "--initial", str(tmp_path / "initial.yaml"),
             "--ground-truth", str(tmp_path / "truth.json"), "--out", str(out), "--iterations", "2",
-            "--image-size", "64", "256", "--min-points", "200", "--overlays", "2", "--no-progress", "--threads", "1"]  # fmt: skip
+            "--image-size", "64", "256", "--min-points", "200", "--overlays", "2", "--no-progress", "--threads", "1",
+            *NO_CHECKS]  # fmt: skip
     assert calibrate_main(argv) == 0
     doc, rows = check_outputs(out, n_rows=8, has_truth=True)
     assert [r["round"] for r in rows] == ["1"] * 4 + ["2"] * 4
@@ -236,7 +256,7 @@ def test_a_frame_with_no_points_in_view_is_reported_and_skipped(checkpoint, tmp_
     rig = write_rig(tmp_path / "rig", n=4, behind=(2,))
     out = tmp_path / "out"
     argv = ["--ckpt", str(checkpoint), "--data", str(rig), "--out", str(out), "--image-size", "64", "256",
-            "--min-points", "200", "--overlays", "1", "--no-progress", "--threads", "1"]  # fmt: skip
+            "--min-points", "200", "--overlays", "1", "--no-progress", "--threads", "1", *NO_CHECKS]  # fmt: skip
     assert calibrate_main(argv) == 0
     err = capsys.readouterr().err
     assert str(rig / "points" / "000002.bin") in err and "no points in view" in err
@@ -413,7 +433,7 @@ def test_flip_averaging_runs_the_network_on_the_mirrored_inputs_too(checkpoint, 
         seen.clear()
         out = tmp_path / f"out_{flag}"
         argv = base_argv(checkpoint, rig, out, "--flip-averaging", flag, "--batch-size", "2",
-                         "--image-check-frames", "0", "--overlays", "0")  # fmt: skip
+                         "--overlays", "0", *NO_CHECKS)  # fmt: skip
         assert calibrate_main(argv) == 0
         results[flag] = (list(seen), read_rows(out / "frames.csv"))
     (images_off, rows_off), (images_on, rows_on) = results["off"], results["on"]

@@ -13,7 +13,8 @@ from test_calibration_cli import checkpoint, write_rig  # noqa: F401 -- checkpoi
 from dxq_lightning.calibration import CalibrateError, CalibrationRun, calibrate
 from dxq_lightning.calibration.cli import calibrate_main
 
-SMALL = {"image_size": (64, 208), "max_points": 3000, "overlays": 0, "progress": False, "image_check_frames": 0}
+SMALL = {"image_size": (64, 208), "max_points": 3000, "overlays": 0, "progress": False, "image_check_frames": 0,
+         "start_check": False}  # an untrained model: the checks off, so the verdict is uncertain, not failed
 
 
 @pytest.mark.real_data
@@ -40,7 +41,7 @@ def test_a_drive_folder_calibrates_like_the_root_with_date_and_drive(checkpoint,
     argv = ["--ckpt", str(checkpoint), "--data", str(data_root / "kitti_raw"), "--date", "2011_09_26",
             "--drive", "unknown", "--frames", "3", "--perturb", *map(str, perturb), "--out", str(tmp_path / "cli"),
             "--image-size", "64", "208", "--max-points", "3000", "--overlays", "0", "--no-progress",
-            "--image-check-frames", "0", "--threads", "1"]  # fmt: skip
+            "--image-check-frames", "0", "--start-check", "off", "--threads", "1"]  # fmt: skip
     assert calibrate_main(argv) == 0
     capsys.readouterr()
     cli = yaml.safe_load((tmp_path / "cli" / "extrinsic.yaml").read_text())

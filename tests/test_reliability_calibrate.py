@@ -29,7 +29,7 @@ OUTPUTS = {"extrinsic.yaml", "extrinsic_kitti.txt", "frames.csv", "report.html",
 def _argv(checkpoint, rig, out, *extra):
     return ["--ckpt", str(checkpoint), "--data", str(rig), "--out", str(out), "--image-size", "64", "256",
             "--min-points", "200", "--overlays", "1", "--no-progress", "--threads", "1",
-            "--image-check-frames", "0", *extra]  # fmt: skip
+            "--image-check-frames", "0", "--start-check", "off", *extra]  # fmt: skip
 
 
 def _one_line(err: str) -> str:

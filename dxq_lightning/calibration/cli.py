@@ -6,7 +6,8 @@
 
 The command line of :func:`dxq_lightning.calibration.calibrate` (the steps are described there):
 it parses the options, runs the calibration, prints its summary and turns bad input into exit
-code 2 with one line naming the file or option (a bad frame is reported and skipped).
+code 2 with one line naming the file or option (a bad frame is reported and skipped). A result
+that fails its quality check exits with code 3 (:data:`EXIT_FAILED`), its diagnostics written.
 """
 
 from __future__ import annotations
@@ -114,6 +115,22 @@ def build_parser() -> argparse.ArgumentParser:
         help="frames of the image-swap check: round 1 again with another frame's camera image, which "
         "should change the result (default: 16; 0 turns the check off)",
     )  # fmt: skip
+    q = p.add_argument_group("quality", "the verdict ok / uncertain / failed (docs/calibrate.md, 'The verdict')")
+    q.add_argument(
+        "--max-correction", nargs=2, type=float, metavar=("METRES", "DEGREES"), default=(0.15, 7.5),
+        help="how far the start may be off, per axis: a frame or a result that moves further is refused "
+        "(default: 0.15 7.5, the training range +-10 cm / +-5 deg plus a margin)",
+    )  # fmt: skip
+    q.add_argument(
+        "--accuracy", nargs=2, type=float, metavar=("CM", "DEGREES"), default=(5.0, 1.0),
+        help="the accuracy you need: wider 95 %% half-widths make the result uncertain (default: 5 1)",
+    )  # fmt: skip
+    q.add_argument("--min-frames", type=int, default=3, help="fewer usable frames make the result uncertain (default: 3)")
+    q.add_argument(
+        "--start-check", type=_on_off, metavar="{on,off}", default=True,
+        help="run the method again on up to 8 frames from a second start, half the --max-correction away "
+        "(default: on; off saves the time and leaves the result at best uncertain)",
+    )  # fmt: skip
     return p
 
 
@@ -139,8 +156,12 @@ def run(args: argparse.Namespace, argv: Sequence[str]) -> dict[str, Any]:
     return result.summary
 
 
+EXIT_FAILED = 3
+"""Exit code of a run whose result failed its quality check (diagnostics written, no calibration)."""
+
+
 def calibrate_main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``dxq calibrate``; returns the exit code (0 success, 2 bad input)."""
+    """Entry point of ``dxq calibrate``; the exit code: 0 ok or uncertain, 2 bad input, 3 failed, 130 interrupted."""
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     try:
@@ -166,7 +187,7 @@ def calibrate_main(argv: Sequence[str] | None = None) -> int:
     finally:
         torch.set_num_threads(threads)  # calibrate_main may be called from a longer-lived process
     print("\n".join(summary_lines(summary)))
-    return 0
+    return EXIT_FAILED if (summary.get("quality") or {}).get("verdict") == "failed" else 0
 
 
 if __name__ == "__main__":

@@ -75,6 +75,13 @@ def _read_structured(path: Path) -> np.ndarray:
     except (json.JSONDecodeError, yaml.YAMLError) as err:
         raise DataError(path, f"not valid {path.suffix[1:].upper()}: {str(err).splitlines()[0]}") from None
     if isinstance(data, dict):
+        verdict = (data.get("quality") or {}).get("verdict") if isinstance(data.get("quality"), dict) else None
+        if verdict == "failed":
+            codes = ", ".join(str(r.get("code", r)) if isinstance(r, dict) else str(r) for r in data["quality"].get("reasons", []))
+            raise DataError(
+                path, f"holds a calibration that failed its quality check (quality.verdict: failed; {codes or 'no reasons'}); "
+                "its transform, under 'rejected', is not read as an extrinsic: start from calib.yaml or a measured one",
+            )  # fmt: skip
         for key in YAML_KEYS:
             if key in data:
                 return as_rigid_transform(data[key], path, f"key {key!r}")
@@ -188,23 +195,34 @@ def write_extrinsic_yaml(
     T: np.ndarray,
     extra: dict[str, Any] | None = None,
     T_initial: np.ndarray | None = None,
+    quality: dict[str, Any] | None = None,
 ) -> Path:
     """Write ``T_cam_lidar`` (4 x 4), its translation and rotation, and ``extra`` fields.
 
     The rotation is given as a quaternion, a rotation vector and roll/pitch/yaw; with
     ``T_initial``, also the correction from it (:func:`correction_fields`).
     :func:`read_extrinsic` reads the file back to the same matrix (17 significant digits).
+
+    ``quality`` (``{"verdict", "reasons", "uncertainty_95"}``) goes first in the file. With the
+    verdict ``failed`` there is no ``T_cam_lidar``: the transform and its fields go under
+    ``rejected``, so a tool reading ``T_cam_lidar`` cannot take it for a calibration, and
+    :func:`read_extrinsic` refuses the file.
     """
     path = Path(path)
     translation, rpy = translation_and_rpy(T)
-    doc: dict[str, Any] = {
+    pose: dict[str, Any] = {
         "T_cam_lidar": [[float(v) for v in row] for row in np.asarray(T, dtype=np.float64)],
         "translation_m": translation,
         **rotation_fields(T),
         "rotation_rpy_deg": rpy,
     }
     if T_initial is not None:
-        doc["correction_from_initial"] = correction_fields(T_initial, T)
+        pose["correction_from_initial"] = correction_fields(T_initial, T)
+    doc: dict[str, Any] = {} if quality is None else {"quality": quality}
+    if quality is not None and quality.get("verdict") == "failed":
+        doc["rejected"] = pose
+    else:
+        doc.update(pose)
     doc["convention"] = CONVENTION
     doc.update(extra or {})
     path.write_text(yaml.safe_dump(doc, sort_keys=False, width=120))

@@ -36,7 +36,9 @@ __all__ = [
     "build_summary",
     "mean_errors",
     "pick_overlays",
+    "quality_lines",
     "round_rows",
+    "round_summary",
     "summary_lines",
     "write_frames_csv",
     "write_outputs",
@@ -113,15 +115,19 @@ def round_rows(
     result,
     used: list[int],
     truth: dict[int, np.ndarray],
+    refused: dict[int, str] | None = None,
 ) -> list[dict[str, Any]]:
-    """The ``frames.csv`` rows of one round."""
+    """The ``frames.csv`` rows of one round; ``refused``: ``{position: why}`` of the estimates beyond ``--max-correction``."""
     position = {k: j for j, k in enumerate(used)}
+    refused = refused or {}
     total = float(weights.sum()) or 1.0
     rows = []
     for k, est in enumerate(estimates):
         row: dict[str, Any] = {"round": round_number, "index": est.index, "frame_id": est.frame_id}
         if est.skipped is not None:
             row.update(status="skipped", message=est.skipped)
+        elif k in refused:
+            row.update(status="failed", message=refused[k])
         elif k not in position:
             row.update(
                 status="failed", message=f"{est.file}: the pose layer found too few usable points (ok=False)"
@@ -215,6 +221,26 @@ def pick_overlays(rows: list[dict[str, Any]], count: int) -> list[dict[str, Any]
 
 
 
+def round_summary(number: int, outcome, first_starts: dict[int, np.ndarray], truth: dict[int, np.ndarray]) -> dict[str, Any]:
+    """One round of the summary (``extrinsic.yaml``'s ``rounds``) from its ``RoundOutcome``."""
+    mean = outcome.mean
+    t, rpy = translation_and_rpy(mean)
+    return {
+        "round": number,
+        "frames_used": len(outcome.used),
+        "inliers": len(outcome.usable()),
+        "refused": len(outcome.refused),
+        "threshold_cm": outcome.result.threshold * 100,
+        "translation_m": t,
+        **rotation_fields(mean),
+        "rotation_rpy_deg": rpy,
+        "correction_from_initial": correction_fields(next(iter(first_starts.values()), mean), mean),
+        "T": mean,
+        "errors": mean_errors(mean, truth) if truth else {},
+        "skipped": sum(e.skipped is not None for e in outcome.estimates),
+    }
+
+
 def build_summary(
     command: str,
     checkpoint: str,
@@ -244,6 +270,7 @@ def build_summary(
         "frames_used": rounds[-1]["inliers"],
         "frames_skipped": sum(row["status"] in ("skipped", "failed") for row in last),
         "frames_rejected": sum(row["status"] == "rejected" for row in last),
+        "frames_refused": rounds[-1].get("refused", 0),
         "rounds": rounds,
         "has_truth": bool(truth),
     }
@@ -278,17 +305,19 @@ def write_outputs(out: Path, summary: dict[str, Any], rows: list[dict[str, Any]]
     }
     if summary.get("image_check") is not None:
         extra["image_check"] = summary["image_check"]
+    if summary.get("quality_evidence") is not None:
+        extra["quality_evidence"] = summary["quality_evidence"]
     if summary["has_truth"]:
         extra["errors"] = {
             "initial": summary["initial_errors"],
             "final": summary["final_errors"],
             "units": "E_t, E_x, E_y, E_z in cm; E_r, E_roll, E_pitch, E_yaw, geodesic_deg in degrees",
         }
-    return [
-        write_extrinsic_yaml(out / "extrinsic.yaml", mean, extra, T_initial=summary["initial"]["T"]),
-        write_kitti_tr(out / "extrinsic_kitti.txt", mean),
-        write_frames_csv(out / "frames.csv", rows),
-    ]
+    quality = summary.get("quality")
+    paths = [write_extrinsic_yaml(out / "extrinsic.yaml", mean, extra, T_initial=summary["initial"]["T"], quality=quality)]
+    if quality is None or quality["verdict"] != "failed":  # a KITTI line has no room for a verdict
+        paths.append(write_kitti_tr(out / "extrinsic_kitti.txt", mean))
+    return paths + [write_frames_csv(out / "frames.csv", rows)]
 
 
 def summary_lines(summary: dict[str, Any]) -> list[str]:
@@ -300,7 +329,9 @@ def summary_lines(summary: dict[str, Any]) -> list[str]:
 
     lines = [
         f"dxq calibrate: {summary['frames_used']} of {summary['frames_total']} frames used "
-        f"({summary['frames_rejected']} rejected, {summary['frames_skipped']} skipped), {len(summary['rounds'])} round(s)",
+        f"({summary['frames_rejected']} rejected, {summary['frames_skipped']} skipped"
+        + (f", {summary['frames_refused']} of them refused beyond --max-correction" if summary.get("frames_refused") else "")
+        + f"), {len(summary['rounds'])} round(s)",
         f"  initial {pose(summary['initial'])}",
         f"  final   {pose(summary['final'])}",
     ]
@@ -320,8 +351,21 @@ def summary_lines(summary: dict[str, Any]) -> list[str]:
         lines.append(f"  image check {verdict}: {check['message']}")
     for line in summary.get("direct_lines", []):
         lines.append(f"  {line}")
-    lines.append(f"  {kitti_tr_line(summary['final']['T'])}")
+    lines += quality_lines(summary.get("quality"))
+    if (summary.get("quality") or {}).get("verdict") != "failed":
+        lines.append(f"  {kitti_tr_line(summary['final']['T'])}")
     lines.append("  written: " + ", ".join(str(p) for p in summary["paths"]))
     return lines
 
 
+def quality_lines(quality: dict[str, Any] | None) -> list[str]:
+    """The verdict, the 95 % half-widths and the reasons, as printed (none without a ``quality`` block)."""
+    if quality is None:
+        return []
+    u = quality["uncertainty_95"]
+    cells = ", ".join(f"{k.rsplit('_', 1)[0]} +-{v:.2f} {k.rsplit('_', 1)[1]}" for k, v in u.items())
+    lines = [f"  quality: {quality['verdict'].upper()}; 95 % half-width per axis: {cells}"]
+    lines += [f"    {r['code']}: {r['message']}" for r in quality["reasons"]]
+    if quality["verdict"] == "failed":
+        lines.append("  the result is NOT a calibration: extrinsic.yaml holds it under 'rejected' (exit code 3)")
+    return lines

@@ -28,35 +28,34 @@ from typing import Any
 import numpy as np
 import torch
 
-from dxq_lightning.calibration.aggregate import quality_weights, robust_se3_mean
 from dxq_lightning.calibration.direct.calibrate_round import (
-    direct_round,
+    append_to_outputs,
+    confidence_lines,
     frame_image_size,
     resolve_method,
     round_methods,
 )
-from dxq_lightning.calibration.direct.calibrate_round import append_to_outputs, confidence_lines
 from dxq_lightning.calibration.errors import CalibrateError
 from dxq_lightning.calibration.estimate import (
     FrameEstimate,
-    estimate_frames,
     load_model,
     prepare_sample,
     training_image_size,
 )
-from dxq_lightning.calibration.extrinsic_io import correction_fields, read_extrinsic, rotation_fields, translation_and_rpy
-from dxq_lightning.calibration.image_check import ImageCheck, image_swap_check
+from dxq_lightning.calibration.extrinsic_io import read_extrinsic
 from dxq_lightning.calibration.memory import fit_to_memory
 from dxq_lightning.calibration.outputs import (
     OutputFolder,
     build_summary,
-    mean_errors,
     pick_overlays,
     round_rows,
+    round_summary,
     write_outputs,
 )
+from dxq_lightning.calibration.quality import assess_quality, check_settings
 from dxq_lightning.calibration.report import write_report
 from dxq_lightning.calibration.report_frames import NetworkViews, frame_edge_agreements, report_drawings
+from dxq_lightning.calibration.rounds import quality_evidence, run_image_check, run_rounds, start_check
 from dxq_lightning.data.errors import DataError
 from dxq_lightning.data.layout import layout_source_config
 from dxq_lightning.data.sources import DEFAULT_CAMERA, build_source
@@ -98,6 +97,14 @@ class CalibrateOptions:
     device: str = "auto"
     progress: bool = True
     image_check_frames: int = 16
+    max_correction: Sequence[float] = (0.15, 7.5)
+    """How far the start may be off, per axis: metres and degrees (the training range plus a margin)."""
+    accuracy: Sequence[float] = (5.0, 1.0)
+    """The accuracy needed, centimetres and degrees: wider 95 % half-widths make the result ``uncertain``."""
+    min_frames: int = 3
+    """Fewer usable frames make the result ``uncertain``."""
+    start_check: bool = True
+    """Run the method again on a few frames from a second start (the result moved by half ``max_correction``)."""
     flip_averaging: bool | None = None
     """Also run the network on the mirrored inputs and fuse the flows; ``None``: the checkpoint's setting."""
     command: str = "dxq_lightning.calibration.calibrate(...)"
@@ -124,6 +131,11 @@ class CalibrationRun:
     def image_check(self) -> dict[str, Any] | None:
         """The image-swap check's outcome (:class:`~dxq_lightning.calibration.ImageCheck` as a dict)."""
         return self.summary.get("image_check")
+
+    @property
+    def quality(self) -> dict[str, Any]:
+        """``{"verdict", "reasons", "uncertainty_95"}``; with ``failed``, ``extrinsic`` is the rejected result."""
+        return self.summary["quality"]
 
 
 def calibrate(
@@ -237,31 +249,6 @@ class StartPolicy:
         return est.T_source if self.truth_is_source else self.reference
 
 
-def aggregate_round(estimates: list[FrameEstimate], data: str):
-    """Quality weights and the robust mean of one round's estimates.
-
-    Returns:
-        ``(weights (len(estimates),), positions of the frames used, RobustMean)``.
-    """
-    predicted = [k for k, e in enumerate(estimates) if e.T_pred is not None]
-    if not predicted:
-        reasons = "; ".join(e.skipped or "" for e in estimates[:3])
-        raise CalibrateError(f"--data {data}: no frame could be calibrated ({reasons})")
-    weights = np.zeros(len(estimates))
-    weights[predicted] = quality_weights(
-        torch.tensor([estimates[k].mean_sigma_px for k in predicted], dtype=torch.float64),
-        torch.tensor([estimates[k].rms_px for k in predicted], dtype=torch.float64),
-        torch.tensor([estimates[k].kept_points for k in predicted]),
-        torch.tensor([estimates[k].ok for k in predicted]),
-    ).numpy()
-    used = [k for k in predicted if weights[k] > 0]
-    if not used:
-        raise CalibrateError(f"--data {data}: the pose layer failed on every frame (too few usable points)")
-    transforms = torch.as_tensor(np.stack([estimates[k].T_pred for k in used]))
-    return weights, used, robust_se3_mean(transforms, torch.as_tensor(weights[used]))
-
-
-
 def select_frames(n: int, wanted: int | None) -> list[int]:
     """``wanted`` indices spread evenly over ``range(n)`` (all when None or >= n)."""
     if wanted is None or wanted >= n:
@@ -311,14 +298,14 @@ def _device(name: str) -> torch.device:
     return device
 
 
-
-
 def _calibrate_into(out: Path, args: CalibrateOptions, warn: Callable[[str], None]) -> tuple[dict, list]:
     """The whole calibration, its files written into the (staging) folder ``out``: ``(summary, rows)``."""
     device = _device(args.device)
     calibrator = checkpoint = None
     try:
-        methods = round_methods(resolve_method(args.method, args.ckpt), args.iterations)
+        settings = check_settings(args.max_correction, args.accuracy, args.min_frames)
+        method = resolve_method(args.method, args.ckpt)
+        methods = round_methods(method, args.iterations)
         if args.flip_averaging is not None and "dxq" not in methods:
             raise CalibrateError("--flip-averaging: applies to the model, and --method mi uses none")
         if "dxq" in methods:
@@ -335,85 +322,52 @@ def _calibrate_into(out: Path, args: CalibrateOptions, warn: Callable[[str], Non
         args.batch_size = fit_to_memory(calibrator, image_size, args.batch_size, device, args.memory_limit_gb, warn)
     policy = StartPolicy.from_options(args, kind, camera)
 
-    truth: dict[int, np.ndarray] = {}
-    first_starts: dict[int, np.ndarray] = {}
-    rows: list[dict[str, Any]] = []
-    rounds: list[dict[str, Any]] = []
+    outcomes, first_starts = run_rounds(args, methods, calibrator, source, indices, policy.start, image_size, settings)
     warned: set[str] = set()
-    image_check: ImageCheck | None = None
-    start = policy.start
-    for r, round_method in enumerate(methods, start=1):
-        direct = direct_round(source, indices, start, args.estimate, args.min_points, args.data, args.progress) if round_method == "mi" else None
-        estimates = direct.estimates if direct else estimate_frames(
-            calibrator, source, indices, start, image_size, batch_size=args.batch_size,
-            min_points=args.min_points, max_points=args.max_points, progress=args.progress,
-            description=f"round {r}/{args.iterations}",
-        )  # fmt: skip
-        for est in estimates:
-            if est.skipped and est.skipped not in warned:
-                warned.add(est.skipped)
-                warn(est.skipped)
-            if (T_truth := policy.truth(est)) is not None:
-                truth[est.index] = T_truth
-            if r == 1 and est.T_start is not None:
-                first_starts[est.index] = est.T_start
-        if r == 1 and direct is None:
-            image_check = _image_check(args, calibrator, source, policy.start, image_size, estimates)
-            if image_check is not None and image_check.passed is False:
-                warn(image_check.message)
-        weights, used, result = (direct.weights, direct.used, direct.mean) if direct else aggregate_round(estimates, args.data)
-        mean = result.mean.numpy()
-        rows += round_rows(r, estimates, weights, result, used, truth)
-        t, rpy = translation_and_rpy(mean)
-        rounds.append(
-            {
-                "round": r,
-                "frames_used": len(used),
-                "inliers": int(result.inliers.sum()),
-                "threshold_cm": result.threshold * 100,
-                "translation_m": t,
-                **rotation_fields(mean),
-                "rotation_rpy_deg": rpy,
-                "correction_from_initial": correction_fields(next(iter(first_starts.values()), mean), mean),
-                "T": mean,
-                "errors": mean_errors(mean, truth) if truth else {},
-                "skipped": sum(e.skipped is not None for e in estimates),
-            }
-        )
-        start = lambda index, frame, T=mean: T  # every frame restarts from the aggregate
+    truth: dict[int, np.ndarray] = {}
+    for est in (e for o in outcomes for e in o.estimates):
+        if est.skipped and est.skipped not in warned:
+            warned.add(est.skipped)
+            warn(est.skipped)
+        if (T_truth := policy.truth(est)) is not None:
+            truth[est.index] = T_truth
+    image_check = None
+    if outcomes[0].direct is None:
+        image_check = run_image_check(args, calibrator, source, policy.start, image_size, outcomes[0].estimates, select_frames)
+        if image_check is not None and image_check.passed is False:
+            warn(image_check.message)
+    shift = None
+    if args.start_check:
+        shift = start_check(args, methods, calibrator, source, indices, image_size, outcomes[-1], settings,
+                            select_frames, warn)  # fmt: skip
+    rows: list[dict[str, Any]] = []
+    for r, o in enumerate(outcomes, start=1):
+        rows += round_rows(r, o.estimates, o.weights, o.result, o.used, truth, o.refused)
+    rounds = [round_summary(r, o, first_starts, truth) for r, o in enumerate(outcomes, start=1)]
 
     checkpoint_name = str(args.ckpt) if args.ckpt else "none (--method mi)"
     summary = build_summary(
         args.command, checkpoint_name, args.data, kind, camera, image_size, len(indices), rows, rounds, truth, first_starts
     )
     summary["image_check"] = None if image_check is None else image_check.as_dict()
+    T_initial = summary["initial"]["T"]
+    evidence = quality_evidence(method, outcomes, T_initial, image_check, args.image_check_frames > 0, shift)
+    quality = assess_quality(evidence, settings)
+    summary["quality"] = quality.as_dict()
+    summary["quality_evidence"] = quality.evidence_dict() | {"settings": dataclasses.asdict(settings)}
+    if quality.verdict == "failed":
+        warn("the calibration FAILED its quality check: " + "; ".join(r.message for r in quality.reasons
+             if r.verdict == "failed") + "; the result is not written as a calibration")  # fmt: skip
     paths = write_outputs(out, summary, rows)
     last = [row for row in rows if row["round"] == len(methods)]
     network = NetworkViews(calibrator, image_size, args.min_points, args.max_points) if calibrator else None
-    drawings = report_drawings(source, pick_overlays(last, args.overlays), first_starts, mean, truth,
+    drawings = report_drawings(source, pick_overlays(last, args.overlays), first_starts, outcomes[-1].mean, truth,
                                network, args.progress)  # fmt: skip
-    agreements = frame_edge_agreements(source, last, first_starts, mean, progress=args.progress)
+    agreements = frame_edge_agreements(source, last, first_starts, outcomes[-1].mean, progress=args.progress)
     paths.append(write_report(out, summary, rows, drawings, methods, agreements))
+    direct = outcomes[-1].direct
     if direct is not None:  # the direct fit's per-axis confidence: extrinsic.yaml, report, terminal
         append_to_outputs(out, direct.result)
         summary["direct_lines"] = confidence_lines(direct.result)
     summary["paths"] = paths
     return summary, rows
-
-
-def _image_check(args, calibrator, source, start, image_size, estimates) -> ImageCheck | None:
-    """The image-swap check (``calibration.image_check``) on up to ``--image-check-frames`` frames of round 1."""
-    if args.image_check_frames <= 0:
-        return None
-    done = [e for e in estimates if e.T_pred is not None]
-    if len(done) > args.image_check_frames:
-        done = [done[i] for i in select_frames(len(done), args.image_check_frames)]
-    samples, T_own = [], []
-    for est in done:
-        sample, _ = prepare_sample(source, est.index, start, image_size, args.min_points, args.max_points)
-        if sample is not None:
-            samples.append(sample)
-            T_own.append(est.T_pred)
-    with torch.no_grad():
-        return image_swap_check(calibrator, samples, T_own, args.batch_size)
-
