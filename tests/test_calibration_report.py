@@ -138,7 +138,7 @@ def test_the_crops_sit_where_the_points_move_most():
 # -- the verdict banner and the method's text --------------------------------------------------------
 QUALITY = {
     "verdict": "uncertain",
-    "reasons": ["only 2 frames <used>"],
+    "reasons": ["only 2 frames <used>", {"code": "few_frames", "message": "too little evidence"}],
     "uncertainty_95": {"x_cm": 4.25, "y_cm": 1.5, "z_cm": float("inf"), "roll_deg": 0.31, "pitch_deg": 0.2,
                        "yaw_deg": None},
 }  # fmt: skip
@@ -147,7 +147,8 @@ QUALITY = {
 def test_the_banner_shows_the_verdict_its_reasons_and_the_half_widths():
     banner = verdict_banner(QUALITY)
     assert "Verdict: UNCERTAIN" in banner and "#b26a00" in banner  # amber
-    assert "only 2 frames &lt;used&gt;" in banner  # reasons, escaped
+    assert "<li>only 2 frames &lt;used&gt;</li>" in banner  # reasons, escaped
+    assert "<li>too little evidence <span class='note'>(few_frames)</span></li>" in banner  # code and message
     assert "&plusmn; 4.25" in banner and "&plusmn; 0.31" in banner and "unbounded" in banner and "n/a" in banner
     assert "#2e7d32" in verdict_banner({"verdict": "ok", "reasons": []})  # green
     assert "#c62828" in verdict_banner({"verdict": "failed", "reasons": ["x"]})  # red

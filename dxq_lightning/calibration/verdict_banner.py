@@ -2,7 +2,7 @@
 
 Drawn from ``summary["quality"]``::
 
-    {"verdict": "ok" | "uncertain" | "failed", "reasons": [...],
+    {"verdict": "ok" | "uncertain" | "failed", "reasons": [{"code": .., "message": ..} or a string, ...],
      "uncertainty_95": {"x_cm": .., "y_cm": .., "z_cm": .., "roll_deg": .., "pitch_deg": .., "yaw_deg": ..}}
 
 A summary without ``quality`` gets no banner (and no empty box).
@@ -39,6 +39,14 @@ def _half_width(value: Any) -> str:
     return "unbounded" if math.isinf(v) else f"&plusmn; {v:.3g}"
 
 
+def _reason(reason: Any) -> str:
+    """A reason as an HTML list item: its message, its code in grey (a plain string as it is)."""
+    if isinstance(reason, Mapping):
+        code = f" <span class='note'>({html.escape(str(reason['code']))})</span>" if reason.get("code") else ""
+        return f"<li>{html.escape(str(reason.get('message', '')))}{code}</li>"
+    return f"<li>{html.escape(str(reason))}</li>"
+
+
 def verdict_banner(quality: Mapping[str, Any] | None) -> str:
     """The HTML banner of ``quality`` (see the module's docstring); ``""`` when it is None."""
     if quality is None:
@@ -51,7 +59,7 @@ def verdict_banner(quality: Mapping[str, Any] | None) -> str:
     ]
     reasons = list(quality.get("reasons") or [])
     if reasons:
-        parts.append("<ul>" + "".join(f"<li>{html.escape(str(r))}</li>" for r in reasons) + "</ul>")
+        parts.append("<ul>" + "".join(_reason(r) for r in reasons) + "</ul>")
     widths = quality.get("uncertainty_95")
     if widths:
         head = "".join(f"<th>{name}</th>" for _, name in UNCERTAINTY_AXES)
