@@ -82,10 +82,11 @@ def merge_checkpoint_hparams(
 
 
 def _lightning_cli_class():
-    from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint
+    from lightning.pytorch.callbacks import LearningRateMonitor
     from lightning.pytorch.cli import LightningCLI
 
     from dxq_lightning.training.callbacks import LastCheckpoint, PredictionWriter
+    from dxq_lightning.training.confined import ModelCheckpoint, install_checked_io
 
     class DXQLightningCLI(LightningCLI):
         """LightningCLI with DXQ-Net defaults, fail-fast config errors and printed test tables.
@@ -114,6 +115,7 @@ def _lightning_cli_class():
 
         def _parse_ckpt_path(self) -> None:
             from dxq_lightning.model.checkpoint import read_checkpoint
+            from dxq_lightning.training.hparams_check import check_hyper_parameters
 
             subcommand = self.config.get("subcommand")
             ckpt_path = self.config[subcommand].get("ckpt_path") if subcommand else None
@@ -124,6 +126,7 @@ def _lightning_cli_class():
                 checkpoint = read_checkpoint(ckpt_path)
                 hparams = dict(checkpoint.get("hyper_parameters") or {})
                 hparams.pop("_instantiator", None)
+                check_hyper_parameters(hparams, str(ckpt_path))
                 if not hparams:
                     return
                 merged = merge_checkpoint_hparams(hparams, self.explicit_model, ckpt_path)
@@ -172,6 +175,7 @@ def _lightning_cli_class():
             # report it like jsonargparse reports an unknown key, without a traceback.
             try:
                 super().instantiate_classes()
+                install_checked_io(self.trainer)  # every checkpoint Lightning reads is checked first
                 self._check_model_against_data()
             except (ValueError, DataError) as err:
                 self.parser.error(str(err))
@@ -197,12 +201,20 @@ def _lightning_cli_class():
                     f"data.image_size {list(size)}: the model needs both sides to be at least {smallest} "
                     "(its correlation pyramid would vanish)"
                 )
+            self._check_memory(size)
             init_from = self.model.hparams.get("init_from")
             if self.subcommand == "fit" and init_from:
                 try:
                     load_network_weights(self.model, init_from)
                 except ValueError as err:
                     raise ValueError(f"model.init_from {err}") from None
+
+        def _check_memory(self, size) -> None:
+            from dxq_lightning.calibration.memory import check_batch_fits
+
+            batch = getattr(self.datamodule, "batch_size", None)
+            if size is not None and batch:
+                check_batch_fits(tuple(size), int(batch), self.model.net, self.trainer.strategy.root_device)
 
         def after_fit(self) -> None:
             if not self.config[self.subcommand].get("test_after_fit"):
@@ -323,21 +335,16 @@ def check_config_files(argv: list[str]) -> None:
 
     jsonargparse's own message does not say which of several stacked configs is broken.
     """
-    import yaml
+    from dxq_lightning.safe_yaml import load_yaml_file
 
     for name in config_files(argv):
         path = Path(name)
         if not path.is_file():
             continue  # jsonargparse names a missing file itself
         try:
-            yaml.safe_load(path.read_text())
-        except UnicodeDecodeError:
-            raise DataError(path, "--config: not a text file (not UTF-8)") from None
-        except yaml.YAMLError as err:
-            mark = getattr(err, "problem_mark", None)
-            where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
-            problem = getattr(err, "problem", None) or str(err).splitlines()[0]
-            raise DataError(path, f"--config: not valid YAML: {problem}{where}") from None
+            load_yaml_file(path, "a --config file")  # bounded: no alias bomb, no deep nesting
+        except DataError as err:
+            raise DataError(path, f"--config: {err.problem}") from None
 
 
 def busy_cores(interval: float = 0.1) -> float | None:
@@ -413,7 +420,14 @@ def configure_threads(environ: dict[str, str] | None = None) -> int | None:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``dxq`` console script."""
+    from dxq_lightning.cli_warnings import one_line_warnings
+
     argv = list(sys.argv[1:] if argv is None else argv)
+    with one_line_warnings(f"dxq {next((a for a in argv if not a.startswith('-')), '')}".rstrip()):
+        return _main(argv)
+
+
+def _main(argv: list[str]) -> int:
     try:
         configure_threads()
     except ValueError as err:
@@ -436,8 +450,8 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.write(f"dxq {subcommand}: error: {message} (dxq {subcommand} --help lists the options)\n")
         return 2
     except DataError as err:  # a bad file: say which, not where in our code
-        sys.stderr.write(f"dxq: error: {err}\n")
-        return 1
+        sys.stderr.write(f"dxq {subcommand}: error: {err}\n")
+        return 2
     except KeyboardInterrupt:
         sys.stderr.write(f"dxq {subcommand}: interrupted\n")
         return 130

@@ -76,7 +76,7 @@ def test_read_checkpoint_refuses_a_payload(booby_trapped):
 
 def test_calibrate_refuses_a_payload(booby_trapped, tmp_path, capsys):
     path, marker = booby_trapped
-    code = calibrate_main(["--ckpt", str(path), "--data", str(tmp_path), "--out", str(tmp_path / "out")])
+    code = calibrate_main(["--ckpt", str(path), "--data", str(tmp_path / "rig"), "--out", str(tmp_path / "out")])
     err = capsys.readouterr().err
     assert code == 2 and _one_line_naming(err, path) and "refused" in err
     assert not marker.exists() and not (tmp_path / "out").exists()

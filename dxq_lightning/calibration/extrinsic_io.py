@@ -26,7 +26,6 @@ Every matrix is checked to be rigid (orthonormal rotation with det +1, last row
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -46,6 +45,7 @@ from dxq_lightning.data.io import (
     split_projection,
 )
 from dxq_lightning.geometry import matrix_to_euler
+from dxq_lightning.safe_yaml import load_json_text, load_yaml_text
 
 YAML_KEYS = ("T_cam_lidar", "extrinsic", "T", "Tr")
 """Keys of a YAML/JSON mapping that may hold the matrix, in the order they are tried."""
@@ -70,10 +70,8 @@ def read_extrinsic(path: str | Path, camera: str | None = None) -> np.ndarray:
 
 def _read_structured(path: Path) -> np.ndarray:
     text = read_text(path, "a YAML/JSON extrinsic")
-    try:
-        data = json.loads(text) if path.suffix.lower() == ".json" else yaml.safe_load(text)
-    except (json.JSONDecodeError, yaml.YAMLError) as err:
-        raise DataError(path, f"not valid {path.suffix[1:].upper()}: {str(err).splitlines()[0]}") from None
+    # bounded loaders: no alias bomb, no nesting deep enough to exhaust the recursion
+    data = load_json_text(text, path) if path.suffix.lower() == ".json" else load_yaml_text(text, path)
     if isinstance(data, dict):
         verdict = (data.get("quality") or {}).get("verdict") if isinstance(data.get("quality"), dict) else None
         if verdict == "failed":

@@ -24,21 +24,21 @@ from typing import Any
 
 import cv2
 import numpy as np
-import yaml
 
 from dxq_lightning.data.errors import DataError
 from dxq_lightning.data.io import (
     PairedFrameReader,
     as_rigid_transform,
     read_text,
-    read_velodyne_bin,
     require_dir,
     require_file,
 )
+from dxq_lightning.data.point_files import POINT_SUFFIXES, read_pcd, read_points, read_points_npy
+from dxq_lightning.safe_yaml import load_yaml_text
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
-POINT_SUFFIXES = (".bin", ".npy", ".pcd")
-INTENSITY_FIELDS = ("intensity", "i", "reflectance")
+MAX_DISTORTION = 1e3
+"""Largest absolute distortion coefficient read (a rational model's k4-k6 reach a few tens)."""
 DISTORTION_COUNTS = (4, 5, 8, 12, 14)
 """Lengths OpenCV accepts for distortion coefficients ``(k1, k2, p1, p2[, k3[, k4, k5, k6 ...]])``."""
 
@@ -151,6 +151,31 @@ def _numbers(value: Any, path: Path, key: str) -> np.ndarray:
     return array
 
 
+def check_intrinsics(K: np.ndarray, image_size: tuple[int, int], path: Path) -> None:
+    """Refuse intrinsics no camera of ``image_size`` has, at reading (not later, blamed on the extrinsic).
+
+    Focal lengths within ``[side / 100, 100 * side]`` pixels (``side = max(H, W)``: fields of view
+    from about 0.6 to 178 degrees), the principal point inside the image and a skew below ``fx``.
+
+    Raises:
+        DataError: naming ``path``, key ``K`` and the value.
+    """
+    H, W = image_size
+    side = max(H, W)
+    for name, value in (("fx", K[0, 0]), ("fy", K[1, 1])):
+        if not side / 100 <= value <= 100 * side:
+            raise DataError(
+                path, f"key 'K': focal length {name} = {value:g} px is not that of a camera with {W}x{H} images "
+                f"(expected {side / 100:g} to {100 * side:g})",
+            )  # fmt: skip
+    if not (0 <= K[0, 2] <= W and 0 <= K[1, 2] <= H):
+        raise DataError(
+            path, f"key 'K': principal point ({K[0, 2]:g}, {K[1, 2]:g}) lies outside the {W}x{H} image"
+        )
+    if abs(K[0, 1]) > K[0, 0]:
+        raise DataError(path, f"key 'K': skew {K[0, 1]:g} exceeds the focal length fx = {K[0, 0]:g}")
+
+
 def read_rig_calibration(path: str | Path) -> dict[str, Any]:
     """Parse and check a rig's ``calib.yaml`` (schema in :class:`RigFolder`).
 
@@ -161,10 +186,7 @@ def read_rig_calibration(path: str | Path) -> dict[str, Any]:
         DataError: the file is not YAML, or a key is missing or malformed (the message names it).
     """
     path = Path(path)
-    try:
-        calib = yaml.safe_load(read_text(path, "a calib.yaml"))
-    except yaml.YAMLError as err:
-        raise DataError(path, f"not valid YAML: {str(err).splitlines()[0]}") from None
+    calib = load_yaml_text(read_text(path, "a calib.yaml"), path)  # bounded: no alias bomb, no deep nesting
     if not isinstance(calib, dict):
         raise DataError(path, "expected a mapping with image_width, image_height, K, T_cam_lidar")
 
@@ -188,6 +210,7 @@ def read_rig_calibration(path: str | Path) -> dict[str, Any]:
         raise DataError(
             path, f"key 'K' is not a pinhole matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]]: {K.tolist()}"
         )
+    check_intrinsics(K, (size[0], size[1]), path)
     distortion = _first_key(calib, ("distortion", "distortion_coefficients", "D"))
     if distortion is not None:
         distortion = _numbers(distortion, path, "distortion")
@@ -197,6 +220,11 @@ def read_rig_calibration(path: str | Path) -> dict[str, Any]:
                 f"key 'distortion' has {distortion.size} numbers; OpenCV takes {DISTORTION_COUNTS} "
                 "(k1, k2, p1, p2[, k3[, k4, k5, k6[, s1..s4[, tx, ty]]]])",
             )
+        if np.abs(distortion).max() > MAX_DISTORTION:
+            raise DataError(
+                path, f"key 'distortion' holds {np.abs(distortion).max():g}; OpenCV coefficients of a real lens "
+                f"are within +-{MAX_DISTORTION:g}",
+            )  # fmt: skip
         if not distortion.any():
             distortion = None
     T = as_rigid_transform(
@@ -259,143 +287,6 @@ def _pair(images: dict[str, Path], scans: dict[str, Path], root: Path, allow_unm
     if not common:
         raise DataError(root, "no image has a point cloud with the same file stem")
     return common
-
-
-# -- point clouds --------------------------------------------------------------------------
-def read_points(path: str | Path) -> np.ndarray:
-    """Read a point cloud as ``(N, 4)`` float32 ``x, y, z, intensity`` (``.bin``, ``.npy``, ``.pcd``).
-
-    Points with a non-finite coordinate (e.g. the NaNs of an organised cloud) are dropped.
-
-    Raises:
-        DataError: unknown suffix or malformed file, naming the file.
-    """
-    path = require_file(path, "point cloud")
-    suffix = path.suffix.lower()
-    if suffix == ".bin":
-        return read_velodyne_bin(path)
-    if suffix == ".npy":
-        points = read_points_npy(path)
-    elif suffix == ".pcd":
-        points = read_pcd(path)
-    else:
-        raise DataError(path, f"unsupported point cloud format {suffix!r}; use {', '.join(POINT_SUFFIXES)}")
-    finite = np.isfinite(points[:, :3]).all(axis=1)
-    points = points[finite]
-    points[~np.isfinite(points[:, 3]), 3] = 0.0
-    return np.ascontiguousarray(points, dtype=np.float32)
-
-
-def read_points_npy(path: str | Path) -> np.ndarray:
-    """A ``.npy`` ``(N, 3)`` or ``(N, 4)`` numeric array as ``(N, 4)`` float32 (intensity 0 if missing)."""
-    path = Path(path)
-    try:
-        array = np.load(path, allow_pickle=False)
-    except (ValueError, OSError) as err:
-        raise DataError(path, f"not a readable .npy array ({err})") from None
-    if array.dtype.kind not in "fiu" or array.ndim != 2 or array.shape[1] not in (3, 4):
-        raise DataError(
-            path,
-            f"expected a numeric (N, 3) or (N, 4) array of x, y, z[, intensity], got {array.shape} {array.dtype}",
-        )
-    points = np.zeros((array.shape[0], 4), dtype=np.float32)
-    points[:, : array.shape[1]] = array
-    return points
-
-
-PCD_TYPES = {("F", 4): "f4", ("F", 8): "f8", ("I", 1): "i1", ("I", 2): "i2", ("I", 4): "i4", ("I", 8): "i8",
-             ("U", 1): "u1", ("U", 2): "u2", ("U", 4): "u4", ("U", 8): "u8"}  # fmt: skip
-
-
-def read_pcd(path: str | Path) -> np.ndarray:
-    """Read a PCD file (``DATA ascii`` or ``binary``) as ``(N, 4)`` float32 ``x, y, z, intensity``.
-
-    The header's ``FIELDS / SIZE / TYPE / COUNT`` describe each point; ``x y z`` are
-    required, the intensity is the first of ``intensity``, ``i``, ``reflectance`` present
-    (else 0). ``VIEWPOINT`` is ignored: points are taken in the LiDAR frame as stored.
-
-    Raises:
-        DataError: a malformed header, missing ``x y z``, ``binary_compressed`` data, or a
-            data block shorter than ``POINTS`` says.
-    """
-    path = Path(path)
-    raw = path.read_bytes()
-    header: dict[str, list[str]] = {}
-    offset = 0
-    while True:
-        end = raw.find(b"\n", offset)
-        if end < 0:
-            raise DataError(path, "PCD header has no DATA line (not a PCD file?)")
-        line = raw[offset:end].decode("ascii", errors="replace").strip()
-        offset = end + 1
-        if not line or line.startswith("#"):
-            continue
-        key, *values = line.split()
-        header[key.upper()] = values
-        if key.upper() == "DATA":
-            break
-    for key in ("FIELDS", "SIZE", "TYPE"):
-        if key not in header:
-            raise DataError(path, f"PCD header lacks {key}")
-    fields = header["FIELDS"]
-    counts = [int(c) for c in header.get("COUNT", ["1"] * len(fields))]
-    sizes, types = [int(s) for s in header["SIZE"]], [t.upper() for t in header["TYPE"]]
-    if not len(fields) == len(sizes) == len(types) == len(counts):
-        raise DataError(path, "PCD header FIELDS, SIZE, TYPE and COUNT have different lengths")
-    missing = [f for f in ("x", "y", "z") if f not in fields]
-    if missing:
-        raise DataError(path, f"PCD has no field(s) {missing} (FIELDS {' '.join(fields)})")
-    try:
-        n_points = int(header.get("POINTS", [""])[0] or int(header["WIDTH"][0]) * int(header["HEIGHT"][0]))
-    except (KeyError, ValueError, IndexError):
-        raise DataError(path, "PCD header lacks a valid POINTS (or WIDTH and HEIGHT)") from None
-    data_kind = header["DATA"][0].lower() if header["DATA"] else ""
-    intensity_field = next((f for f in INTENSITY_FIELDS if f in fields), None)
-    wanted = ["x", "y", "z"] + ([intensity_field] if intensity_field else [])
-
-    if data_kind == "ascii":
-        columns, start = {}, 0
-        for name, count in zip(fields, counts):
-            columns[name] = start
-            start += count
-        try:
-            table = np.loadtxt(raw[offset:].decode("ascii").splitlines(), dtype=np.float64, ndmin=2)
-        except ValueError as err:
-            raise DataError(path, f"PCD ascii data is not numeric ({err})") from None
-        if table.shape[0] != n_points or (n_points and table.shape[1] != start):
-            raise DataError(
-                path,
-                f"PCD ascii data is {table.shape[0]}x{table.shape[1]}, header says {n_points} points of {start} values",
-            )
-        values = [table[:, columns[name]] for name in wanted] if n_points else [np.zeros(0)] * len(wanted)
-    elif data_kind == "binary":
-        try:
-            dtype = np.dtype(
-                [(name, "<" + PCD_TYPES[(t, s)], (c,)) for name, t, s, c in zip(fields, types, sizes, counts)]
-            )
-        except KeyError:
-            raise DataError(
-                path, f"PCD has an unsupported TYPE/SIZE pair in {list(zip(types, sizes))}"
-            ) from None
-        needed = n_points * dtype.itemsize
-        if len(raw) - offset < needed:
-            raise DataError(
-                path, f"PCD binary data has {len(raw) - offset} bytes, {n_points} points need {needed}"
-            )
-        records = np.frombuffer(raw, dtype=dtype, count=n_points, offset=offset)
-        values = [records[name][:, 0].astype(np.float64) for name in wanted]
-    elif data_kind == "binary_compressed":
-        raise DataError(
-            path,
-            "PCD 'DATA binary_compressed' is not supported; convert it to binary, e.g. "
-            "`pcl_convert_pcd_ascii_binary in.pcd out.pcd 1`",
-        )
-    else:
-        raise DataError(path, f"unknown PCD DATA kind {data_kind!r} (expected ascii or binary)")
-    points = np.zeros((n_points, 4), dtype=np.float32)
-    for column, value in enumerate(values):
-        points[:, column] = value
-    return points
 
 
 __all__ = [

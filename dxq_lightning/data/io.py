@@ -24,44 +24,16 @@ import cv2
 import numpy as np
 
 from dxq_lightning.data.errors import DataError
+from dxq_lightning.data.files import (  # noqa: F401 -- read_text, require_dir, require_file: re-exported
+    check_file_size,
+    read_text,
+    require_dir,
+    require_file,
+)
 from dxq_lightning.data.frame import Frame
 
 POINT_BYTES = 16
 """A KITTI scan stores each point as four little-endian float32: x, y, z, intensity."""
-
-
-def require_dir(path: str | Path, what: str) -> Path:
-    """Return ``path`` as a ``Path``; raise ``DataError`` unless it is an existing folder.
-
-    ``what`` says what the folder should hold, for the message (e.g. ``"KITTI root"``).
-    """
-    path = Path(path)
-    if not path.is_dir():
-        problem = "is a file, not a folder" if path.exists() else "folder does not exist"
-        raise DataError(path, f"{problem} (expected the {what})")
-    return path
-
-
-def require_file(path: str | Path, what: str) -> Path:
-    """Return ``path`` as a ``Path``; raise ``DataError`` unless it is an existing file."""
-    path = Path(path)
-    if not path.is_file():
-        problem = "is a folder, not a file" if path.exists() else "file does not exist"
-        raise DataError(path, f"{problem} (expected the {what})")
-    return path
-
-
-def read_text(path: str | Path, what: str) -> str:
-    """The UTF-8 text of ``path``; a ``DataError`` (not a ``UnicodeDecodeError``) for a binary file."""
-    path = Path(path)
-    try:
-        return path.read_text(encoding="utf-8")
-    except UnicodeDecodeError as err:
-        raise DataError(path, f"not a text file (byte {err.start} is not UTF-8); expected {what}") from None
-    except OSError as err:
-        raise DataError(path, f"cannot be read ({err.strerror or err}); expected {what}") from None
-
-
 def list_stems(folder: Path, suffix: str) -> dict[str, Path]:
     """Files ``folder/*<suffix>`` keyed by stem (name without the suffix), sorted by stem."""
     return {p.stem: p for p in sorted(folder.glob(f"*{suffix}")) if p.is_file()}
@@ -83,7 +55,7 @@ def read_velodyne_bin(path: str | Path) -> np.ndarray:
         DataError: the file is missing or its size is not a multiple of 16 bytes.
     """
     path = require_file(path, "Velodyne scan (.bin)")
-    size = path.stat().st_size
+    size = check_file_size(path, "a Velodyne scan (.bin)")
     if size == 0:
         warnings.warn(f"{path}: empty scan (0 bytes), the frame has no points", stacklevel=2)
     if size % POINT_BYTES != 0:

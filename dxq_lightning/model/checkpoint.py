@@ -13,7 +13,9 @@ from typing import Any
 
 import torch
 
-__all__ = ["NETWORK_PREFIX", "read_checkpoint", "read_network_state", "run_data_config"]
+from dxq_lightning.model.checkpoint_content import check_checkpoint_content
+
+__all__ = ["NETWORK_PREFIX", "check_architecture", "read_checkpoint", "read_network_state", "run_data_config"]
 
 NETWORK_PREFIX = "net."
 
@@ -23,12 +25,17 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
 
     Raises:
         ValueError: the file is missing, needs more than ``weights_only=True`` loading (it holds
-            pickled objects, which could run code), cannot be read by ``torch.load``, or is not a
-            DXQ-Net checkpoint (no ``state_dict`` with ``net.*`` weights).
+            pickled objects, which could run code), cannot be read by ``torch.load``, is not a
+            DXQ-Net checkpoint (no ``state_dict`` with ``net.*`` weights), or holds more than a
+            resume or an inference restores (:func:`check_checkpoint_content`, a ``DataError``).
     """
     path = Path(path)
-    if not path.is_file():
+    if path.is_dir():
+        raise ValueError(f"{path}: is a directory, not a checkpoint file")
+    if not path.exists():
         raise ValueError(f"{path}: checkpoint file does not exist")
+    if not path.is_file():
+        raise ValueError(f"{path}: is not a regular file (a device or a pipe), not a checkpoint file")
     try:
         checkpoint = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as err:
@@ -48,7 +55,47 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
         raise ValueError(
             f"{path}: not a DXQ-Net checkpoint (no 'state_dict' with '{NETWORK_PREFIX}*' weights)"
         )
+    check_checkpoint_content(checkpoint, path)
+    check_architecture(checkpoint, path)
     return checkpoint
+
+
+def check_architecture(checkpoint: dict[str, Any], path: str | Path) -> None:
+    """Refuse hyper-parameters that do not describe the stored weights, before building the network.
+
+    The network is built on PyTorch's ``meta`` device (shapes, no memory), so a stored size such
+    as ``size_config: {hidden_dim: 10**9}`` is named here instead of exhausting memory later.
+
+    Raises:
+        DataError: naming ``path``, the size hyper-parameters and the first weight that differs.
+    """
+    from dxq_lightning.data.errors import DataError
+    from dxq_lightning.model.calibrator import DXQCalibrator
+
+    hparams = checkpoint.get("hyper_parameters")
+    if not hparams:
+        return  # nothing claims a size: the weights are checked against the caller's model
+    sizes = {k: hparams.get(k) for k in ("size", "size_config") if k in hparams}
+    try:
+        with torch.device("meta"):
+            expected = DXQCalibrator.from_hparams(hparams).state_dict()
+    except Exception as err:  # noqa: BLE001 -- any constructor error is the stored values' fault
+        raise DataError(
+            path, f"its hyper-parameters {sizes} do not build a DXQ-Net ({type(err).__name__}: {err})"
+        ) from None
+    stored = {k: v for k, v in checkpoint["state_dict"].items() if k.startswith(("net.", "pose_layer."))}
+    for key in sorted(set(expected) | set(stored)):
+        want, have = expected.get(key), stored.get(key)
+        if want is None or have is None or tuple(want.shape) != tuple(have.shape):
+            raise DataError(
+                path,
+                f"its hyper-parameters {sizes} do not fit its weights: state_dict.{key} is "
+                f"{_shape(have)}, the network they describe has {_shape(want)}",
+            )
+
+
+def _shape(tensor: torch.Tensor | None) -> str:
+    return "missing" if tensor is None else str(list(tensor.shape))
 
 
 def _weights_only_problem(err: Exception) -> str:
@@ -70,15 +117,17 @@ def run_data_config(checkpoint_path: str | Path) -> dict[str, Any]:
     Looks next to the checkpoint and one folder up (``version_0/{config.yaml, checkpoints/x.ckpt}``);
     an empty dict when there is none or it does not parse.
     """
-    import yaml
+    from dxq_lightning.data.errors import DataError
+    from dxq_lightning.safe_yaml import load_yaml_file
 
     path = Path(checkpoint_path).resolve()
     for folder in (path.parent, path.parent.parent):
         config = folder / "config.yaml"
         if config.is_file():
             try:
-                data = (yaml.safe_load(config.read_text()) or {}).get("data") or {}
-            except yaml.YAMLError:
+                loaded = load_yaml_file(config, "a run's config.yaml")
+            except DataError:
                 return {}
+            data = (loaded.get("data") if isinstance(loaded, dict) else None) or {}
             return data if isinstance(data, dict) else {}
     return {}

@@ -8,9 +8,10 @@ from typing import Any
 
 import lightning as L
 import torch
-from lightning.pytorch.callbacks import BasePredictionWriter, ModelCheckpoint
+from lightning.pytorch.callbacks import BasePredictionWriter
 
 from dxq_lightning.geometry import ERROR_KEYS, calibration_error, matrix_to_euler
+from dxq_lightning.training.confined import ModelCheckpoint
 
 PREDICTION_COLUMNS = (
     ["index", "frame_id", "ok", "kept_points", "mean_sigma_kept", "rms_px"]

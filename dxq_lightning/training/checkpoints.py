@@ -15,7 +15,10 @@ from typing import Any
 import numpy as np
 import torch
 
+from dxq_lightning.data.errors import DataError
 from dxq_lightning.model.checkpoint import read_checkpoint, read_network_state, run_data_config
+from dxq_lightning.safe_files import atomic_write, sigterm_as_interrupt
+from dxq_lightning.safe_yaml import load_yaml_text
 
 logger = logging.getLogger(__name__)
 
@@ -26,6 +29,7 @@ __all__ = [
     "export_main",
     "export_release_checkpoint",
     "load_network_weights",
+    "parse_set_options",
     "restore_rng_states",
 ]
 
@@ -40,7 +44,7 @@ RELEASE_KEYS = (
 )
 """What a released checkpoint keeps: the weights and what ``dxq test`` / ``calibrate`` need."""
 
-RELEASE_DATA_KEYS = ("image_size", "max_points", "max_translation", "max_rotation_deg")
+RELEASE_DATA_KEYS = ("image_size", "pixel_budget", "max_points", "max_translation", "max_rotation_deg")
 """The training data settings a release records (``dxq calibrate`` runs the model at ``image_size``)."""
 
 
@@ -56,17 +60,21 @@ def export_release_checkpoint(
     ``torch.load(weights_only=True)``. It works with ``dxq test / validate / predict
     --ckpt_path``, ``dxq calibrate --ckpt`` and ``--model.init_from`` (training continues as a new
     stage with a fresh optimizer), not with ``dxq fit --ckpt_path`` (an exact resume needs the
-    optimizer).
+    optimizer). The file is written under a temporary name and renamed: a full disk or an
+    interrupt leaves ``target`` as it was.
 
     Args:
         source: a checkpoint written by ``dxq fit``.
         target: the file to write (its folder is created).
         hparam_updates: hyper-parameters to set in the copy, e.g. inference settings such as
-            ``{"pose_prior_strength": 0.1}``; unknown names raise ``ValueError``.
+            ``{"pose_prior_strength": 0.1}``; unknown names or values the module does not
+            accept raise ``ValueError``.
 
     Returns:
         The written dictionary.
     """
+    from dxq_lightning.training.hparams_check import check_hyper_parameters
+
     checkpoint = read_checkpoint(source)
     released = {k: checkpoint[k] for k in RELEASE_KEYS if k in checkpoint}
     if "datamodule_hyper_parameters" not in released:
@@ -77,30 +85,36 @@ def export_release_checkpoint(
         if recorded:
             released["datamodule_hyper_parameters"] = recorded
     hparams = dict(released.get("hyper_parameters", {}))
-    # A run may predate an option: its module's constructor still defines what may be set.
-    import inspect
-
-    from dxq_lightning.training.module import DXQNetModule
-
-    known = set(hparams) | (set(inspect.signature(DXQNetModule.__init__).parameters) - {"self"})
-    unknown = sorted(set(hparam_updates or {}) - known)
-    if unknown:
-        raise ValueError(f"{source}: no hyper-parameters named {unknown}; known: {sorted(known - {'_instantiator'})}")
+    check_hyper_parameters(hparams, str(source))
+    check_hyper_parameters(hparam_updates or {}, "--set")
     hparams.update(hparam_updates or {})
     hparams["init_from"] = None  # the weights are in the file; the training run's source may not exist
     released["hyper_parameters"] = hparams
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
-    torch.save(released, target)
+    with atomic_write(target) as f:
+        torch.save(released, f)
     return released
+
+
+def parse_set_options(items: list[str]) -> dict[str, Any]:
+    """``["NAME=VALUE", ...]`` (YAML values) as a dict; ``ValueError`` naming the bad item."""
+    updates: dict[str, Any] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip():
+            raise ValueError(f"--set {item!r}: expected NAME=VALUE")
+        try:
+            updates[name.strip()] = load_yaml_text(value, f"--set {name.strip()}")
+        except DataError as err:
+            raise ValueError(str(err)) from None
+    return updates
 
 
 def export_main(argv: list[str] | None = None) -> int:
     """``dxq export-checkpoint SRC DST [--set NAME=VALUE ...]``: see :func:`export_release_checkpoint`."""
     import argparse
     import sys
-
-    import yaml
 
     parser = argparse.ArgumentParser(
         prog="dxq export-checkpoint",
@@ -114,17 +128,19 @@ def export_main(argv: list[str] | None = None) -> int:
         help="set an (inference) hyper-parameter in the copy, e.g. --set gate_per_axis=true (YAML value)",
     )  # fmt: skip
     args = parser.parse_args(argv)
-    updates = {}
-    for item in args.set:
-        name, sep, value = item.partition("=")
-        if not sep or not name:
-            parser.error(f"--set {item!r}: expected NAME=VALUE")
-        updates[name.strip()] = yaml.safe_load(value)
     try:
-        released = export_release_checkpoint(args.source, args.target, updates)
+        updates = parse_set_options(args.set)
+        if args.target.exists() and not args.target.is_file():
+            raise ValueError(f"{args.target}: the target is a folder or a device, not a file")
+        with sigterm_as_interrupt():
+            released = export_release_checkpoint(args.source, args.target, updates)
     except (ValueError, OSError) as err:
-        sys.stderr.write(f"dxq export-checkpoint: error: {err}\n")
+        message = f"{err.filename}: {err.strerror}" if isinstance(err, OSError) and err.filename else str(err)
+        sys.stderr.write(f"dxq export-checkpoint: error: {message}; {args.target} left as it was\n")
         return 2
+    except KeyboardInterrupt as err:
+        sys.stderr.write(f"dxq export-checkpoint: interrupted; {args.target} left as it was\n")
+        return getattr(err, "exit_code", 130)
     size_mb = args.target.stat().st_size / 1e6
     sys.stdout.write(f"wrote {args.target} ({size_mb:.1f} MB, step {released.get('global_step', '?')})\n")
     return 0

@@ -1,0 +1,97 @@
+"""Hyper-parameters checked against :class:`~dxq_lightning.training.DXQNetModule`'s own signature.
+
+A checkpoint's ``hyper_parameters`` (and ``dxq export-checkpoint --set``) become constructor
+arguments: a name the module does not have, or a value its annotation does not allow (a
+``pose_solver`` of ``"os.system"``, a NaN learning rate), is refused here, naming where it came
+from, instead of failing later in a message about something else.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+import types
+import typing
+from functools import lru_cache
+from typing import Any, Literal, Union
+
+from dxq_lightning.model.checkpoint_content import COUNT_BOUNDS
+
+__all__ = ["check_hyper_parameters", "module_parameters"]
+
+LIGHTNING_ONLY = frozenset({"_instantiator"})
+"""Names LightningCLI adds to a module's hyper-parameters (checked by the checkpoint reader)."""
+
+
+@lru_cache(maxsize=1)
+def module_parameters() -> dict[str, Any]:
+    """``{name: annotation}`` of ``DXQNetModule.__init__``."""
+    from dxq_lightning.training.module import DXQNetModule
+
+    hints = typing.get_type_hints(DXQNetModule.__init__)
+    names = [n for n in inspect.signature(DXQNetModule.__init__).parameters if n != "self"]
+    return {n: hints.get(n, Any) for n in names}
+
+
+def _allowed(value: Any, annotation: Any) -> bool:
+    """Whether ``value`` (a plain YAML / checkpoint value) fits ``annotation``."""
+    origin, args = typing.get_origin(annotation), typing.get_args(annotation)
+    if annotation is Any:
+        return True
+    if annotation is type(None):
+        return value is None
+    if origin is Literal:
+        return any(value == a and type(value) is type(a) for a in args)
+    if origin in (Union, types.UnionType):
+        return any(_allowed(value, a) for a in args)
+    if annotation is bool:
+        return isinstance(value, bool)
+    if annotation is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if annotation is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if annotation is str:
+        return isinstance(value, str)
+    if origin in (tuple, list):
+        if not isinstance(value, (list, tuple)):
+            return False
+        if origin is tuple and args and args[-1] is not Ellipsis:
+            return len(value) == len(args) and all(_allowed(v, a) for v, a in zip(value, args))
+        return all(_allowed(v, args[0]) for v in value) if args else True
+    if origin is dict or annotation is dict:
+        return isinstance(value, dict) and all(isinstance(k, str) for k in value)
+    return False
+
+
+def check_hyper_parameters(hparams: dict[str, Any], where: str) -> None:
+    """Refuse a name ``DXQNetModule`` does not take or a value its annotation does not allow.
+
+    Args:
+        hparams: names and values (a checkpoint's ``hyper_parameters``, ``--set`` updates).
+        where: what to name in the message (``"model.ckpt"``, ``"--set"``).
+
+    Raises:
+        ValueError: ``"{where}: ..."`` naming the first offending hyper-parameter.
+    """
+    known = module_parameters()
+    for name, value in hparams.items():
+        if name in LIGHTNING_ONLY:
+            continue
+        if name not in known:
+            raise ValueError(
+                f"{where}: no hyper-parameters named {[name]} in DXQ-Net (injected, or from another "
+                f"version); known: {sorted(known)}"
+            )
+        if not _allowed(value, known[name]):
+            allowed = typing.get_args(known[name]) if typing.get_origin(known[name]) is Literal else None
+            hint = f"one of {list(allowed)}" if allowed else f"a value of type {_type_name(known[name])}"
+            raise ValueError(f"{where}: hyper-parameter {name} = {value!r} is not allowed; expected {hint}")
+        low, high = COUNT_BOUNDS.get(name, (None, None))
+        if low is not None and not low <= value <= high:
+            raise ValueError(
+                f"{where}: hyper-parameter {name} = {value!r} is out of range; expected {low} to {high}"
+            )
+
+
+def _type_name(annotation: Any) -> str:
+    return getattr(annotation, "__name__", None) or str(annotation).replace("typing.", "")
