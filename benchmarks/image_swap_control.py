@@ -128,6 +128,11 @@ def main() -> None:
         "default 0.6, the training data's)",
     )
     parser.add_argument("--image-size", type=int, nargs=2, default=(128, 416), metavar=("H", "W"))
+    parser.add_argument(
+        "--pixel-budget", type=int,
+        help="see every image whole at its own aspect at this many pixels (a model trained with "
+        "data.pixel_budget) instead of cropping it to --image-size",
+    )
     parser.add_argument("--batch-size", type=int, default=8)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument(
@@ -147,15 +152,18 @@ def main() -> None:
     )
     for name, sources in test_sets(args.data, size, args.frames, args.kitti, args.rig_rotation_deg, args.seed).items():
         dm = DXQDataModule(
-            test=sources, image_size=size, batch_size=args.batch_size, max_points=args.max_points or None,
-            test_seed=7,
+            test=sources, image_size=size, pixel_budget=args.pixel_budget, batch_size=args.batch_size,
+            max_points=args.max_points or None, test_seed=7,
         )
         dm.setup("test")
         dataset = dm.dataset("test")
         samples = [dataset[i] for i in range(len(dataset))]
         n = len(samples)
         conditions = {"own image": 0, "image of another frame": 1, "uniform grey image": None}
-        print(f"\n#### {name} ({n} samples, {size[0]}x{size[1]})\n")
+        shown = sorted({tuple(s["image"].shape[-2:]) for s in samples})
+        if len(shown) > 1:
+            raise SystemExit(f"{name}: frames of several sizes {shown}; the swap needs one size per set")
+        print(f"\n#### {name} ({n} samples, {shown[0][0]}x{shown[0][1]})\n")
         print("| image shown | " + " | ".join(COLUMNS) + " | flow err u [px] | flow err v [px] |")
         print("|---|" + "---:|" * (len(COLUMNS) + 2))
         r = initial_errors(samples)

@@ -25,6 +25,7 @@ from dxq_lightning.model.checkpoint import read_checkpoint, run_data_config
 from dxq_lightning.data.dataset import CalibrationDataset, collate_calibration, points_in_image
 from dxq_lightning.data.errors import DataError
 from dxq_lightning.data.frame import Frame
+from dxq_lightning.data.sizing import check_pixel_budget
 from dxq_lightning.geometry import project_points
 from dxq_lightning.model.calibrator import CalibrationResult, DXQCalibrator
 
@@ -70,6 +71,17 @@ def training_image_size(checkpoint: dict[str, Any], path: str | Path) -> tuple[i
     except (TypeError, ValueError):
         return None
     return H, W
+
+
+def training_pixel_budget(checkpoint: dict[str, Any], path: str | Path) -> int | None:
+    """The ``data.pixel_budget`` the model was trained with (whole images at their own aspect), if any.
+
+    Read like :func:`training_image_size`; ``None`` for a model trained at one fixed size.
+    """
+    budget = (checkpoint.get("datamodule_hyper_parameters") or {}).get("pixel_budget")
+    if budget is None:
+        budget = run_data_config(path).get("pixel_budget")
+    return None if budget is None else check_pixel_budget(budget, f"{path}: data.pixel_budget")
 
 
 @dataclass
@@ -283,4 +295,5 @@ __all__ = [
     "prepare_sample",
     "run_batch",
     "training_image_size",
+    "training_pixel_budget",
 ]
