@@ -14,7 +14,7 @@
 # network sees each image whole at its aspect at 256 x 832's pixel count (data.pixel_budget), batched
 # by size. A quarter of the scenes keep the KITTI-like rig, so that rig is not forgotten.
 trainer:
-  max_steps: 768
+  max_steps: 384
   val_check_interval: 128
   default_root_dir: runs/recipe/stage12
   logger:
