@@ -216,9 +216,10 @@ def test_the_direct_method_reports_its_progress(capsys, monkeypatch):
     err = capsys.readouterr().err
     assert "mi: preparing frames" in err and "mi: search" in err  # tqdm bars on stderr
     done = [c[0] for c in calls]
-    assert done == list(range(1, len(calls) + 1))  # one call per step, in order
-    assert calls[-1][:2] == (len(calls), len(calls)) and calls[-1][2] == "per-axis confidence"
+    assert done[0] == 0 and all(b - a in (0, 1) for a, b in zip(done, done[1:]))  # a start, then its end
+    assert calls[0][2] == "rotation, 1/2-size image"  # what runs, shown before it runs
+    assert calls[-1][:2] == (done[-1], done[-1]) and calls[-1][2] == "per-axis confidence"
     # 3 search stages, the branch choice, 1 or 0 finishing stages, the confidence; the first total
     # counts the longer finish
-    assert len(calls) in (5, 6) and calls[0][1] == 6
+    assert done[-1] in (5, 6) and calls[0][1] == 6
     assert all(total >= d for d, total, _ in calls)

@@ -125,6 +125,7 @@ def direct_round(
             bar.total = total
             bar.set_postfix_str(step, refresh=False)
             bar.update(done - bar.n)
+            bar.refresh()  # also when a stage starts (done unchanged): show what runs now
 
         result = refine_views(views, estimate=estimate, progress=stage_done)
     for k in used:

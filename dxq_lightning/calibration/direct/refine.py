@@ -268,8 +268,9 @@ def refine_views(
 ) -> DirectResult:
     """:func:`refine_extrinsic` on frames already prepared with :func:`prepare_view`.
 
-    ``progress(done, total, step)``, when given, is called after every stage of the search (a long
-    run takes minutes); ``total`` is exact once the branch that continues is known.
+    ``progress(done, total, step)``, when given, is called when a stage of the search starts
+    (``done`` unchanged, ``step`` says what runs) and when it ends (``done`` one more); a long run
+    takes minutes. ``total`` is exact once the branch that continues is known.
     """
     if estimate not in ESTIMATES:
         raise ValueError(f"estimate {estimate!r}: must be one of {ESTIMATES}")
@@ -282,13 +283,16 @@ def refine_views(
     evaluations = [0]
     done = [0, sum(len(b.search) for b in schedule) + max(len(b.finish) for b in schedule) + 2]
 
-    def tick(step: str) -> None:
-        done[0] += 1
+    def tick(step: str, advance: int = 1) -> None:
+        done[0] += advance
         if progress is not None:
             progress(done[0], max(done), step)
 
     def run(stages: Sequence[Stage], p: np.ndarray) -> np.ndarray:
         for stage in stages:
+            size = "full" if stage.level == 0 else f"1/{2**stage.level}"
+            what = f"{'rotation + translation' if stage.translation else 'rotation'}, {size}-size image"
+            tick(what, advance=0)  # what runs now: one stage can take minutes
             free = moves & np.array([stage.translation] * 3 + [True] * 3)
             starts = [p]
             if stage.grid_deg > 0:  # rotations degrees apart: scored on the points in view under all
@@ -307,8 +311,7 @@ def refine_views(
             else:
                 p = ends[0]
             logger.info("level %d: p = %s, %d evaluations", stage.level, p.round(5), objective.evaluations)
-            size = "full" if stage.level == 0 else f"1/{2**stage.level}"
-            tick(f"{'rotation + translation' if stage.translation else 'rotation'}, {size}-size image")
+            tick(what)
         return p
 
     found = [run(branch.search, np.zeros(6)) for branch in schedule]
@@ -322,6 +325,7 @@ def refine_views(
     p = run(schedule[best].finish, found[best])
     evaluations = evaluations[0] + arbiter.evaluations
     final = _objective(views, (schedule[best].search + schedule[best].finish)[-1], bins, measure)
+    tick("per-axis confidence", advance=0)
     confidence = axis_confidence(final, p, moves)
     tick("per-axis confidence")
     evaluations += final.evaluations
