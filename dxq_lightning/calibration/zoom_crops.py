@@ -145,7 +145,7 @@ def crops_figure(drawing: FrameDrawing, depth_limits: tuple[float, float]) -> np
         gap = np.full((panels[0].shape[0], GAP_PX, 3), 255, dtype=np.uint8)
         rows.append(np.concatenate([panels[0], gap, panels[1]], axis=1))
         caption = (
-            f"crop {k}: pixels {crop.left}-{crop.left + crop.size} x {crop.top}-{crop.top + crop.size}, "
+            f"crop {k}: columns {crop.left}-{crop.left + crop.size}, rows {crop.top}-{crop.top + crop.size}; "
             f"its points move {crop.shift_px:.1f} px on average"
         )
         rows.append(label(np.full((26, rows[-1].shape[1], 3), 255, dtype=np.uint8), caption))
