@@ -244,3 +244,70 @@ def test_the_data_module_batches_random_rigs_by_size(tmp_path):
     assert seen == 6
     with pytest.raises(ValueError, match="data.pixel_budget"):
         DXQDataModule(train=cfg, pixel_budget=10)
+
+
+def test_calibrate_runs_a_budget_model_at_the_rigs_own_aspect(tmp_path):
+    from types import SimpleNamespace
+
+    from dxq_lightning.calibration.pipeline import network_image_size as calibrate_size
+
+    frames = [_frame(900, 1600)]
+    args = SimpleNamespace(image_size=None, ckpt=str(tmp_path / "m.ckpt"), data="rig")
+    calibrator = SimpleNamespace(smallest_input=64)
+    budget_model = {"datamodule_hyper_parameters": {"pixel_budget": 256 * 832, "image_size": [256, 832]}}
+    fixed_model = {"datamodule_hyper_parameters": {"image_size": [256, 832]}}
+    assert calibrate_size(args, calibrator, budget_model, frames, [0]) == network_image_size(900, 1600) == (344, 608)
+    assert calibrate_size(args, calibrator, fixed_model, frames, [0]) == (256, 832)
+    with pytest.raises(ValueError, match="pixel_budget"):
+        calibrate_size(args, calibrator, {"datamodule_hyper_parameters": {"pixel_budget": "many"}}, frames, [0])
+
+
+# ---------------------------------------------------------------- scene types
+
+
+def test_scene_types_have_their_defining_structure():
+    from dxq_lightning.data.synthetic.scene import KIND_BUILDING, KIND_CAR_BODY, KIND_METAL_BOX
+    from dxq_lightning.data.synthetic.scene_types import generate_typed_scene
+
+    for seed in range(3):
+        highway = generate_typed_scene(np.random.default_rng(seed), ["highway"])
+        boxes = highway.boxes[highway.kind[1 : 1 + len(highway.boxes)] == KIND_METAL_BOX]
+        rails = boxes[boxes[:, 3] > 100]  # half-length over 100 m: a rail along the whole road
+        assert len(rails) == 2 and np.all(np.abs(rails[:, 1]) > highway.road.left - 1e-9 - 3)
+        assert (highway.road.left - highway.road.right) > 3 * 3.5
+        parking = generate_typed_scene(np.random.default_rng(seed), ["parking"])
+        assert np.sum(parking.kind == KIND_CAR_BODY) > 2 * np.sum(highway.kind == KIND_CAR_BODY) / 2
+        assert len(parking.road.lines) == 0
+        offroad = generate_typed_scene(np.random.default_rng(seed), ["offroad"])
+        assert not np.any(offroad.kind == KIND_BUILDING) and len(offroad.road.lines) == 0
+        assert offroad.road.left - offroad.road.right < 5
+
+
+def test_the_street_alone_is_the_historical_scene_and_types_are_drawn_uniformly():
+    from dxq_lightning.data.synthetic.scene_types import SCENE_TYPES, check_scene_types, generate_typed_scene
+    from dxq_lightning.data.synthetic.street import generate_scene
+
+    a = generate_typed_scene(np.random.default_rng(5), ["street"])
+    b = generate_scene(np.random.default_rng(5))
+    assert np.array_equal(a.boxes, b.boxes) and np.array_equal(a.T_world_lidar, b.T_world_lidar)
+    from dxq_lightning.data.synthetic.scene import KIND_METAL_BOX
+
+    def kind_of(scene) -> str:  # recognised from the geometry alone
+        boxes = scene.boxes[scene.kind[1 : 1 + len(scene.boxes)] == KIND_METAL_BOX]
+        if np.any(boxes[:, 3] > 100):
+            return "highway"
+        width = scene.road.left - scene.road.right
+        if len(scene.road.lines) == 0 and width < 5:
+            return "offroad"
+        return "parking" if len(scene.road.lines) == 0 and width > 25 else "street"
+
+    counts = {t: 0 for t in SCENE_TYPES}
+    for seed in range(48):
+        counts[kind_of(generate_typed_scene(np.random.default_rng(seed), SCENE_TYPES))] += 1
+    assert all(n >= 5 for n in counts.values()), counts
+    with pytest.raises(ValueError, match="scene_types"):
+        check_scene_types(["moon"])
+    from dxq_lightning.data.sources import SourceConfig, check_source_config
+
+    with pytest.raises(ValueError, match="data.train.scene_types"):
+        check_source_config(SourceConfig(kind="synthetic", scene_types=["desert"]), "data.train")

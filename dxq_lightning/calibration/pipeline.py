@@ -36,11 +36,13 @@ from dxq_lightning.calibration.direct.calibrate_round import (
     round_methods,
 )
 from dxq_lightning.calibration.errors import CalibrateError
+from dxq_lightning.data.sizing import network_image_size as aspect_image_size
 from dxq_lightning.calibration.estimate import (
     FrameEstimate,
     load_model,
     prepare_sample,
     training_image_size,
+    training_pixel_budget,
 )
 from dxq_lightning.calibration.extrinsic_io import read_extrinsic
 from dxq_lightning.calibration.memory import fit_to_memory
@@ -257,12 +259,14 @@ def select_frames(n: int, wanted: int | None) -> list[int]:
 
 
 def network_image_size(args: CalibrateOptions, calibrator, checkpoint, source, indices) -> tuple[int, int]:
-    """``--image-size``, else the training size, else the first frame's size rounded down to 8."""
+    """``--image-size``; else the camera's own aspect at the training pixel budget (a model trained on
+    whole images of many cameras); else the training size; else the first frame's size rounded down to 8."""
     if args.image_size is not None:
         H, W = args.image_size
         origin = f"--image-size {H} {W}"
     else:
-        size = training_image_size(checkpoint, args.ckpt)
+        budget = training_pixel_budget(checkpoint, args.ckpt)
+        size = None if budget is not None else training_image_size(checkpoint, args.ckpt)
         if size is not None:
             (H, W), origin = size, f"the training image size {size[0]}x{size[1]} of {args.ckpt}"
         else:
@@ -275,8 +279,15 @@ def network_image_size(args: CalibrateOptions, calibrator, checkpoint, source, i
                     continue
             if frame_size is None:
                 raise CalibrateError(f"--data {args.data}: no frame could be read to find the image size")
-            H, W = (s // 8 * 8 for s in frame_size)
-            origin = f"the image size {H}x{W} (frames of {frame_size[0]}x{frame_size[1]} rounded down to multiples of 8)"
+            if budget is not None:
+                H, W = aspect_image_size(*frame_size, budget)
+                origin = (
+                    f"the image size {H}x{W} (frames of {frame_size[0]}x{frame_size[1]} at the "
+                    f"{budget}-pixel budget of {args.ckpt})"
+                )
+            else:
+                H, W = (s // 8 * 8 for s in frame_size)
+                origin = f"the image size {H}x{W} (frames of {frame_size[0]}x{frame_size[1]} rounded down to multiples of 8)"
     smallest = calibrator.smallest_input
     if H % 8 or W % 8 or H < smallest or W < smallest:
         raise CalibrateError(

@@ -63,6 +63,8 @@ class SourceConfig:
             (every frame draws its own camera, LiDAR and mount; see ``SyntheticScenes``).
         pixel_budget: ``synthetic`` with ``rig: random``: pixels of every image, each at its
             camera's aspect (default 256 x 832 = 212,992).
+        scene_types: ``synthetic`` kinds of scene drawn from uniformly: ``street`` (default),
+            ``highway``, ``parking``, ``offroad``.
         start, stop, step: keep frames ``[start:stop:step]`` of the source (a Python slice).
         repeat: list every frame this many times (ids ``<id>#<k>``), so that a small test set
             is evaluated under several fixed perturbations.
@@ -85,6 +87,7 @@ class SourceConfig:
     camera_image: Literal["photo", "depth"] | None = None
     rig: Literal["kitti", "random"] | None = None
     pixel_budget: int | None = None
+    scene_types: list[str] | None = None
     start: int = 0
     stop: int | None = None
     step: int = 1
@@ -194,6 +197,10 @@ def check_source_config(cfg: SourceConfig, name: str) -> None:
         raise ValueError(f"{name}.rig: must be 'kitti' or 'random', got {cfg.rig!r}")
     if cfg.pixel_budget is not None:
         check_pixel_budget(cfg.pixel_budget, f"{name}.pixel_budget")
+    if cfg.scene_types is not None:
+        from dxq_lightning.data.synthetic.scene_types import check_scene_types
+
+        check_scene_types(cfg.scene_types, f"{name}.scene_types")
 
 
 def build_source(cfg: SourceConfig) -> Sequence[Frame]:
@@ -238,7 +245,7 @@ def _synthetic_source(cfg: SourceConfig) -> Sequence[Frame]:
     size = tuple(cfg.render_size) if cfg.render_size is not None else (375, 1242)
     # options left at None are not passed, so the recipe of an older cache stays unchanged
     options = {} if cfg.rig_rotation_deg is None else {"rig_rotation_deg": cfg.rig_rotation_deg}
-    for key in ("camera_image", "rig", "pixel_budget"):
+    for key in ("camera_image", "rig", "pixel_budget", "scene_types"):
         if getattr(cfg, key) is not None:
             options[key] = getattr(cfg, key)
     scenes = SyntheticScenes(cfg.num_frames, seed=cfg.seed, image_size=size, scan=cfg.scan, **options)

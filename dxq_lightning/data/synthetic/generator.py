@@ -15,7 +15,7 @@ from dxq_lightning.data.synthetic.lidar_models import HDL64E
 from dxq_lightning.data.synthetic.random_rig import DEFAULT_PIXEL_BUDGET, RigDraw, draw_rig
 from dxq_lightning.data.synthetic.rig import RIG_ROTATION_DEG, kitti_extrinsic, kitti_intrinsics
 from dxq_lightning.data.synthetic.scene import LIDAR_HEIGHT, Scene
-from dxq_lightning.data.synthetic.street import generate_scene
+from dxq_lightning.data.synthetic.scene_types import check_scene_types, generate_typed_scene
 
 CAMERA = "image_2"
 RIGS = ("kitti", "random")
@@ -57,6 +57,7 @@ def generate_sample(
     camera_image: Literal["photo", "depth"] = "photo",
     rig: Literal["kitti", "random"] = "kitti",
     pixel_budget: int = DEFAULT_PIXEL_BUDGET,
+    scene_types: Sequence[str] = ("street",),
 ) -> SyntheticSample:
     """Generate frame ``index`` of the set ``seed`` (a pure function of its arguments).
 
@@ -72,7 +73,7 @@ def generate_sample(
     # streams (Generator.spawn needs NumPy >= 1.25)
     streams = np.random.SeedSequence([seed, index]).spawn(4)
     scene_rng, rig_rng, camera_rng, lidar_rng = (np.random.default_rng(s) for s in streams)
-    scene = generate_scene(scene_rng)
+    scene = generate_typed_scene(scene_rng, scene_types)
     drawn, lidar_model = None, HDL64E
     if rig == "random":
         drawn = draw_rig(rig_rng, pixel_budget, rig_rotation_deg)
@@ -131,6 +132,8 @@ class SyntheticScenes(Sequence):
             beams) and mount (:mod:`~dxq_lightning.data.synthetic.random_rig`); ``image_size`` is
             then replaced by the drawn camera's aspect at ``pixel_budget`` pixels.
         pixel_budget: ``rig="random"``: pixels of every image (multiples of 8 per side).
+        scene_types: the kinds of scene drawn from, uniformly: ``street`` (default), ``highway``,
+            ``parking``, ``offroad`` (:mod:`~dxq_lightning.data.synthetic.scene_types`).
     """
 
     def __init__(
@@ -144,6 +147,7 @@ class SyntheticScenes(Sequence):
         camera_image: Literal["photo", "depth"] = "photo",
         rig: Literal["kitti", "random"] = "kitti",
         pixel_budget: int = DEFAULT_PIXEL_BUDGET,
+        scene_types: Sequence[str] = ("street",),
     ) -> None:
         if int(num_frames) < 0:
             raise ValueError(f"num_frames must be >= 0, got {num_frames}")
@@ -161,6 +165,7 @@ class SyntheticScenes(Sequence):
             raise ValueError(f"pixel_budget must be within [{64 * 64}, {1920 * 1200}], got {pixel_budget}")
         self.rig = rig
         self.pixel_budget = int(pixel_budget)
+        self.scene_types = check_scene_types(scene_types)
         self.rig_rotation_deg = float(rig_rotation_deg)
         self.camera_image = camera_image
         self.num_frames = int(num_frames)
@@ -209,6 +214,7 @@ class SyntheticScenes(Sequence):
             self.camera_image,
             self.rig,
             self.pixel_budget,
+            self.scene_types,
         )
 
     def __getitem__(self, index):  # type: ignore[override]
@@ -221,5 +227,5 @@ class SyntheticScenes(Sequence):
             f"SyntheticScenes(num_frames={self.num_frames}, seed={self.seed}, "
             f"image_size={self.image_size}, scan={self.scan!r}, shadows={self.shadows}, "
             f"rig_rotation_deg={self.rig_rotation_deg}, camera_image={self.camera_image!r}, "
-            f"rig={self.rig!r}, pixel_budget={self.pixel_budget})"
+            f"rig={self.rig!r}, pixel_budget={self.pixel_budget}, scene_types={list(self.scene_types)})"
         )
