@@ -1,0 +1,44 @@
+"""``benchmarks/uncertainty_coverage.py --tiny``: three real ``calibrate()`` runs on synthetic rigs, scored.
+
+The shipped model (one refinement round) and the direct method on 1-3 frames at 64 x 208. Checked
+against the script's own rows: coverage is ``error <= half-width`` per axis, the summary's figures are
+the rows' means, one frame is never ``ok`` and is widened to the start range, the plot is written.
+"""
+
+import csv
+import math
+
+import numpy as np
+import pytest
+from cli_helpers import BENCHMARKS, load_benchmark
+
+from dxq_lightning.calibration.quality import QualitySettings
+
+AXES = ("x_cm", "y_cm", "z_cm", "roll_deg", "pitch_deg", "yaw_deg")
+
+
+@pytest.mark.skipif(not (BENCHMARKS.parent / "checkpoints" / "dxq_small_synthetic.ckpt").is_file(),
+                    reason="the shipped checkpoint is not in this checkout")  # fmt: skip
+def test_tiny_coverage_run_scores_real_calibrations(tmp_path, monkeypatch):
+    monkeypatch.setenv("DXQ_DATA_ROOT", str(tmp_path / "no_real_frames"))  # synthetic cases only
+    coverage = load_benchmark("uncertainty_coverage")
+    figures = coverage.main(["--tiny", "--out", str(tmp_path / "cov")])
+    with (tmp_path / "cov" / "cases.csv").open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["method"] for r in rows] == ["dxq", "mi", "dxq"] and [r["frames"] for r in rows] == ["1", "2", "3"]
+    assert figures["errors"] == 0 and all(r["verdict"] in ("ok", "uncertain", "failed") for r in rows)
+    bound = QualitySettings().bound
+    for r in rows:
+        u = np.array([float(r[f"u_{a}"]) for a in AXES])
+        e = np.array([float(r[f"e_{a}"]) for a in AXES])
+        assert [int(r[f"covered_{a}"]) for a in AXES] == (e <= u).astype(int).tolist()
+    single = rows[0]
+    # one frame, one truth: the per-axis errors are those of one transform (more frames average their own)
+    e = np.array([float(single[f"e_{a}"]) for a in AXES])
+    assert float(single["E_t"]) == pytest.approx(math.sqrt((e[:3] ** 2).sum()), rel=1e-6)
+    assert single["verdict"] != "ok" and "single_frame" in single["reasons"].split()
+    assert all(float(single[f"u_{a}"]) >= b - 1e-9 for a, b in zip(AXES, bound))
+    for a in AXES:
+        assert figures["coverage"][a] == pytest.approx(np.mean([int(r[f"covered_{a}"]) for r in rows]))
+    assert (tmp_path / "cov" / "reliability.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (tmp_path / "cov" / "summary.md").read_text().startswith("`python benchmarks/uncertainty_coverage.py --tiny`")
