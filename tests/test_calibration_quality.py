@@ -161,6 +161,11 @@ def test_too_little_evidence_widens_to_the_start_range():
     assert "uncertainty_beyond_bound" in codes(assess_quality(probed, settings))
     assert "axis_not_estimated" in codes(q) and "image_check_not_run" not in codes(q)  # mi has no model to check
     np.testing.assert_allclose(q.components["curvature"][1:], 1.959963984540054 * np.array([0.2, 0.2, 0.01, 0.01, 0.01]))
+    # x unknown to 13 cm looks, at 10 m, like 0.745 deg of rotation: added to every rotation axis
+    coupling = math.degrees(0.13 / 10.0)
+    assert q.components["coupling"][3:] == pytest.approx([coupling] * 3)
+    rest = np.sqrt(sum(c[3:] ** 2 for name, c in q.components.items() if name != "coupling"))
+    np.testing.assert_allclose(q.uncertainty_95[3:], np.hypot(rest, coupling))
 
 
 def test_the_probe_is_half_the_bound_with_mixed_signs():

@@ -20,7 +20,9 @@ They add as independent errors: root sum of squares. The result is then widened 
 start range (``--max-correction``) on every axis where the evidence is missing: one frame, fewer
 than ``min_frames`` frames, a failed image-swap check. On an axis the direct method held or could not
 observe the result is the start moved by the correction there, unchecked: its half-width is the start
-range plus that correction. Without evidence the start range is all we know.
+range plus that correction. A translation left unestimated also biases the rotation fitted with it (it
+absorbs the offset, seen at the scene's distance :data:`LEVER_ARM_M`): ``coupling`` adds that angle to
+every rotation axis. Without evidence the start range is all we know.
 
 The verdict's rules are listed in :func:`assess_quality`; every reason has a short code (for tools
 gating on ``extrinsic.yaml``) and a sentence for people. Pure functions on arrays, no printing.
@@ -48,6 +50,10 @@ on every axis (inside the training range of +-10 cm / +-5 deg for the default bo
 PROBE_SIGNS = np.array([1.0, -1.0, 1.0, 1.0, -1.0, 1.0])
 """Signs of the probe's axes (x, y, z, roll, pitch, yaw): not all alike, so couplings show."""
 Z95 = 1.959963984540054
+LEVER_ARM_M = 10.0
+"""Typical distance of the scene (the robust aggregate's lever arm): a translation error ``d`` not
+estimated looks, at this distance, like a rotation of ``d / LEVER_ARM_M`` radians, which a rotation
+fit absorbs."""
 
 
 @dataclass(frozen=True)
@@ -340,6 +346,10 @@ def assess_quality(evidence: QualityEvidence, settings: QualitySettings | None =
 
     half_width = np.where(widened, np.maximum(evidence_95, bound), evidence_95)
     half_width = np.where(unseen, bound + np.abs(evidence.correction), half_width)
+    if unseen[:3].any():  # the rotation absorbs the translation it could not fit (docs/calibrate.md)
+        coupling = math.degrees(float(np.linalg.norm(half_width[:3][unseen[:3]])) / 100 / LEVER_ARM_M)
+        components["coupling"] = np.array([0, 0, 0, coupling, coupling, coupling], dtype=np.float64)
+        half_width[3:] = np.where(unseen[3:], half_width[3:], np.hypot(half_width[3:], coupling))
     t_norm, r_norm = float(np.linalg.norm(half_width[:3])), float(np.linalg.norm(half_width[3:]))
     if t_norm > s.accuracy_cm or r_norm > s.accuracy_deg:
         reasons.append(Reason("above_accuracy", f"the 95 % half-widths combine to {t_norm:.2f} cm and {r_norm:.2f} deg, "
