@@ -16,7 +16,7 @@ import yaml
 from scipy.spatial.transform import Rotation
 from test_calibration_cli import T_TRUE, checkpoint, write_rig  # noqa: F401 -- checkpoint is a fixture
 
-import dxq_lightning.calibration.outputs as outputs_module
+import dxq_lightning.calibration.output_folder as output_folder_module
 import dxq_lightning.calibration.pipeline as calibrate_module
 from dxq_lightning.calibration.cli import calibrate_main
 from dxq_lightning.calibration import read_extrinsic, translation_and_rpy
@@ -78,7 +78,7 @@ def test_an_unwritable_out_fails_before_any_work(checkpoint, rig, tmp_path, caps
     def denied(*args, **kwargs):
         raise PermissionError(errno.EACCES, "Permission denied")
 
-    monkeypatch.setattr(outputs_module.tempfile, "mkdtemp", denied)
+    monkeypatch.setattr(output_folder_module.tempfile, "mkdtemp", denied)
     assert calibrate_main(_argv(checkpoint, rig, tmp_path / "out")) == 2
     assert "Permission denied" in _one_line(capsys.readouterr().err) and loaded == []
 

@@ -137,19 +137,36 @@ def test_lzf_literals_and_references_by_hand():
             lzf_decompress(corrupt, 16)
 
 
-def test_binary_compressed_pcd_reads_a_hand_built_file(tmp_path):
+X, Y, Z, I = [1.5, 1.5], [-2.0, 3.0], [10.0, 20.0], [7.0, 9.0]
+
+
+def _compressed_pcd(path: Path, claimed: int | None = None) -> bytes:
     """Two points, fields one after the other (PCL's layout), compressed by hand: the second x
-    repeats the first x's 4 bytes, written as a back reference."""
-    x, y, z, i = [1.5, 1.5], [-2.0, 3.0], [10.0, 20.0], [7.0, 9.0]
-    soa = np.array(x + y + z + i, dtype="<f4").tobytes()  # 32 bytes
+    repeats the first x's 4 bytes, written as a back reference. Returns the block."""
+    soa = np.array(X + Y + Z + I, dtype="<f4").tobytes()  # 32 bytes
     block = bytes([3]) + soa[:4] + bytes([(4 - 2) << 5, 4 - 1]) + bytes([23]) + soa[8:]
     assert lzf_decompress(block, 32) == soa  # the hand-built block is what it claims
     header = _pcd("binary_compressed", "x y z intensity", "4 4 4 4", "F F F F", "1 1 1 1")
+    path.write_bytes(header.encode() + struct.pack("<II", len(block), claimed or len(soa)) + block)
+    return block
+
+
+def test_binary_compressed_pcd_reads_a_hand_built_file(tmp_path):
     path = tmp_path / "scan.pcd"
-    path.write_bytes(header.encode() + struct.pack("<II", len(block), len(soa)) + block)
-    np.testing.assert_array_equal(read_pcd(path), np.array([x, y, z, i], dtype=np.float32).T)
-    path.write_bytes(header.encode() + struct.pack("<II", len(block), 999) + block)
+    _compressed_pcd(path)
+    np.testing.assert_array_equal(read_pcd(path), np.array([X, Y, Z, I], dtype=np.float32).T)
+    _compressed_pcd(path, claimed=999)
     assert "need 32" in _quick(read_pcd, path)
+
+
+def test_a_compressed_block_beyond_the_bound_is_refused(tmp_path, monkeypatch):
+    import dxq_lightning.data.point_files as point_files
+
+    path = tmp_path / "scan.pcd"
+    block = _compressed_pcd(path)
+    monkeypatch.setattr(point_files, "MAX_COMPRESSED_BYTES", len(block) - 1)
+    message = _quick(read_pcd, path)
+    assert str(path) in message and f"block of {len(block)} bytes" in message and "convert" in message
 
 
 # -- intrinsics --------------------------------------------------------------------------------
@@ -234,3 +251,20 @@ def test_fuzzed_yaml_text(text):
         load_yaml_text(text, "x.yaml")
     except DataError as err:
         assert str(err).startswith("x.yaml")
+
+
+@pytest.mark.parametrize(
+    "option",
+    [["--iterations", "1000000000"], ["--frames", "10000000000"], ["--batch-size", "100000"],
+     ["--threads", "1000000000"], ["--image-size", "100000", "100000"]],
+)  # fmt: skip
+def test_count_options_are_bounded(tmp_path, capsys, option):
+    from dxq_lightning.calibration.cli import calibrate_main
+
+    start = time.perf_counter()
+    code = calibrate_main(
+        ["--method", "mi", "--data", str(tmp_path / "rig"), "--out", str(tmp_path / "out"), *option]
+    )
+    line = capsys.readouterr().err.strip().splitlines()[-1]
+    assert code == 2 and option[0] in line and time.perf_counter() - start < 5
+    assert not (tmp_path / "out").exists()

@@ -27,6 +27,10 @@ from dxq_lightning.calibration.outputs import summary_lines
 from dxq_lightning.calibration.pipeline import calibrate
 from dxq_lightning.data.errors import DataError
 from dxq_lightning.data.layout import LAYOUTS
+from dxq_lightning.safe_files import sigterm_as_interrupt
+
+
+MAX_THREADS = 1024
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -146,8 +150,8 @@ def _warn(message: str) -> None:
 
 def run(args: argparse.Namespace, argv: Sequence[str]) -> dict[str, Any]:
     """The calibration of parsed ``args``; its summary. Raises ``CalibrateError`` / ``DataError`` on bad input."""
-    if args.threads is not None and args.threads < 1:
-        raise CalibrateError(f"--threads {args.threads}: must be >= 1")
+    if args.threads is not None and not 1 <= args.threads <= MAX_THREADS:
+        raise CalibrateError(f"--threads {args.threads}: must be from 1 to {MAX_THREADS}")
     options = {k: v for k, v in vars(args).items() if k not in ("data", "out", "ckpt", "threads", "no_progress")}
     command = "dxq calibrate " + " ".join(shlex.quote(a) for a in argv)
     result = calibrate(
@@ -170,9 +174,10 @@ def calibrate_main(argv: Sequence[str] | None = None) -> int:
         return int(exit_.code or 0)
     threads = torch.get_num_threads()
     try:
-        if args.threads is not None and args.threads >= 1:
+        if args.threads is not None and 1 <= args.threads <= MAX_THREADS:
             torch.set_num_threads(args.threads)
-        summary = run(args, argv)
+        with sigterm_as_interrupt():  # SIGTERM cleans up like Ctrl-C: no hidden .partial-* folder left
+            summary = run(args, argv)
     except (CalibrateError, DataError) as err:
         sys.stderr.write(f"dxq calibrate: error: {err}\n")
         return 2
@@ -181,9 +186,9 @@ def calibrate_main(argv: Sequence[str] | None = None) -> int:
         message = f"{where}: {err.strerror or err}; --out {args.out} left as it was"
         sys.stderr.write(f"dxq calibrate: error: {message}\n")
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as err:
         sys.stderr.write(f"dxq calibrate: interrupted; --out {args.out} left as it was\n")
-        return 130
+        return getattr(err, "exit_code", 130)
     finally:
         torch.set_num_threads(threads)  # calibrate_main may be called from a longer-lived process
     print("\n".join(summary_lines(summary)))

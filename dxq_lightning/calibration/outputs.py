@@ -9,16 +9,12 @@ from __future__ import annotations
 
 import csv
 import math
-import os
-import shutil
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from dxq_lightning.calibration.errors import CalibrateError
 from dxq_lightning.calibration.estimate import FrameEstimate
 from dxq_lightning.calibration.extrinsic_io import (
     correction_fields,
@@ -28,6 +24,7 @@ from dxq_lightning.calibration.extrinsic_io import (
     write_extrinsic_yaml,
     write_kitti_tr,
 )
+from dxq_lightning.calibration.output_folder import OutputFolder
 from dxq_lightning.geometry import ERROR_KEYS, calibration_error
 
 __all__ = [
@@ -46,41 +43,6 @@ __all__ = [
 
 ERROR_COLUMNS = ("E_t", "E_x", "E_y", "E_z", "E_r", "E_roll", "E_pitch", "E_yaw")
 """Ground-truth error columns of ``frames.csv`` (cm and degrees), the paper's metrics."""
-
-
-class OutputFolder:
-    """``--out``, written all at once: files go to a hidden folder beside it, renamed at the end.
-
-    Created before any work, so an unwritable place fails at once; an error or an interrupt
-    leaves ``--out`` as it was (:meth:`discard` removes the hidden folder).
-    """
-
-    def __init__(self, out: str | Path, overwrite: bool) -> None:
-        self.out = Path(out)
-        if self.out.exists() and not self.out.is_dir():
-            raise CalibrateError(f"--out {self.out}: exists and is not a folder")
-        if self.out.is_dir() and any(self.out.iterdir()) and not overwrite:
-            raise CalibrateError(f"--out {self.out}: folder is not empty; pass --overwrite to replace it")
-        try:
-            self.out.parent.mkdir(parents=True, exist_ok=True)
-            self.staging = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.partial-", dir=self.out.parent))
-        except OSError as err:
-            raise CalibrateError(f"--out {self.out}: cannot write there ({err.strerror or err})") from None
-
-    def publish(self, paths: list[Path]) -> list[Path]:
-        """Move the finished folder into place (replacing an old one); ``paths`` as they are then."""
-        old = None
-        if self.out.exists():
-            old = self.out.with_name(f".{self.out.name}.old-{os.getpid()}")
-            self.out.rename(old)
-        self.staging.rename(self.out)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-        return [self.out / p.relative_to(self.staging) for p in paths]
-
-    def discard(self) -> None:
-        shutil.rmtree(self.staging, ignore_errors=True)
-
 
 
 # -- frames.csv ------------------------------------------------------------------------------

@@ -172,7 +172,8 @@ def calibrate(
         raise TypeError(f"calibrate() got unknown options {unknown}")
     args = CalibrateOptions(data=str(data), out=str(out), ckpt=None if ckpt is None else str(ckpt), **options)
     _check_counts(args)
-    output = OutputFolder(args.out, args.overwrite)
+    inputs = {"--data": args.data, "--ckpt": args.ckpt, "--initial": args.initial, "--ground-truth": args.ground_truth}
+    output = OutputFolder(args.out, args.overwrite, inputs)
     try:
         summary, rows = _calibrate_into(output.staging, args, warn or logger.warning)
         summary["paths"] = output.publish(summary["paths"])
@@ -182,12 +183,27 @@ def calibrate(
     return CalibrationRun(summary["final"]["T"], rows, summary, summary["paths"])
 
 
+COUNT_LIMITS = {
+    "frames": (1, 10**7),
+    "iterations": (1, 100),
+    "batch_size": (1, 4096),
+    "min_points": (1, 10**9),
+    "max_points": (1, 10**9),
+    "overlays": (0, 1000),
+    "image_check_frames": (0, 10**6),
+}
+"""``(least, most)`` of each count option: the most is far beyond use, but bounds the loops and lists."""
+
+
 def _check_counts(args: CalibrateOptions) -> None:
-    for name, minimum in (("frames", 1), ("iterations", 1), ("batch_size", 1), ("min_points", 1),
-                          ("max_points", 1), ("overlays", 0)):  # fmt: skip
+    for name, (minimum, maximum) in COUNT_LIMITS.items():
         value = getattr(args, name)
         if value is not None and value < minimum:
             raise CalibrateError(f"--{name.replace('_', '-')} {value}: must be >= {minimum}")
+        if value is not None and value > maximum:
+            raise CalibrateError(f"--{name.replace('_', '-')} {value}: must be <= {maximum:,}")
+    if args.image_size is not None and not all(8 <= int(v) <= 16384 for v in args.image_size):
+        raise CalibrateError(f"--image-size {' '.join(map(str, args.image_size))}: each side must be from 8 to 16384")
     if args.perturb is not None and not all(math.isfinite(v) for v in args.perturb):
         shown = " ".join(f"{v:g}" for v in args.perturb)
         raise CalibrateError(f"--perturb {shown}: every value must be a finite number (metres, degrees)")

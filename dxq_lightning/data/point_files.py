@@ -19,6 +19,8 @@ __all__ = ["lzf_decompress", "read_pcd", "read_points", "read_points_npy"]
 
 POINT_SUFFIXES = (".bin", ".npy", ".pcd")
 INTENSITY_FIELDS = ("intensity", "i", "reflectance")
+MAX_COMPRESSED_BYTES = 32 * 2**20
+"""Largest ``binary_compressed`` block decompressed (a 128-beam scan compresses to under 10 MB)."""
 MAX_HEADER_BYTES = 65536
 MAX_FIELD_COUNT = 4096
 PCD_TYPES = {("F", 4): "f4", ("F", 8): "f8", ("I", 1): "i1", ("I", 2): "i2", ("I", 4): "i4", ("I", 8): "i8",
@@ -267,6 +269,12 @@ def _pcd_compressed(
         raise DataError(
             path,
             f"PCD binary_compressed block of {compressed} bytes is cut off ({len(raw) - offset - 8} left)",
+        )
+    if compressed > MAX_COMPRESSED_BYTES:  # decompressed in Python: bound its time, not only its memory
+        raise DataError(
+            path,
+            f"refused: a binary_compressed block of {compressed:,} bytes (at most {MAX_COMPRESSED_BYTES:,}); "
+            "convert it to binary, e.g. `pcl_convert_pcd_ascii_binary in.pcd out.pcd 1`",
         )
     try:
         data = lzf_decompress(raw[offset + 8 : offset + 8 + compressed], uncompressed) if needed else b""

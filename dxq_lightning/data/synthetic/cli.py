@@ -13,6 +13,11 @@ from dxq_lightning.data.synthetic.camera import CAMERA_IMAGES
 from dxq_lightning.data.synthetic.generator import SyntheticScenes
 from dxq_lightning.data.synthetic.rig import RIG_ROTATION_DEG
 from dxq_lightning.data.synthetic.writer import write_kitti_object
+from dxq_lightning.safe_files import sigterm_as_interrupt
+
+MAX_FRAMES = 1_000_000
+MAX_IMAGE_SIDE = 8192
+MAX_WORKERS = 256
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -71,12 +76,14 @@ def make_synthetic_main(argv: list[str]) -> int:
     """Run ``dxq make-synthetic`` with the arguments after the sub-command; returns the exit code."""
     parser = _parser()
     args = parser.parse_args(argv)
-    if args.frames < 1:
-        parser.error(f"--frames must be >= 1, got {args.frames}")
-    if min(args.image_size) < 8:
-        parser.error(f"--image-size must be at least 8 x 8, got {args.image_size[0]} {args.image_size[1]}")
-    if args.workers < 1:
-        parser.error(f"--workers must be >= 1, got {args.workers}")
+    if not 1 <= args.frames <= MAX_FRAMES:
+        parser.error(f"--frames must be from 1 to {MAX_FRAMES:,}, got {args.frames}")
+    if not (8 <= min(args.image_size) and max(args.image_size) <= MAX_IMAGE_SIDE):
+        parser.error(
+            f"--image-size must be from 8 to {MAX_IMAGE_SIDE} pixels a side, got {args.image_size[0]} {args.image_size[1]}"
+        )
+    if not 1 <= args.workers <= MAX_WORKERS:
+        parser.error(f"--workers must be from 1 to {MAX_WORKERS}, got {args.workers}")
     if not 0.0 <= args.rig_rotation_deg <= 10.0:
         parser.error(f"--rig-rotation-deg must be within [0, 10], got {args.rig_rotation_deg}")
     scenes = SyntheticScenes(
@@ -89,12 +96,21 @@ def make_synthetic_main(argv: list[str]) -> int:
         camera_image=args.camera_image,
     )
     try:
-        with tqdm(total=args.frames, desc="make-synthetic", unit="frame") as bar:
+        with sigterm_as_interrupt(), tqdm(total=args.frames, desc="make-synthetic", unit="frame") as bar:
             split_dir = write_kitti_object(
                 scenes, args.out, args.split, args.overwrite, lambda _: bar.update(1), args.workers
             )
-    except DataError as err:
+    except (DataError, ValueError) as err:
         sys.stderr.write(f"dxq make-synthetic: error: {err}\n")
         return 2
+    except OSError as err:  # e.g. the disk filled up
+        where = err.filename or args.out
+        sys.stderr.write(
+            f"dxq make-synthetic: error: {where}: {err.strerror or err}; --out {args.out} left as it was\n"
+        )
+        return 2
+    except KeyboardInterrupt as err:  # Ctrl-C, or SIGTERM: the staging folder is already removed
+        sys.stderr.write(f"\ndxq make-synthetic: interrupted; --out {args.out} left as it was\n")
+        return getattr(err, "exit_code", 130)
     sys.stderr.write(f"wrote {args.frames} synthetic frames to {split_dir}\n")
     return 0

@@ -14,6 +14,9 @@ A ``synthetic.json`` at the root records what wrote the set.
 from __future__ import annotations
 
 import json
+import shutil
+import signal
+import tempfile
 from collections.abc import Callable, Iterable, Sequence
 from multiprocessing import get_context
 from pathlib import Path
@@ -22,7 +25,9 @@ import cv2
 import numpy as np
 
 from dxq_lightning.data.errors import DataError
+from dxq_lightning.data.files import path_kind
 from dxq_lightning.data.frame import Frame
+from dxq_lightning.safe_files import FolderTaken, atomic_write, publish_folder
 
 FOLDERS = ("velodyne", "image_2", "calib")
 FRAME_SUFFIXES = {"velodyne": ".bin", "image_2": ".png", "calib": ".txt"}
@@ -68,24 +73,66 @@ def write_frame(frame: Frame, split_dir: str | Path, stem: str) -> None:
 
 
 def prepare_output(root: str | Path, split: str = "training", overwrite: bool = False) -> Path:
-    """Create ``root/split/{velodyne,image_2,calib}``; returns the split folder.
+    """Create an empty hidden staging folder for ``root/split``; returns it (the split folder to fill).
+
+    A new ``root`` is staged whole beside it (``.ROOT.partial-*``, renamed to ``root`` by
+    :func:`publish_output`); in an existing ``root`` (``overwrite``) only the split is staged
+    (``root/.SPLIT.partial-*``), and replaces the old split folder as a whole.
 
     Raises:
-        DataError: ``root`` exists and is not empty, unless ``overwrite`` (then the frame
-            files of those three folders are removed first; nothing else is touched).
+        DataError: ``root`` exists and is not a folder, or is not empty and ``overwrite`` is off.
     """
     root = Path(root)
     if root.exists() and not root.is_dir():
-        raise DataError(root, "output path exists and is not a folder")
-    if root.is_dir() and any(root.iterdir()) and not overwrite:
+        raise DataError(root, f"output path exists and is {path_kind(root)}, not a folder")
+    existing = root.is_dir() and any(root.iterdir())
+    if existing and not overwrite:
         raise DataError(root, "output folder exists and is not empty (pass overwrite=True / --overwrite)")
-    split_dir = root / split
-    for name in FOLDERS:
-        folder = split_dir / name
-        folder.mkdir(parents=True, exist_ok=True)
-        for old in folder.glob("*" + FRAME_SUFFIXES[name]):
-            old.unlink()
+    try:
+        if existing:
+            split_dir = Path(tempfile.mkdtemp(prefix=f".{split}.partial-", dir=root))
+        else:
+            root.parent.mkdir(parents=True, exist_ok=True)
+            split_dir = Path(tempfile.mkdtemp(prefix=f".{root.name}.partial-", dir=root.parent)) / split
+        for name in FOLDERS:
+            (split_dir / name).mkdir(parents=True)
+    except OSError as err:
+        raise DataError(root, f"cannot write there ({err.strerror or err})") from None
     return split_dir
+
+
+def _staged_root(root: Path, split_dir: Path) -> Path | None:
+    """The staged copy of ``root`` when ``root`` is new, else None (only the split is staged)."""
+    staged = split_dir.parent
+    return (
+        staged if staged.name.startswith(f".{root.name}.partial-") and staged.parent == root.parent else None
+    )
+
+
+def publish_output(root: str | Path, split: str, split_dir: Path) -> Path:
+    """Rename the finished staging folder of :func:`prepare_output` into place; the published split folder.
+
+    Raises:
+        DataError: a new ``root`` was created by another run meanwhile (left as it is).
+    """
+    root = Path(root)
+    staged = _staged_root(root, split_dir)
+    try:
+        if staged is not None:
+            publish_folder(staged, root, overwrite=False)
+            return root / split_dir.name
+        publish_folder(split_dir, root / split, overwrite=True)
+        return root / split
+    except FolderTaken:
+        raise DataError(
+            root, "another run wrote a data set there while this one ran; left as it is"
+        ) from None
+
+
+def discard_output(root: str | Path, split_dir: Path) -> None:
+    """Remove the staging folder of :func:`prepare_output` (after an error or an interrupt)."""
+    staged = _staged_root(Path(root), split_dir)
+    shutil.rmtree(staged if staged is not None else split_dir, ignore_errors=True)
 
 
 def write_kitti_object(
@@ -100,13 +147,15 @@ def write_kitti_object(
 
     Frame ``i`` (in iteration order) becomes ``NNNNNN = i`` zero-padded to 6 digits.
     The result reads back with ``KittiObject(root, split)`` to the same images, points,
-    ``K`` and ``T_cam_lidar`` (frame ids become ``"<split>/NNNNNN"``).
+    ``K`` and ``T_cam_lidar`` (frame ids become ``"<split>/NNNNNN"``). Everything is written
+    into a hidden folder and renamed into place at the end: an error, Ctrl-C or SIGTERM (under
+    ``dxq make-synthetic``) leaves no data set that looks complete.
 
     Args:
         frames: any sequence or iterable of frames (e.g. :class:`SyntheticScenes`).
         root: dataset root to create.
         split: split folder name.
-        overwrite: allow a non-empty ``root`` (its old frames of ``split`` are removed).
+        overwrite: allow a non-empty ``root`` (its ``split`` folder is replaced as a whole).
         on_frame: called with the frame number after each frame is written (progress bars;
             with ``workers > 1`` in the order the frames finish).
         workers: processes that make and write the frames. Above 1, ``frames`` must be a
@@ -120,7 +169,25 @@ def write_kitti_object(
         raise ValueError(f"workers must be >= 1, got {workers}")
     if workers > 1 and not isinstance(frames, Sequence):
         raise ValueError("workers > 1 needs a sequence of frames (an iterable is read once, in order)")
+    if not split or Path(split).name != split or split.startswith("."):
+        raise ValueError(f"split must be a plain folder name, got {split!r}")
+    root = Path(root)
     split_dir = prepare_output(root, split, overwrite)
+    try:
+        count = _write_frames(frames, split_dir, on_frame, int(workers))
+        staged = _staged_root(root, split_dir)
+        if staged is not None:
+            write_metadata(frames, staged, split, count)
+        published = publish_output(root, split, split_dir)
+        if staged is None:  # an existing root: its synthetic.json now describes the new split
+            write_metadata(frames, root, split, count)
+    except BaseException:
+        discard_output(root, split_dir)
+        raise
+    return published
+
+
+def _write_frames(frames, split_dir: Path, on_frame: Callable[[int], None] | None, workers: int) -> int:
     if workers == 1:
         count = 0
         for i, frame in enumerate(frames):
@@ -128,15 +195,13 @@ def write_kitti_object(
             count += 1
             if on_frame is not None:
                 on_frame(i)
-    else:
-        count = len(frames)
-        # spawn, not fork: the parent may hold torch threads, which a forked child inherits badly
-        with get_context("spawn").Pool(int(workers), _init_worker, (frames, split_dir)) as pool:
-            for i in pool.imap_unordered(_write_one, range(count)):
-                if on_frame is not None:
-                    on_frame(i)
-    write_metadata(frames, root, split, count)
-    return split_dir
+        return count
+    # spawn, not fork: the parent may hold torch threads, which a forked child inherits badly
+    with get_context("spawn").Pool(workers, _init_worker, (frames, split_dir)) as pool:
+        for i in pool.imap_unordered(_write_one, range(len(frames))):
+            if on_frame is not None:
+                on_frame(i)
+    return len(frames)
 
 
 _WORKER_FRAMES: Sequence[Frame] | None = None
@@ -145,6 +210,9 @@ _WORKER_SPLIT_DIR: Path | None = None
 
 def _init_worker(frames: Sequence[Frame], split_dir: Path) -> None:
     global _WORKER_FRAMES, _WORKER_SPLIT_DIR
+    signal.signal(
+        signal.SIGINT, signal.SIG_IGN
+    )  # Ctrl-C is the parent's to handle (one message, no tracebacks)
     _WORKER_FRAMES, _WORKER_SPLIT_DIR = frames, split_dir
 
 
@@ -159,5 +227,6 @@ def write_metadata(frames: object, root: str | Path, split: str, count: int) -> 
     if type(frames).__name__ == "SyntheticScenes":
         meta.update(synthetic=True, note="procedurally generated street scenes, not real sensor data")
     path = Path(root) / "synthetic.json"
-    path.write_text(json.dumps(meta, indent=2) + "\n")
+    with atomic_write(path, "w") as f:
+        f.write(json.dumps(meta, indent=2) + "\n")
     return path
