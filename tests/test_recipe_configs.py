@@ -126,3 +126,31 @@ def test_every_stage_renders_at_the_size_it_trains_and_evaluates(capsys):
         sizes = [data["image_size"]] + [data[split]["render_size"] for split in ("train", "val", "test")]
         assert sizes == [size] * 4, (stages, sizes)
         assert config["model"]["refinement_rounds"] == rounds, stages
+
+
+def test_the_random_rig_stages_see_every_image_whole_at_the_budget_they_render(capsys):
+    """Stages 12 and 13 (randomized rigs): every image is seen at its own aspect (data.pixel_budget), the
+    random-rig scenes are rendered at that budget, and the KITTI-like scenes at a size the budget maps to
+    itself, so that no scene is resampled."""
+    import pytest
+    import yaml
+
+    from dxq_lightning.data.sizing import network_image_size
+
+    base = ["fit", "--config", "configs/synthetic_cpu.yaml"]
+    for name in ("stage5_resolution", "stage8_resolution256", "stage11_pose_weight", "stage12_random_rigs"):
+        base += ["--config", f"configs/recipe/{name}.yaml"]
+    for extra in ([], ["--config", "configs/recipe/stage13_scene_types.yaml"]):
+        with pytest.raises(SystemExit):
+            main(base + extra + ["--print_config"])
+        data = yaml.safe_load(capsys.readouterr().out)["data"]
+        budget = data["pixel_budget"]
+        blocks = data["train"] + [data["val"]]
+        assert any(b["rig"] == "random" for b in blocks) and any(b["rig"] is None for b in blocks)
+        for block in blocks:
+            if block["rig"] == "random":
+                assert block["pixel_budget"] == budget
+            else:
+                assert network_image_size(*block["render_size"], budget) == tuple(block["render_size"])
+        if extra:
+            assert {"highway", "parking", "offroad"} <= set(data["train"][0]["scene_types"])
