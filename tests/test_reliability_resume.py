@@ -100,6 +100,7 @@ def test_a_symbolic_link_out_of_the_folder_is_refused(tiny_trained_run, tmp_path
         (lambda c: c["hyper_parameters"].update(lr=math.nan), "hyper_parameters.lr"),
         (lambda c: c.update(global_step=-5), "global_step"),
         (lambda c: c.update(datamodule_hyper_parameters={"image_size": [10**6, 10**6]}), "image_size"),
+        (lambda c: c.update(datamodule_hyper_parameters={"pixel_budget": 10**15}), "pixel_budget"),
     ],
 )
 def test_content_beyond_a_resume_is_refused_naming_the_key(tiny_trained_run, tmp_path, change, key):

@@ -191,6 +191,14 @@ def _check_data_sizes(data: Mapping[str, Any], path: Path) -> None:
         and all(type(v) is int and 8 <= v <= 16384 and v % 8 == 0 for v in size)
     ):
         raise _refuse(path, f"{key}.image_size", f"({size!r}) is not two multiples of 8 from 8 to 16384")
+    budget = data.get("pixel_budget")
+    if budget is not None:
+        from dxq_lightning.data.sizing import check_pixel_budget
+
+        try:
+            check_pixel_budget(budget, "pixel_budget")
+        except ValueError as err:
+            raise _refuse(path, f"{key}.pixel_budget", f"({budget!r}) is not allowed: {err}") from None
     points = data.get("max_points")
     if points is not None and not (type(points) is int and 1 <= points <= 10**9):
         raise _refuse(path, f"{key}.max_points", f"({points!r}) is not a count from 1 to 10**9")
