@@ -1,7 +1,7 @@
 """``dxq calibrate``: ``--out`` complete or untouched, bad arguments in one line, rotations well conditioned.
 
-Issue 17, items 3, 7 (calibrate's part) and 8. The checkpoint is the untrained small model of
-``test_calibration_cli``: these tests check what is written and when, not accuracy.
+The checkpoint is the untrained small model of ``test_calibration_cli``: these tests check what
+is written and when, not accuracy.
 """
 
 from __future__ import annotations

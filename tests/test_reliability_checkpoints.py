@@ -1,9 +1,8 @@
 """Checkpoints are read safely, and ``--model.*`` options are honoured with ``--ckpt_path``.
 
-Issue 17, items 1, 2 and the ``dxq fit`` parts of 7: a checkpoint with a pickled payload is
-refused (the payload never runs) under every command that reads one; inference options given
-with a checkpoint take effect; options the weights are tied to must agree with the checkpoint;
-config errors are one line naming the file or option.
+A checkpoint with a pickled payload is refused (the payload never runs) under every command that
+reads one; inference options given with a checkpoint take effect; options the weights are tied
+to must agree with the checkpoint; config errors are one line naming the file or option.
 """
 
 from __future__ import annotations

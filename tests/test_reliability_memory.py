@@ -1,4 +1,4 @@
-"""``dxq calibrate`` estimates its peak memory before running and fits the run into it (issue 17, item 4)."""
+"""``dxq calibrate`` estimates its peak memory before running and fits the run into it."""
 
 from __future__ import annotations
 

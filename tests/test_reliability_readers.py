@@ -1,6 +1,6 @@
 """Every KITTI / KITTI-360 reader turns a broken calibration into a DataError naming the file.
 
-Issue 17, items 5 and 6: a singular ``P``, a binary (non-UTF-8) calibration file and a scaled
+A singular ``P``, a binary (non-UTF-8) calibration file and a scaled
 (non-rigid) extrinsic are refused by every reader with the file in the message; training skips
 such a frame with a warning; a 0-byte scan is announced.
 """
