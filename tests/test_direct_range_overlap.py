@@ -16,7 +16,7 @@ import torch
 from dxq_lightning.calibration.direct import JointObjective, prepare_view
 from dxq_lightning.calibration.direct.objective import correction_matrix, range_weight
 from dxq_lightning.calibration.direct.overlap import box_corners, in_view_throughout
-from dxq_lightning.calibration.direct.refine import _grid_starts
+from dxq_lightning.calibration.direct.refine import Stage, _grid_cells, _grid_starts
 from dxq_lightning.data.frame import Frame
 from dxq_lightning.geometry import project_points
 
@@ -116,7 +116,8 @@ def test_grid_starts_are_the_best_cells_that_are_not_neighbours():
         x = np.degrees(p[3:])
         return min(np.sum((x - [2, 0, 0]) ** 2), 0.5 + np.sum((x - [-2, 0, 0]) ** 2))
 
-    starts = _grid_starts(objective, np.zeros(6), 1.0, 3, count=3)
+    cells = _grid_cells(Stage(0, 1, 0.01, 1.0, False, grid_deg=1.0, grid_steps=3), np.ones(6, bool))
+    starts = _grid_starts(objective, np.zeros(6), cells, count=3)
     cells = [tuple(np.round(np.degrees(s[3:])).astype(int)) for s in starts]
     assert cells[0] == (2, 0, 0) and cells[1] == (-2, 0, 0)
     assert all(max(abs(a - b) for a, b in zip(c, d)) > 1 for i, c in enumerate(cells) for d in cells[:i])

@@ -3,7 +3,8 @@
 ``views`` (check a frame, grey pyramid, visible points near the view) -> ``objective`` (soft
 joint histogram of LiDAR intensity and grey level over all frames, from ``histogram``, plus the
 depth-edge contrast of ``edges`` or the gradient orientation of ``gradients``) -> ``refine``
-(coarse-to-fine Powell search in two branches; ``overlap`` keeps the points compared fixed) -> ``curvature``
+(coarse-to-fine Powell search in two branches, their stages in ``schedule``; ``overlap`` keeps the
+points compared fixed) -> ``curvature``
 (per-axis confidence at the optimum). ``calibrate_round`` makes it a round of ``dxq calibrate``.
 """
 

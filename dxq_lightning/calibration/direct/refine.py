@@ -7,15 +7,22 @@ line searches along conjugate directions need no gradient, take bounds, and with
 initial steps they move each axis on its own scale; gradients through a differentiable
 histogram would add autograd cost and still see the same bilinear kinks.
 
-Coarse to fine: the rotation is searched first on a half-size, blurred level of the image
+Coarse to fine (the stages: :mod:`~dxq_lightning.calibration.direct.schedule`): the rotation is searched first on a half-size, blurred level of the image
 pyramid (a grid of rotations, then Powell from the best), and the search ends at full resolution
 with small steps; every stage stays within a few of its steps of where it began.
 
 Two branches: the rotation is searched twice from the start, once with the depth-edge term
 and once with the gradient-orientation term (each with the information term). The edges give
 a wide basin on streets but are pulled off by the silhouettes of vegetation; the gradient
-orientation is not, but its basin is narrow. The full-resolution sum of information and
-gradient orientation (:data:`ARBITER`) picks the better rotation, and only that branch goes on.
+orientation is not, but its basin is narrow. A grid stage whose result left its grid runs again
+around it (:attr:`~dxq_lightning.calibration.direct.schedule.Stage.repeat`): a start 5 degrees off lies
+outside a +-3 degree grid.
+
+The edges branch finishes with rotation and translation together: a grid over the lateral and vertical
+translation and the roll and yaw they look like, then Powell from its best cells. With the translation
+held several centimetres off, the rotation absorbs the offset (a wrong height looks like a roll where the
+near structure lies to one side) and ends in a minimum of its own. Each branch runs to its end, and the
+full-resolution sum of information and gradient orientation (:data:`ARBITER`) picks the better result.
 
 Powell starts from the few best grid cells that are not neighbours (:data:`GRID_STARTS`). Poses degrees
 apart (grid cells, the ends of those starts, the branches) are compared on one fixed set of points, those
@@ -35,122 +42,25 @@ from scipy.optimize import minimize
 from dxq_lightning.calibration.direct.curvature import AxisConfidence, axis_confidence
 from dxq_lightning.calibration.direct.objective import JointObjective, correction_matrix
 from dxq_lightning.calibration.direct.overlap import box_corners, in_view_throughout
+from dxq_lightning.calibration.direct.schedule import (  # noqa: F401 -- re-exported
+    ARBITER,
+    DEFAULT_SCHEDULE,
+    GRADIENT_RANGE_M,
+    GRID_STARTS,
+    W_GRADIENT,
+    W_INFO,
+    Branch,
+    Stage,
+    _grid_cells,
+    _grid_starts,
+)
 from dxq_lightning.calibration.direct.views import FrameView, prepare_view
 from dxq_lightning.data.frame import Frame
 
 logger = logging.getLogger(__name__)
 
 ESTIMATES = ("all", "rotation")
-GRID_STARTS = 3
-"""Powell starts from this many of a grid's best rotations (no two neighbours): the score has local minima
-a few degrees apart, and the best grid cell is not always in the true one's basin."""
 AXES = ("tx", "ty", "tz", "roll", "pitch", "yaw")
-
-
-@dataclass(frozen=True)
-class Stage:
-    """One step of the schedule.
-
-    Attributes:
-        level: image pyramid level (0: full resolution, each level halves the size).
-        point_step: use every ``point_step``-th point.
-        step_m, step_deg: initial Powell steps for translation and rotation.
-        translation: whether this stage moves the translation (``--estimate all`` only).
-        radius: the stage searches within ``radius`` steps of where it starts (a trust region:
-            a coarse level may move far, a fine one only refines).
-        grid_deg: when > 0, the stage first evaluates the rotations ``{-n g .. n g}^3`` degrees
-            around where it starts (``n = grid_steps``) and searches from the :data:`GRID_STARTS` best
-            ones that are not neighbours (Powell alone, from a start several degrees off, can settle
-            in a local minimum).
-        info_weight, edge_weight, edge_tau, gradient_weight, gradient_range_m: the objective's terms
-            (:class:`~dxq_lightning.calibration.direct.objective.JointObjective`).
-    """
-
-    level: int
-    point_step: int
-    step_m: float
-    step_deg: float
-    translation: bool
-    radius: float = 4.0
-    grid_deg: float = 0.0
-    grid_steps: int = 2
-    info_weight: float = 1.0
-    edge_weight: float = 0.0
-    edge_tau: float = 3.0
-    gradient_weight: float = 0.0
-    gradient_range_m: float = 0.0
-
-
-@dataclass(frozen=True)
-class Branch:
-    """One hypothesis of the search: the objective's terms decide where a rotation search ends.
-
-    Attributes:
-        name: for the log and the result.
-        search: the rotation stages, from the start.
-        finish: the stages (with the translation) that continue from ``search`` when this branch wins.
-    """
-
-    name: str
-    search: tuple[Stage, ...]
-    finish: tuple[Stage, ...]
-
-
-W_INFO = 20.0
-"""NID moves about 20 times less per degree than the edge contrast; this puts them on one scale."""
-W_GRADIENT = 1.0
-"""The gradient-orientation term moves by about as much per degree as the scaled NID."""
-GRADIENT_RANGE_M = 15.0
-"""Points nearer than this count less in the gradient term
-(:func:`~dxq_lightning.calibration.direct.objective.range_weight`): a translation error of a few
-centimetres looks like a rotation error of a degree at a few metres."""
-
-
-def _edges_branch() -> Branch:
-    terms = dict(info_weight=W_INFO, edge_weight=1.0)
-    finish = dict(info_weight=W_INFO, edge_weight=0.5)
-    return Branch(
-        "edges",
-        search=(
-            # on a half-size image: a 1.5-degree grid over +-3, then Powell within +-2.25 degrees of its best
-            Stage(1, point_step=4, step_m=0.02, step_deg=0.75, translation=False, grid_deg=1.5, radius=3.0,
-                  **terms),
-            Stage(1, point_step=2, step_m=0.02, step_deg=0.4, translation=False, radius=3.0, **terms),
-        ),
-        finish=(
-            # then the translation, within a degree and a few centimetres
-            Stage(1, point_step=2, step_m=0.02, step_deg=0.25, translation=True, **finish),
-            Stage(0, point_step=1, step_m=0.01, step_deg=0.1, translation=True, radius=3.0, **finish),
-        ),
-    )  # fmt: skip
-
-
-def _gradients_branch() -> Branch:
-    terms = dict(info_weight=W_INFO, gradient_weight=W_GRADIENT, gradient_range_m=GRADIENT_RANGE_M)
-    return Branch(
-        "gradients",
-        search=(
-            # the basin is about a degree wide: a 1-degree grid over +-3 at half size, then Powell
-            # at full size (where the term is sharper) within +-3 degrees of its best
-            Stage(1, point_step=2, step_m=0.02, step_deg=0.75, translation=False, grid_deg=1.0, grid_steps=3,
-                  radius=3.0, **terms),
-            Stage(0, point_step=2, step_m=0.01, step_deg=0.5, translation=False, radius=6.0, **terms),
-        ),
-        finish=(),  # the term's translation minimum is biased on vegetation: the start's is kept
-    )  # fmt: skip
-
-
-DEFAULT_SCHEDULE = (
-    # depth edges: a wide basin on streets (poles, cars), misled by the silhouettes of vegetation
-    _edges_branch(),
-    # reflectance-gradient orientation: not fooled by silhouettes, but a narrow basin
-    _gradients_branch(),
-)
-"""The branches searched from the start; :data:`ARBITER` picks the one that continues."""
-ARBITER = Stage(0, point_step=1, step_m=0.01, step_deg=0.1, translation=False, info_weight=W_INFO,
-                gradient_weight=W_GRADIENT, gradient_range_m=GRADIENT_RANGE_M)  # fmt: skip
-"""Scores the branches' rotations at full resolution: information and gradient orientation, the two
-terms whose minimum lies at the true extrinsic on streets and on vegetation alike (no depth edges)."""
 
 
 @dataclass
@@ -216,31 +126,22 @@ def _powell(
     return best[1]
 
 
+def _moved_far(stage: Stage, free: np.ndarray, before: np.ndarray, after: np.ndarray) -> bool:
+    """Whether a pass of ``stage`` ended far from where it began: beyond one grid step on a gridded axis
+    (the grid did not cover where it went), else beyond half the trust region on a free axis."""
+    cells = _grid_cells(stage, free)
+    if len(cells):
+        spacing = np.array([np.abs(c[c != 0]).min(initial=np.inf) for c in cells.T])
+        return bool((np.abs(after - before) > spacing + 1e-12).any())
+    steps = np.array([stage.step_m] * 3 + [np.deg2rad(stage.step_deg)] * 3)
+    return bool((np.abs(after - before)[free] > 0.5 * stage.radius * steps[free]).any())
+
+
 def viewing_axis(T_start: np.ndarray, min_cosine: float = 0.9) -> int | None:
     """The LiDAR translation axis (0, 1, 2) within ~25 degrees of the camera's optical axis, if any."""
     optical = np.asarray(T_start)[:3, :3].T @ np.array([0.0, 0.0, 1.0])  # camera z in LiDAR coordinates
     axis = int(np.argmax(np.abs(optical)))
     return axis if abs(optical[axis]) >= min_cosine else None
-
-
-def _grid_starts(
-    objective: JointObjective, p: np.ndarray, grid_deg: float, n: int = 2, count: int = 1
-) -> list[np.ndarray]:
-    """The ``count`` best of the ``(2n + 1)^3`` rotation offsets ``{-n g, .., n g}^3`` degrees around ``p``.
-
-    Best first (ties: ``p`` first); no two are neighbours on the grid (each is the best of its own
-    surroundings), so they start Powell in different basins.
-    """
-    steps = [0.0] + [float(s * k) for k in range(1, n + 1) for s in (-1, 1)]
-    grid = np.stack(np.meshgrid(steps, steps, steps, indexing="ij"), -1).reshape(-1, 3)
-    values = np.array([objective(np.concatenate([p[:3], p[3:] + np.deg2rad(grid_deg) * o])) for o in grid])
-    chosen: list[np.ndarray] = []
-    for i in np.argsort(values, kind="stable"):
-        if all(np.abs(grid[i] - c).max() > 1 for c in chosen):
-            chosen.append(grid[i])
-        if len(chosen) == count:
-            break
-    return [np.concatenate([p[:3], p[3:] + np.deg2rad(grid_deg) * c]) for c in chosen]
 
 
 def _objective(
@@ -281,12 +182,29 @@ def refine_views(
     held = viewing_axis(views[0].T_start) if hold_viewing_axis and estimate == "all" else None
     moves = np.array([estimate == "all" and i != held for i in range(3)] + [True] * 3)
     evaluations = [0]
-    done = [0, sum(len(b.search) for b in schedule) + max(len(b.finish) for b in schedule) + 2]
+    done = [0, sum(len(b.search) + len(b.finish) for b in schedule) + 2]
 
     def tick(step: str, advance: int = 1) -> None:
         done[0] += advance
         if progress is not None:
             progress(done[0], max(done), step)
+
+    def one_pass(stage: Stage, free: np.ndarray, p: np.ndarray) -> np.ndarray:
+        starts = [p]
+        cells = _grid_cells(stage, free)
+        if len(cells):  # poses degrees (or centimetres) apart: scored on the points in view under all
+            objective = _objective(views, stage, bins, measure, box_corners(p, np.abs(cells).max(0)))
+            starts = _grid_starts(objective, p, cells, GRID_STARTS)
+            evaluations[0] += objective.evaluations
+        # Powell moves a little at a time, so the set changes little from step to step: all points
+        objective = _objective(views, stage, bins, measure)
+        ends = [_powell(objective, q, free, stage, bounds) for q in starts]
+        evaluations[0] += objective.evaluations
+        if len(ends) == 1:
+            return ends[0]
+        judge = _objective(views, stage, bins, measure, np.stack(ends))
+        evaluations[0] += judge.evaluations
+        return min(ends, key=judge)
 
     def run(stages: Sequence[Stage], p: np.ndarray) -> np.ndarray:
         for stage in stages:
@@ -294,35 +212,25 @@ def refine_views(
             what = f"{'rotation + translation' if stage.translation else 'rotation'}, {size}-size image"
             tick(what, advance=0)  # what runs now: one stage can take minutes
             free = moves & np.array([stage.translation] * 3 + [True] * 3)
-            starts = [p]
-            if stage.grid_deg > 0:  # rotations degrees apart: scored on the points in view under all
-                grid = np.array([0.0] * 3 + [np.deg2rad(stage.grid_deg * stage.grid_steps)] * 3)
-                objective = _objective(views, stage, bins, measure, box_corners(p, grid))
-                starts = _grid_starts(objective, p, stage.grid_deg, stage.grid_steps, GRID_STARTS)
-                evaluations[0] += objective.evaluations
-            # Powell moves a little at a time, so the set changes little from step to step: all points
-            objective = _objective(views, stage, bins, measure)
-            ends = [_powell(objective, q, free, stage, bounds) for q in starts]
-            evaluations[0] += objective.evaluations
-            if len(ends) > 1:
-                judge = _objective(views, stage, bins, measure, np.stack(ends))
-                p = min(ends, key=judge)
-                evaluations[0] += judge.evaluations
-            else:
-                p = ends[0]
-            logger.info("level %d: p = %s, %d evaluations", stage.level, p.round(5), objective.evaluations)
+            for _ in range(stage.repeat):  # re-centred on its end while it ends far from where it began
+                q = one_pass(stage, free, p)
+                far = _moved_far(stage, free, p, q)
+                p = q
+                if not far:
+                    break
+            logger.info("level %d: p = %s", stage.level, p.round(5))
             tick(what)
         return p
 
-    found = [run(branch.search, np.zeros(6)) for branch in schedule]
+    # every branch runs to its end; the arbiter scores the complete results (a finish may move far)
+    found = [run(branch.finish, run(branch.search, np.zeros(6))) for branch in schedule]
     arbiter = _objective(views, ARBITER, bins, measure, np.stack(found))
     scores = [arbiter(p) for p in found]
     best = int(np.argmin(scores))
-    logger.info("branches %s scored %s: %s continues", [b.name for b in schedule], np.round(scores, 5),
+    logger.info("branches %s scored %s: %s wins", [b.name for b in schedule], np.round(scores, 5),
                 schedule[best].name)  # fmt: skip
-    done[1] = done[0] + len(schedule[best].finish) + 2
     tick(f"{schedule[best].name} branch chosen")
-    p = run(schedule[best].finish, found[best])
+    p = found[best]
     evaluations = evaluations[0] + arbiter.evaluations
     final = _objective(views, (schedule[best].search + schedule[best].finish)[-1], bins, measure)
     tick("per-axis confidence", advance=0)
