@@ -77,7 +77,7 @@ class DirectResult:
         confidence: per-axis curvature analysis at the optimum.
         frames: number of frames used; points: their points near the view.
         evaluations: objective evaluations in all.
-        branch: the branch of the schedule whose rotation won (``"edges"`` or ``"gradients"``).
+        branch: the branch of the schedule whose result won (``"edges"`` or ``"gradients"``).
         warnings: what the result cannot be trusted for (unobservable axes ...).
     """
 

@@ -133,10 +133,10 @@ DEFAULT_SCHEDULE = (
     # reflectance-gradient orientation: not fooled by silhouettes, but a narrow basin
     _gradients_branch(),
 )
-"""The branches searched from the start; :data:`ARBITER` picks the one that continues."""
+"""The branches run from the start, each to its end; :data:`ARBITER` picks the better result."""
 ARBITER = Stage(0, point_step=1, step_m=0.01, step_deg=0.1, translation=False, info_weight=W_INFO,
                 gradient_weight=W_GRADIENT, gradient_range_m=GRADIENT_RANGE_M)  # fmt: skip
-"""Scores the branches' rotations at full resolution: information and gradient orientation, the two
+"""Scores the branches' results at full resolution: information and gradient orientation, the two
 terms whose minimum lies at the true extrinsic on streets and on vegetation alike (no depth edges)."""
 
 
