@@ -171,7 +171,7 @@ def refine_views(
 
     ``progress(done, total, step)``, when given, is called when a stage of the search starts
     (``done`` unchanged, ``step`` says what runs) and when it ends (``done`` one more); a long run
-    takes minutes. ``total`` is exact once the branch that continues is known.
+    takes minutes. ``total`` counts every stage of every branch (each runs to its end).
     """
     if estimate not in ESTIMATES:
         raise ValueError(f"estimate {estimate!r}: must be one of {ESTIMATES}")
@@ -282,7 +282,7 @@ def refine_extrinsic(
         measure: ``"nid"`` (normalised information distance) or ``"mi"`` (mutual information).
         bins: histogram bins per variable.
         schedule: the branches (each a coarse-to-fine rotation search and the stages that finish it);
-            the best rotation by :data:`ARBITER` continues.
+            the better result by :data:`ARBITER` wins.
         hold_viewing_axis: with ``estimate="all"``, keep the start's translation along the LiDAR
             axis that points where the camera looks (it is barely observable; see the warning).
 
