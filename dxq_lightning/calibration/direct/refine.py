@@ -14,12 +14,12 @@ with small steps; every stage stays within a few of its steps of where it began.
 Two branches: the rotation is searched twice from the start, once with the depth-edge term
 and once with the gradient-orientation term (each with the information term). The edges give
 a wide basin on streets but are pulled off by the silhouettes of vegetation; the gradient
-orientation is not, but its basin is narrow. A grid stage whose result left its grid runs again
-around it (:attr:`~dxq_lightning.calibration.direct.schedule.Stage.repeat`): a start 5 degrees off lies
-outside a +-3 degree grid.
+orientation is not, but its basin is narrow.
 
 The edges branch finishes with rotation and translation together: a grid over the lateral and vertical
-translation and the roll and yaw they look like, then Powell from its best cells. With the translation
+translation and the roll and yaw they look like, then Powell from its best cells, the stage run again
+around its end when that left the grid (:attr:`~dxq_lightning.calibration.direct.schedule.Stage.repeat`).
+With the translation
 held several centimetres off, the rotation absorbs the offset (a wrong height looks like a roll where the
 near structure lies to one side) and ends in a minimum of its own. Each branch runs to its end, and the
 full-resolution sum of information and gradient orientation (:data:`ARBITER`) picks the better result.
