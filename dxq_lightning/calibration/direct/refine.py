@@ -14,7 +14,9 @@ with small steps; every stage stays within a few of its steps of where it began.
 Two branches: the rotation is searched twice from the start, once with the depth-edge term
 and once with the gradient-orientation term (each with the information term). The edges give
 a wide basin on streets but are pulled off by the silhouettes of vegetation; the gradient
-orientation is not, but its basin is narrow.
+orientation is not, but its basin is narrow. A grid stage whose result left its grid runs again
+around it (:attr:`~dxq_lightning.calibration.direct.schedule.Stage.repeat`): a start 5 degrees off lies
+outside a +-3 degree grid.
 
 The edges branch finishes with rotation and translation together: a grid over the lateral and vertical
 translation and the roll and yaw they look like, then Powell from its best cells, the stage run again

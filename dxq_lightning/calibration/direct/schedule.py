@@ -94,8 +94,9 @@ def _edges_branch() -> Branch:
         "edges",
         search=(
             # on a half-size image: a 1.5-degree grid over +-3, then Powell within +-2.25 degrees of its best
+            # (again around the end when it left the grid)
             Stage(1, point_step=4, step_m=0.02, step_deg=0.75, translation=False, grid_deg=1.5, radius=3.0,
-                  **terms),
+                  repeat=2, **terms),
             Stage(1, point_step=2, step_m=0.02, step_deg=0.4, translation=False, radius=3.0, **terms),
         ),
         finish=(
@@ -116,10 +117,10 @@ def _gradients_branch() -> Branch:
         "gradients",
         search=(
             # the basin is about a degree wide: a 1-degree grid over +-3 at half size, then Powell
-            # at full size (where the term is sharper) within +-3 degrees of its best (a grid run again
-            # around a result that left it walked 13 degrees off on a KITTI raw start: not repeated)
+            # at full size (where the term is sharper) within +-3 degrees of its best; a start 5 degrees
+            # off lies outside the grid, so the grid runs again around the end when it moved beyond it
             Stage(1, point_step=2, step_m=0.02, step_deg=0.75, translation=False, grid_deg=1.0, grid_steps=3,
-                  radius=3.0, **terms),
+                  radius=3.0, repeat=2, **terms),
             Stage(0, point_step=2, step_m=0.01, step_deg=0.5, translation=False, radius=6.0, **terms),
         ),
         finish=(),  # the term's translation minimum is biased on vegetation: the start's is kept
