@@ -76,13 +76,13 @@ def image_blind_checkpoint(tmp_path_factory):
     return save_checkpoint(module, tmp_path_factory.mktemp("ckpt") / "blind.ckpt")
 
 
-def test_calibrate_warns_when_the_model_ignores_the_image(image_blind_checkpoint, tmp_path, capsys):
+def test_calibrate_fails_when_the_model_ignores_the_image(image_blind_checkpoint, tmp_path, capsys):
     rig = write_rig(tmp_path / "rig", n=4)
     out = tmp_path / "out"
     argv = ["--ckpt", str(image_blind_checkpoint), "--data", str(rig), "--out", str(out),
             "--perturb", "0.03", "-0.02", "0.02", "1.5", "-1.0", "2.0",
             "--image-size", "64", "256", "--min-points", "200", "--overlays", "0", "--no-progress", "--threads", "1"]  # fmt: skip
-    assert calibrate_main(argv) == 0
+    assert calibrate_main(argv) == 3  # the verdict: failed
     captured = capsys.readouterr()
     assert "hardly depends on the camera image" in captured.err
     assert "image check FAILED" in captured.out
@@ -92,14 +92,16 @@ def test_calibrate_warns_when_the_model_ignores_the_image(image_blind_checkpoint
     doc = yaml.safe_load((out / "extrinsic.yaml").read_text())
     assert doc["image_check"]["passed"] is False and doc["image_check"]["frames"] == 4
     assert doc["image_check"]["rotation_change_deg"] < 1e-6  # blind: exactly the same answer
+    assert doc["quality"]["verdict"] == "failed" and "T_cam_lidar" not in doc
+    assert "image_check_failed" in [r["code"] if isinstance(r, dict) else r for r in doc["quality"]["reasons"]]
 
 
 def test_the_check_can_be_turned_off(image_blind_checkpoint, tmp_path, capsys):
     rig = write_rig(tmp_path / "rig", n=3)
     argv = ["--ckpt", str(image_blind_checkpoint), "--data", str(rig), "--out", str(tmp_path / "out"),
             "--image-size", "64", "256", "--min-points", "200", "--overlays", "0", "--no-progress",
-            "--threads", "1", "--image-check-frames", "0"]  # fmt: skip
-    assert calibrate_main(argv) == 0
+            "--threads", "1", "--image-check-frames", "0", "--start-check", "off"]  # fmt: skip
+    assert calibrate_main(argv) == 0  # uncertain at best (checks not run), not failed
     captured = capsys.readouterr()
     assert "image check" not in captured.out and "camera image" not in captured.err
 
