@@ -1,4 +1,4 @@
-"""Frames -> training/test samples: resize with K, perturb the extrinsic, keep points sparse.
+"""Frames -> training/test samples: resize with K (data/sizing.py), perturb the extrinsic, keep points sparse.
 
 The sample keeps the scan as points; the sparse depth image and the ground-truth flow are
 rendered later, batched on the device, at the network resolution with the adjusted K
@@ -13,13 +13,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 import torch
 
 from dxq_lightning.data.errors import DataError
 from dxq_lightning.data.frame import Frame
-from dxq_lightning.data.sizing import check_pixel_budget, frame_image_size, network_image_size
+from dxq_lightning.data.sizing import check_pixel_budget, frame_image_size, network_image_size, resize_to_cover
 from dxq_lightning.geometry import (
     AxisRange,
     axis_ranges,
@@ -34,37 +33,6 @@ logger = logging.getLogger(__name__)
 
 PERTURBATION_COLUMNS = ("frame_id", "tx_m", "ty_m", "tz_m", "roll_deg", "pitch_deg", "yaw_deg")
 """Header of the test-perturbation CSV (``dT`` such that ``T_gt = T_init @ dT``)."""
-
-
-def resize_to_cover(image: np.ndarray, K: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """Scale an image so it covers ``size`` and centre-crop it; adjust K to match.
-
-    Pixel centres sit at integer coordinates, so a scale ``s`` maps ``u -> (u + 0.5) s - 0.5``
-    (OpenCV's resize convention) and a crop of ``c`` pixels shifts ``u -> u - c``.
-
-    Args:
-        image: ``(h, w, 3)`` uint8.
-        K: ``(3, 3)`` intrinsics of ``image``.
-        size: target ``(H, W)``.
-
-    Returns:
-        The ``(H, W, 3)`` image and its ``(3, 3)`` intrinsics.
-    """
-    H, W = size
-    h, w = image.shape[:2]
-    scale = max(H / h, W / w)
-    new_w, new_h = max(W, round(w * scale)), max(H, round(h * scale))
-    if (new_h, new_w) != (h, w):
-        interpolation = cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR
-        image = cv2.resize(image, (new_w, new_h), interpolation=interpolation)
-    sx, sy = new_w / w, new_h / h
-    x0, y0 = (new_w - W) // 2, (new_h - H) // 2
-    image = image[y0 : y0 + H, x0 : x0 + W]
-    K = K.copy()
-    K[0, 0], K[0, 1], K[1, 1] = K[0, 0] * sx, K[0, 1] * sx, K[1, 1] * sy
-    K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5 - x0
-    K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5 - y0
-    return np.ascontiguousarray(image), K
 
 
 def points_near_view(

@@ -1,4 +1,4 @@
-"""The network's input size for a camera: its own aspect at a pixel budget, and frame sizes read cheaply.
+"""The network's input size for a camera (its own aspect at a pixel budget), frame sizes read cheaply, and the resize.
 
 The network is fully convolutional, so it can see every camera whole: a 16:9 image at the same
 cost as KITTI's 3.3:1, instead of a fixed 832 x 256 crop that drops most of its rows.
@@ -15,6 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import cv2
+import numpy as np
 
 DEFAULT_PIXEL_BUDGET = 256 * 832
 """Network input pixels of the shipped model (256 x 832)."""
@@ -38,7 +39,7 @@ def network_image_size(height: int, width: int, pixel_budget: int = DEFAULT_PIXE
     """``(H, W)``, multiples of 8, with the aspect of a ``height x width`` image and about ``pixel_budget`` pixels.
 
     ``H = 8 round(sqrt(budget / aspect) / 8)`` and ``W = 8 round(H aspect / 8)``: the aspect is kept
-    to within half a cell of 8 pixels, which :func:`~dxq_lightning.data.dataset.resize_to_cover`
+    to within half a cell of 8 pixels, which :func:`resize_to_cover`
     crops (a few pixels, never rows of the scene).
     """
     if height <= 0 or width <= 0:
@@ -80,3 +81,34 @@ def frame_image_size(source: Sequence, index: int) -> tuple[int, int]:
         if size is not None:
             return int(size[0]), int(size[1])
     return tuple(int(s) for s in source[index].image.shape[:2])  # type: ignore[return-value]
+
+
+def resize_to_cover(image: np.ndarray, K: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Scale an image so it covers ``size`` and centre-crop it; adjust K to match.
+
+    Pixel centres sit at integer coordinates, so a scale ``s`` maps ``u -> (u + 0.5) s - 0.5``
+    (OpenCV's resize convention) and a crop of ``c`` pixels shifts ``u -> u - c``.
+
+    Args:
+        image: ``(h, w, 3)`` uint8.
+        K: ``(3, 3)`` intrinsics of ``image``.
+        size: target ``(H, W)``.
+
+    Returns:
+        The ``(H, W, 3)`` image and its ``(3, 3)`` intrinsics.
+    """
+    H, W = size
+    h, w = image.shape[:2]
+    scale = max(H / h, W / w)
+    new_w, new_h = max(W, round(w * scale)), max(H, round(h * scale))
+    if (new_h, new_w) != (h, w):
+        interpolation = cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR
+        image = cv2.resize(image, (new_w, new_h), interpolation=interpolation)
+    sx, sy = new_w / w, new_h / h
+    x0, y0 = (new_w - W) // 2, (new_h - H) // 2
+    image = image[y0 : y0 + H, x0 : x0 + W]
+    K = K.copy()
+    K[0, 0], K[0, 1], K[1, 1] = K[0, 0] * sx, K[0, 1] * sx, K[1, 1] * sy
+    K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5 - x0
+    K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5 - y0
+    return np.ascontiguousarray(image), K
