@@ -65,13 +65,16 @@ def test_fit_to_memory_lowers_the_batch_then_switches_correlation(checkpoint):
 
 def _argv(checkpoint, rig, out, *extra):
     return ["--ckpt", str(checkpoint), "--data", str(rig), "--out", str(out), "--min-points", "200",
-            "--overlays", "0", "--no-progress", "--threads", "1", "--image-check-frames", "0", *extra]  # fmt: skip
+            "--overlays", "0", "--no-progress", "--threads", "1", "--image-check-frames", "0",
+            "--start-check", "off", *extra]  # fmt: skip
 
 
 def test_an_absurd_image_size_is_one_line_before_any_frame_runs(checkpoint, tmp_path, capsys, monkeypatch):
     rig = write_rig(tmp_path / "rig", n=2)
     ran = []
-    monkeypatch.setattr(calibrate_module, "estimate_frames", lambda *a, **k: ran.append(1))
+    import dxq_lightning.calibration.rounds as rounds_module
+
+    monkeypatch.setattr(rounds_module, "estimate_frames", lambda *a, **k: ran.append(1))
     code = calibrate_main(_argv(checkpoint, rig, tmp_path / "out", "--image-size", "8000", "8000", "--memory-limit-gb", "16"))
     lines = [line for line in capsys.readouterr().err.strip().splitlines() if line.startswith("dxq")]
     assert code == 2 and len(lines) == 1 and "--image-size 8000 8000" in lines[0] and "GiB" in lines[0]
