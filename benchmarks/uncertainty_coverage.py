@@ -19,7 +19,7 @@ Writes ``cases.csv``, ``summary.md`` and ``reliability.png`` (half-width against
 
     python benchmarks/uncertainty_coverage.py --cases 100 --seed 2 --out benchmarks/results/uncertainty_coverage
         [--data-root DATA] [--ckpt checkpoints/dxq_small_synthetic.ckpt] [--rounds 1] [--threads 1]
-    python benchmarks/uncertainty_coverage.py --tiny --out /tmp/cov     # 3 small synthetic cases, seconds
+    python benchmarks/uncertainty_coverage.py --tiny --out coverage_tiny     # 3 small synthetic cases, seconds
 
 Develop the rules on one ``--seed`` and report another: the cases of different seeds do not overlap.
 """
