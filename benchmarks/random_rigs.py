@@ -26,8 +26,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch.utils.data import SequentialSampler
 
 from dxq_lightning.calibration.estimate import load_model, training_image_size, training_pixel_budget
+from dxq_lightning.data.buckets import SizeBucketBatchSampler
 from dxq_lightning.data.dataset import CalibrationDataset, collate_calibration
 from dxq_lightning.data.synthetic import SyntheticScenes
 from dxq_lightning.geometry import calibration_error
@@ -50,19 +52,16 @@ def evaluate(ckpt: Path, scenes: SyntheticScenes, crop, batch_size: int, rounds:
     dataset = CalibrationDataset(
         scenes, image_size=size, pixel_budget=budget, split="test", seed=7, min_points=200
     )
-    by_size: dict[tuple[int, int], list[int]] = defaultdict(list)
-    for i in range(len(dataset)):
-        by_size[dataset.size_of(i)].append(i)
+    batches = SizeBucketBatchSampler(SequentialSampler(dataset), batch_size, False, dataset.sizes())
     start_err, final_err = {}, {}
-    for indices in by_size.values():
-        for k in range(0, len(indices), batch_size):
-            batch = collate_calibration([dataset[i] for i in indices[k : k + batch_size]])
-            result = calibrator.calibrate_batch(batch)
-            e0 = calibration_error(batch["T_init"].double(), batch["T_gt"].double())
-            e1 = calibration_error(result.T_pred.double().cpu(), batch["T_gt"].double())
-            for j, i in enumerate(batch["index"].tolist()):
-                start_err[i] = (e0["E_t"][j].item(), e0["E_r"][j].item())
-                final_err[i] = (e1["E_t"][j].item(), e1["E_r"][j].item())
+    for indices in batches:
+        batch = collate_calibration([dataset[i] for i in indices])
+        result = calibrator.calibrate_batch(batch)
+        e0 = calibration_error(batch["T_init"].double(), batch["T_gt"].double())
+        e1 = calibration_error(result.T_pred.double().cpu(), batch["T_gt"].double())
+        for j, i in enumerate(indices):
+            start_err[i] = (e0["E_t"][j].item(), e0["E_r"][j].item())
+            final_err[i] = (e1["E_t"][j].item(), e1["E_r"][j].item())
     view = "whole image at its aspect" if budget else f"cropped to {size[0]}x{size[1]}"
     return start_err, final_err, view
 

@@ -56,6 +56,13 @@ def load_model(
     return calibrator.to(device).eval(), checkpoint
 
 
+def training_data_setting(checkpoint: dict[str, Any], path: str | Path, key: str) -> Any:
+    """``data.<key>`` of the model's training run: from the checkpoint's ``datamodule_hyper_parameters``,
+    else from the ``config.yaml`` LightningCLI saved in the run folder; ``None`` where neither says."""
+    value = (checkpoint.get("datamodule_hyper_parameters") or {}).get(key)
+    return run_data_config(path).get(key) if value is None else value
+
+
 def training_image_size(checkpoint: dict[str, Any], path: str | Path) -> tuple[int, int] | None:
     """The ``data.image_size`` the model was trained at, if the checkpoint or its run says.
 
@@ -63,9 +70,7 @@ def training_image_size(checkpoint: dict[str, Any], path: str | Path) -> tuple[i
     LightningCLI saves in the run folder (next to the checkpoint or one folder up, e.g.
     ``lightning_logs/version_0/{config.yaml, checkpoints/last.ckpt}``).
     """
-    size = (checkpoint.get("datamodule_hyper_parameters") or {}).get("image_size")
-    if size is None:
-        size = run_data_config(path).get("image_size")
+    size = training_data_setting(checkpoint, path, "image_size")
     try:
         H, W = (int(v) for v in size)  # type: ignore[union-attr]
     except (TypeError, ValueError):
@@ -78,9 +83,7 @@ def training_pixel_budget(checkpoint: dict[str, Any], path: str | Path) -> int |
 
     Read like :func:`training_image_size`; ``None`` for a model trained at one fixed size.
     """
-    budget = (checkpoint.get("datamodule_hyper_parameters") or {}).get("pixel_budget")
-    if budget is None:
-        budget = run_data_config(path).get("pixel_budget")
+    budget = training_data_setting(checkpoint, path, "pixel_budget")
     return None if budget is None else check_pixel_budget(budget, f"{path}: data.pixel_budget")
 
 

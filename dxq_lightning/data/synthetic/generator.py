@@ -47,6 +47,13 @@ def _rigid_inverse(T: np.ndarray) -> np.ndarray:
     return inv
 
 
+def _streams(seed: int, index: int) -> list[np.random.Generator]:
+    """The scene, rig, camera and LiDAR generators of frame ``index`` of the set ``seed``."""
+    # default_rng([seed, index]) seeds from this SeedSequence; its children are the
+    # streams (Generator.spawn needs NumPy >= 1.25)
+    return [np.random.default_rng(s) for s in np.random.SeedSequence([seed, index]).spawn(4)]
+
+
 def generate_sample(
     seed: int,
     index: int,
@@ -69,10 +76,7 @@ def generate_sample(
     (:func:`~dxq_lightning.data.synthetic.random_rig.draw_rig`); the image then has the drawn
     camera's aspect at ``pixel_budget`` pixels and ``image_size`` is not used.
     """
-    # default_rng([seed, index]) seeds from this SeedSequence; its children are the
-    # streams (Generator.spawn needs NumPy >= 1.25)
-    streams = np.random.SeedSequence([seed, index]).spawn(4)
-    scene_rng, rig_rng, camera_rng, lidar_rng = (np.random.default_rng(s) for s in streams)
+    scene_rng, rig_rng, camera_rng, lidar_rng = _streams(seed, index)
     scene = generate_typed_scene(scene_rng, scene_types)
     drawn, lidar_model = None, HDL64E
     if rig == "random":
@@ -194,8 +198,7 @@ class SyntheticScenes(Sequence):
         """Frame ``index``'s drawn rig without rendering the frame (``None`` for the KITTI-like rig)."""
         if self.rig == "kitti":
             return None
-        rig_stream = np.random.SeedSequence([self.seed, self._index(index)]).spawn(4)[1]
-        return draw_rig(np.random.default_rng(rig_stream), self.pixel_budget, self.rig_rotation_deg)
+        return draw_rig(_streams(self.seed, self._index(index))[1], self.pixel_budget, self.rig_rotation_deg)
 
     def image_size_of(self, index: int) -> tuple[int, int]:
         """``(H, W)`` of frame ``index``'s image, without rendering it (random rigs draw only the rig)."""

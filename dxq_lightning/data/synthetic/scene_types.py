@@ -37,7 +37,7 @@ from dxq_lightning.data.synthetic.scene import (
     SceneBuilder,
     hsv,
 )
-from dxq_lightning.data.synthetic.street import _ego_pose, _lane_lines, _lighting, generate_scene
+from dxq_lightning.data.synthetic.street import ego_pose, generate_scene, lane_lines, lighting
 
 SCENE_TYPES = ("street", "highway", "parking", "offroad")
 """Every scene type, in the order :func:`generate_typed_scene` draws them (uniformly)."""
@@ -69,7 +69,7 @@ def _road(rng, n_lanes: int, lane_w: float, extra: tuple[float, float], marked: 
     ego_lane = int(rng.integers(0, n_forward))
     y_ego = -half + (ego_lane + 0.5) * lane_w + float(np.clip(rng.normal(0, 0.25), -0.5, 0.5))
     if marked:
-        lines, yellow = _lane_lines(rng, n_lanes, n_forward, lane_w, half, (False, False))
+        lines, yellow = lane_lines(rng, n_lanes, n_forward, lane_w, half, (False, False))
     else:
         lines, yellow = np.zeros((0, 5)), np.zeros(0, bool)
     right, left = -half - extra[0], half + extra[1]
@@ -107,7 +107,7 @@ def _highway(rng) -> Scene:
         add_traffic_signs(b, rng, street)
     add_moving_traffic(b, rng, n_lanes, n_forward, lane_w, half, ego_lane)
     add_moving_traffic(b, rng, n_lanes, n_forward, lane_w, half, ego_lane)  # denser than in town
-    return b.build(road, _lighting(rng), _ego_pose(rng, y_ego), int(rng.integers(0, 2**31 - 1)))
+    return b.build(road, lighting(rng), ego_pose(rng, y_ego), int(rng.integers(0, 2**31 - 1)))
 
 
 def _parking(rng) -> Scene:
@@ -127,7 +127,7 @@ def _parking(rng) -> Scene:
                                           edge, 0.0, 1.0, False))
         add_buildings(b, rng, street)
         add_bushes(b, rng, street)
-    return b.build(road, _lighting(rng), _ego_pose(rng, y_ego), int(rng.integers(0, 2**31 - 1)))
+    return b.build(road, lighting(rng), ego_pose(rng, y_ego), int(rng.integers(0, 2**31 - 1)))
 
 
 def _offroad(rng) -> Scene:
@@ -140,4 +140,4 @@ def _offroad(rng) -> Scene:
             street = Roadside("open", side, edge, edge + side * rng.uniform(0.5, 3.0), 0.0, 1.0, False)
             add_trees(b, rng, street)
             add_bushes(b, rng, street)
-    return b.build(road, _lighting(rng), _ego_pose(rng, y_ego), int(rng.integers(0, 2**31 - 1)))
+    return b.build(road, lighting(rng), ego_pose(rng, y_ego), int(rng.integers(0, 2**31 - 1)))

@@ -47,7 +47,7 @@ def generate_scene(rng: np.random.Generator) -> Scene:
     right, left = -half - parking[0] * park_w, half + parking[1] * park_w
     ego_lane = int(rng.integers(0, n_forward))
     y_ego = -half + (ego_lane + 0.5) * lane_w + float(np.clip(rng.normal(0, 0.25), -0.5, 0.5))
-    lines, yellow = _lane_lines(rng, n_lanes, n_forward, lane_w, half, parking)
+    lines, yellow = lane_lines(rng, n_lanes, n_forward, lane_w, half, parking)
     crosswalks = np.zeros((0, 3))
     if rng.random() < 0.25:
         x0 = rng.uniform(8.0, 45.0)
@@ -74,12 +74,13 @@ def generate_scene(rng: np.random.Generator) -> Scene:
 
     add_moving_traffic(b, rng, n_lanes, n_forward, lane_w, half, ego_lane)
     add_end_building(b, rng, style, right, left)
-    light = _lighting(rng)
-    T_world_lidar = _ego_pose(rng, y_ego)
+    light = lighting(rng)
+    T_world_lidar = ego_pose(rng, y_ego)
     return b.build(road, light, T_world_lidar, int(rng.integers(0, 2**31 - 1)))
 
 
-def _lane_lines(rng, n_lanes: int, n_forward: int, lane_w: float, half: float, has_parking):
+def lane_lines(rng, n_lanes: int, n_forward: int, lane_w: float, half: float, has_parking):
+    """Lane markings ``(L, 5)`` ``[y, width, dash, gap, phase]`` and their ``(L,)`` yellow flags."""
     lines, yellow = [], []
     unmarked = rng.random() < 0.15
     dash, gap = (3.0, 6.0) if rng.random() < 0.6 else (6.0, 12.0)
@@ -106,7 +107,8 @@ def _lane_lines(rng, n_lanes: int, n_forward: int, lane_w: float, half: float, h
     return np.array(lines, float).reshape(-1, 5), np.array(yellow, bool)
 
 
-def _lighting(rng) -> Lighting:
+def lighting(rng) -> Lighting:
+    """A random sun (clear or overcast), ambient light and sky."""
     overcast = rng.random() < 0.3
     elevation = math.radians(rng.uniform(12.0, 65.0))
     azimuth = rng.uniform(0.0, 2 * math.pi)
@@ -134,7 +136,8 @@ def _lighting(rng) -> Lighting:
     return Lighting(sun_dir, sun, ambient, horizon * 2.2, zenith * 2.2, clouds, rng.uniform(600.0, 3000.0))
 
 
-def _ego_pose(rng, y_ego: float) -> np.ndarray:
+def ego_pose(rng, y_ego: float) -> np.ndarray:
+    """``(4, 4)`` LiDAR pose in the world: in its lane at ``y_ego``, slightly yawed, pitched and rolled."""
     yaw = math.radians(float(np.clip(rng.normal(0, 2.0), -6, 6)))
     pitch = math.radians(float(np.clip(rng.normal(0, 0.4), -1.2, 1.2)))
     roll = math.radians(float(np.clip(rng.normal(0, 0.4), -1.2, 1.2)))
