@@ -1,6 +1,6 @@
-"""Training-step time of the main job at 1 and 2 torch threads, with and without a competing load.
+"""Training-step time of the synthetic CPU config at 1 and 2 torch threads, with and without a competing load.
 
-Each measurement is a fresh ``dxq fit`` of ``--config`` (default: the main job's
+Each measurement is a fresh ``dxq fit`` of ``--config`` (default:
 configs/synthetic_cpu.yaml: small network, batch 4, pose loss; 128 x 416 when the figures in
 BENCHMARKS.md were taken, 192 x 624 since the stage-5 model) for ``--steps``
 optimiser steps, no validation, no test, in a subprocess started with ``OMP_NUM_THREADS`` set

@@ -1,6 +1,6 @@
 """One prepared GPU run of a few minutes: the paper-size DXQ-Net on synthetic scenes with AMP.
 
-For a session that is lent a GPU for a short time: one command that generates its scenes with
+For a GPU that is available for a short time: one command that generates its scenes with
 every CPU core, trains from scratch under a wall-clock limit, and prints the throughput, the
 peak memory and the learning curve. Nothing depends on it; the tests run it on the CPU, tiny.
 

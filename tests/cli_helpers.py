@@ -1,4 +1,4 @@
-"""Tiny `dxq` configs for the end-to-end tests (CPU, seconds per run), and the benchmark loader."""
+"""Tiny `dxq` configs for the end-to-end tests (CPU, seconds per run), and the script loaders."""
 
 from __future__ import annotations
 
@@ -10,14 +10,20 @@ import yaml
 
 TINY_SIZE = [64, 208]
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
 
 
-def load_benchmark(name: str) -> ModuleType:
-    """Import ``benchmarks/<name>.py`` (not a package) as a module."""
-    spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
+def load_benchmark(name: str, folder: Path = BENCHMARKS) -> ModuleType:
+    """Import ``<folder>/<name>.py`` (``benchmarks/`` by default; not a package) as a module."""
+    spec = importlib.util.spec_from_file_location(name, folder / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def load_experiment(name: str) -> ModuleType:
+    """Import ``experiments/<name>.py`` (not a package) as a module."""
+    return load_benchmark(name, EXPERIMENTS)
 
 
 def tiny_config(root_dir: Path, data: dict, max_epochs: int = 1, extra_model: dict | None = None) -> dict:

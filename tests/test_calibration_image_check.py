@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 from test_calibration_cli import save_checkpoint, write_rig
-from test_benchmarks_image_swap_control import synthetic_samples
+from test_experiments_image_swap_control import synthetic_samples
 
 from dxq_lightning.calibration.cli import calibrate_main
 from dxq_lightning.calibration.image_check import (

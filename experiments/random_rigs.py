@@ -11,7 +11,7 @@ Prints, per checkpoint, markdown tables of the mean and median E_t (cm) and E_r 
 and after calibration, and the share of frames made worse than their start, for all frames and per
 rig family: by LiDAR model, by camera facing, by aspect (rounded), and by horizontal field of view.
 
-    python benchmarks/random_rigs.py --ckpt checkpoints/dxq_small_synthetic.ckpt [--ckpt other.ckpt]
+    python experiments/random_rigs.py --ckpt checkpoints/dxq_small_synthetic.ckpt [--ckpt other.ckpt]
 """
 
 from __future__ import annotations

@@ -1,10 +1,10 @@
-"""`benchmarks/image_swap_control.py`: the own-image condition is the module's normal gated path."""
+"""`experiments/image_swap_control.py`: the own-image condition is the module's normal gated path."""
 
 from __future__ import annotations
 
 import pytest
 import torch
-from cli_helpers import load_benchmark
+from cli_helpers import load_experiment
 
 from dxq_lightning.data.datamodule import DXQDataModule
 from dxq_lightning.data.dataset import collate_calibration, render_batch_targets
@@ -26,7 +26,7 @@ def synthetic_samples(n: int) -> list[dict]:
 
 
 def test_control_conditions_use_the_modules_own_path():
-    control = load_benchmark("image_swap_control")
+    control = load_experiment("image_swap_control")
     torch.manual_seed(0)
     module = DXQNetModule(size="small", iterations=2).eval()
     samples = synthetic_samples(3)

@@ -4,12 +4,12 @@ Runs a checkpoint on a test set three times: with each frame's own image, with t
 frame of the set (frame i gets frame i+1's image), and with a uniform grey image. The depth image, K
 and the perturbations stay the same. A model that matches the scan to the image corrects the
 extrinsic only with the right image. If it does about as well with the wrong image, its corrections
-come from what every frame shares, not from this frame: for the main-job model, the training rig's
-extrinsic, which is nearly the same in every frame, read against the LiDAR's own scan pattern in the
+come from what every frame shares, not from this frame: for a model trained on a nearly fixed rig, that
+rig's extrinsic, which is nearly the same in every frame, read against the LiDAR's own scan pattern in the
 depth image. ``--rig-rotation-deg 3`` tests synthetic frames whose true extrinsic varies by 3 degrees
 per axis: such a prior fails there, and real matching would not.
 
-    python benchmarks/image_swap_control.py --ckpt runs/synthetic_cpu/.../best.ckpt [--kitti]
+    python experiments/image_swap_control.py --ckpt runs/synthetic_cpu/.../best.ckpt [--kitti]
 
 Prints one markdown table per test set: mean errors (cm, degrees) and the mean absolute flow error
 per image axis at the LiDAR points that own a pixel (u horizontal, v vertical; px).
@@ -119,7 +119,7 @@ def main() -> None:
     parser.add_argument("--ckpt", type=Path, required=True, help="a DXQ-Net checkpoint")
     parser.add_argument("--data", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "data")
     parser.add_argument("--frames", type=int, default=32, help="synthetic test frames")
-    parser.add_argument("--seed", type=int, default=300, help="synthetic scene seed (300: the main job's test set)")
+    parser.add_argument("--seed", type=int, default=300, help="synthetic scene seed (300: the held-out test set of configs/synthetic_cpu.yaml)")
     parser.add_argument("--kitti", action="store_true", help="also the real KITTI frames in --data")
     parser.add_argument(
         "--rig-rotation-deg",

@@ -1,7 +1,7 @@
 """How good must the flow be? The Gauss-Newton pose layer fed with known-quality correspondences.
 
-Runs the pose layer on the main job's held-out synthetic test frames (seed 300, true rig turned by
-N(0, 3 deg) per axis, the fixed test perturbations of ``test_seed 0``) with correspondences of known
+Runs the pose layer on the held-out synthetic test frames of ``configs/synthetic_cpu.yaml`` (seed 300,
+true rig turned by N(0, 3 deg) per axis, the fixed test perturbations of ``test_seed 0``) with correspondences of known
 quality, for several strengths of the pose prior (``model.pose_prior_strength``):
 
 - the ground-truth pixels plus independent Laplace noise of scale ``b`` px per component
@@ -15,7 +15,7 @@ errors that are structured, i.e. shared by many points (network vs shuffled). It
 the prior costs: it pulls the estimate towards ``T_init`` by an amount that does not shrink with
 better flow, because its precision scales with the summed point weights.
 
-    python benchmarks/pose_layer_oracle.py [--ckpt runs/synthetic_cpu/.../best.ckpt]
+    python experiments/pose_layer_oracle.py [--ckpt runs/synthetic_cpu/.../best.ckpt]
 
 Prints a markdown table of mean errors (E_t cm, E_r and yaw degrees).
 """
@@ -48,7 +48,7 @@ def test_batches(
     max_points: int | None = 6000,
     seed: int = 300,
 ) -> list[dict]:
-    """The main job's test frames (scene ``seed`` 300) as device-ready batches (targets rendered;
+    """The held-out synthetic test frames (scene ``seed`` 300) as device-ready batches (targets rendered;
     ``max_points`` None: all points in view)."""
     source = SourceConfig(
         kind="synthetic",
@@ -173,7 +173,7 @@ def main() -> None:
     parser.add_argument(
         "--max-points", type=int, default=6000, help="LiDAR points per frame (0: all in view, as the recipe)"
     )
-    parser.add_argument("--seed", type=int, default=300, help="scene seed (300: the main job's test set; 200: its validation set)")
+    parser.add_argument("--seed", type=int, default=300, help="scene seed (300: the held-out test set of configs/synthetic_cpu.yaml; 200: its validation set)")
     args = parser.parse_args()
     if args.ckpt is not None and not args.ckpt.is_file():
         parser.error(f"--ckpt {args.ckpt}: no such file")

@@ -1,4 +1,4 @@
-"""`benchmarks/ablation_cpu.py --quick` runs every path: three variants, four test sets, fine-tuning."""
+"""`experiments/ablation_cpu.py --quick` runs every path: three variants, four test sets, fine-tuning."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "ablation_cpu.py"
+SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "ablation_cpu.py"
 
 
 @pytest.mark.real_data

@@ -19,8 +19,8 @@ Small real sets are repeated under several fixed perturbations (``repeat``). The
 prints a markdown report and writes it, a JSON of every number, error CDF plots and
 uncertainty-vs-error scatter plots to ``--out``.
 
-    python benchmarks/ablation_cpu.py --budget-minutes 40            # the run in BENCHMARKS.md
-    python benchmarks/ablation_cpu.py --quick                         # every path in a few minutes
+    python experiments/ablation_cpu.py --budget-minutes 40            # the run in BENCHMARKS.md
+    python experiments/ablation_cpu.py --quick                         # every path in a few minutes
 """
 
 from __future__ import annotations
@@ -409,7 +409,7 @@ def main() -> None:
                 results["Exp.3 KITTI-360 after fine-tuning"][f"full_{tag}"] = res
 
     meta = {
-        "command": "python benchmarks/ablation_cpu.py "
+        "command": "python experiments/ablation_cpu.py "
         + ("--quick" if args.quick else f"--budget-minutes {args.budget_minutes:g}")
         + (" --real-train" if args.real_train else "")
         + (f" --steps {args.steps}" if args.steps else "")

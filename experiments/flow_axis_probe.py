@@ -1,16 +1,16 @@
 """Does the flow network learn a horizontal shift as fast as a vertical one? (an axis-bug probe)
 
-The main-job model learns the vertical calibration flow and not the horizontal one (README,
-"Status"). This probe rules out a bug that favours one image axis (in the correlation lookup, the
-update block or the upsampling): it trains the small DXQNet from scratch on a toy task with no
-street-scene structure at all. The "camera image" is a smooth random texture, the "depth image" the
-same texture shifted by a random whole-pixel offset and kept on every other row (like LiDAR beams),
-so the true flow is that offset at every pixel. ``--axis u`` shifts horizontally only, ``v``
-vertically only, ``both`` both ways. Same optimiser and loss as the main job (AdamW 4e-4, Laplace
-NLL with beta 1, gradient clipping 1).
+A small model trained for a few hundred steps on the synthetic street scenes learns the vertical
+calibration flow and not the horizontal one (docs/experiments.md). This probe rules out a bug that
+favours one image axis (in the correlation lookup, the update block or the upsampling): it trains the
+small DXQNet from scratch on a toy task with no street-scene structure at all. The "camera image" is a
+smooth random texture, the "depth image" the same texture shifted by a random whole-pixel offset and
+kept on every other row (like LiDAR beams), so the true flow is that offset at every pixel. ``--axis u``
+shifts horizontally only, ``v`` vertically only, ``both`` both ways. Same optimiser and loss as
+``configs/synthetic_cpu.yaml`` (AdamW 4e-4, Laplace NLL with beta 1, gradient clipping 1).
 
-    python benchmarks/flow_axis_probe.py --axis u
-    python benchmarks/flow_axis_probe.py --axis v
+    python experiments/flow_axis_probe.py --axis u
+    python experiments/flow_axis_probe.py --axis v
 
 Prints the mean absolute flow error per axis at the sparse pixels every 25 steps.
 """

@@ -3,7 +3,7 @@
 Each stage of the recipe (checkpoints/README.md) logs to ``<run>/csv/version_*/metrics.csv``.
 Stages are laid end to end on one step axis, in the order given::
 
-    python benchmarks/plot_learning_curves.py \
+    python experiments/plot_learning_curves.py \
         runs/recipe/stage1/csv/version_0/metrics.csv runs/recipe/stage2/csv/version_0/metrics.csv \
         --out checkpoints/learning_curves.png
 

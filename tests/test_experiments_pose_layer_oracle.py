@@ -1,10 +1,10 @@
-"""`benchmarks/pose_layer_oracle.py`: its network rows are `dxq test`'s path, its oracle rows are exact."""
+"""`experiments/pose_layer_oracle.py`: its network rows are `dxq test`'s path, its oracle rows are exact."""
 
 from __future__ import annotations
 
 import pytest
 import torch
-from cli_helpers import load_benchmark
+from cli_helpers import load_experiment
 
 from dxq_lightning.data.datamodule import DXQDataModule
 from dxq_lightning.data.dataset import collate_calibration, render_batch_targets
@@ -26,7 +26,7 @@ def _batch(module: DXQNetModule, n: int = 3) -> dict:
 
 
 def test_network_row_is_the_modules_gated_solve_and_exact_flow_is_recovered():
-    oracle = load_benchmark("pose_layer_oracle")
+    oracle = load_experiment("pose_layer_oracle")
     torch.manual_seed(0)
     module = DXQNetModule(size="small", iterations=2, pose_prior_strength=0.5, gn_iterations=8).eval()
     batch = _batch(module)
