@@ -160,8 +160,8 @@ def test_init_from_copies_only_matching_network_weights(tmp_path):
 @pytest.mark.parametrize("pct_start", [0.0, 0.05, 0.3, 0.9])
 def test_one_cycle_warmup_works_for_short_runs(pct_start):
     # OneCycleLR divides by the warm-up length: 20 steps at pct_start 0.05 give a zero-step warm-up,
-    # which raises ZeroDivisionError unless guarded (a short fine-tune). Every length must give a finite schedule that
-    # peaks at max_lr and ends near zero.
+    # which raises ZeroDivisionError unless guarded (a short fine-tune). Every length must give a
+    # finite schedule that peaks at max_lr and ends near zero.
     for total in range(2, 60):
         param = torch.nn.Parameter(torch.zeros(1))
         optimizer = torch.optim.AdamW([param], lr=1e-3)
