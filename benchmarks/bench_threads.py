@@ -2,7 +2,7 @@
 
 Each measurement is a fresh ``dxq fit`` of ``--config`` (default:
 configs/synthetic_cpu.yaml: small network, batch 4, pose loss; 128 x 416 when the figures in
-BENCHMARKS.md were taken, 192 x 624 since the stage-5 model) for ``--steps``
+BENCHMARKS.md were taken, 256 x 832 now) for ``--steps``
 optimiser steps, no validation, no test, in a subprocess started with ``OMP_NUM_THREADS`` set
 to the thread count (torch reads it at start). A callback times every training batch; the
 first ``--skip`` steps (oneDNN set-up, allocator warm-up) are dropped and the median of the
