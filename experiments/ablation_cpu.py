@@ -19,7 +19,7 @@ Small real sets are repeated under several fixed perturbations (``repeat``). The
 prints a markdown report and writes it, a JSON of every number, error CDF plots and
 uncertainty-vs-error scatter plots to ``--out``.
 
-    python experiments/ablation_cpu.py --budget-minutes 40            # the run in BENCHMARKS.md
+    python experiments/ablation_cpu.py --budget-minutes 8 --pose-prior 1   # the run in BENCHMARKS.md
     python experiments/ablation_cpu.py --quick                         # every path in a few minutes
 """
 
