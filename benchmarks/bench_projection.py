@@ -1,13 +1,9 @@
 """Time: one real ~120k-point scan -> 375x1242 inverse-depth image + calibration flow.
 
-Times two vectorised torch paths against a plain per-point Python loop in the same run:
-
-- `render_depth_and_flow` (the goal's path): depth image, flow and mask. It culls the ~80% of
-  a full scan outside the camera view before projecting exactly, and projects only the pixel
-  owners under the true extrinsic;
-- `render_calibration_targets` (what training uses): the same images plus `uv` of every point
-  under `T_init`, the pixel of every point and visibility. Its two outputs that training never
-  reads, `uv` under `T_gt` and the owner image, are built on demand; their cost is printed too.
+Times the renderer, `render_calibration_targets` (what training, the datasets and inference use:
+depth image, flow and mask plus `uv` of every point under `T_init`, the pixel of every point and
+visibility), against a plain per-point Python loop in the same run. Its two outputs that training
+never reads, `uv` under `T_gt` and the owner image, are built on demand; their cost is printed too.
 
     python benchmarks/bench_projection.py [--data ../shared/data] [--repeats 50] [--threads 2]
 """
@@ -25,16 +21,7 @@ import numpy as np
 import torch
 
 from dxq_lightning.data.kitti import KittiObject
-from dxq_lightning.geometry import (
-    inverse_transform,
-    render_calibration_targets,
-    render_depth_and_flow,
-    sample_perturbation,
-)
-
-
-def vectorised(points, K, T_gt, T_init, H, W):
-    return render_depth_and_flow(points, K, T_gt, T_init, H, W)
+from dxq_lightning.geometry import inverse_transform, render_calibration_targets, sample_perturbation
 
 
 def full_targets(points, K, T_gt, T_init, H, W):
@@ -92,12 +79,10 @@ def main() -> None:
     T_init = T_gt @ inverse_transform(dT)
 
     args32 = (points, K, T_gt, T_init, H, W)
-    vec_ms = median_ms(vectorised, args32, args.repeats)
     full_ms = median_ms(full_targets, args32, args.repeats)
     targets = render_calibration_targets(*args32)
     uv_gt_ms = median_ms(lambda: targets.uv_gt, (), args.repeats)
     winner_ms = median_ms(lambda: targets.winner, (), args.repeats)
-    mask = vectorised(*args32)[2]
 
     p64, K64 = points[0].double().numpy(), K[0].double().numpy()
     Tg64, Ti64 = T_gt[0].double().numpy(), T_init[0].double().numpy()
@@ -110,32 +95,21 @@ def main() -> None:
 
     # The two must agree, or the timing means nothing (in float64: float32 rounding moves a
     # few points across pixel borders, which changes the owner of those pixels).
-    args64 = (points.double(), K.double(), T_gt.double(), T_init.double(), H, W)
-    agreement = {}
-    for name, fn in (("render_depth_and_flow", vectorised), ("render_calibration_targets", full_targets)):
-        depth64, flow64, _ = fn(*args64)
-        agreement[name] = (
-            np.array_equal(ref_depth > 0, depth64[0, 0].numpy() > 0),
-            float(np.abs(ref_depth - depth64[0, 0].numpy()).max()),
-            float(np.abs(ref_flow - flow64[0].numpy()).max()),
-        )
+    depth64, flow64, _ = full_targets(points.double(), K.double(), T_gt.double(), T_init.double(), H, W)
+    same_pixels = np.array_equal(ref_depth > 0, depth64[0, 0].numpy() > 0)
+    max_depth_diff = float(np.abs(ref_depth - depth64[0, 0].numpy()).max())
+    max_flow_diff = float(np.abs(ref_flow - flow64[0].numpy()).max())
 
     print(f"frame: kitti_object/training {frame.frame_id}, {points.shape[1]} points, {H}x{W}")
     print(f"machine: {platform.machine()}, torch {torch.__version__}, threads {torch.get_num_threads()}")
-    print(f"render_depth_and_flow      : median {vec_ms:.2f} ms over {args.repeats} runs")
     print(f"render_calibration_targets : median {full_ms:.2f} ms over {args.repeats} runs")
     print(f"  on demand: .uv_gt {uv_gt_ms:.2f} ms, .winner {winner_ms:.2f} ms")
-    print(f"  ratio render_calibration_targets / render_depth_and_flow: {full_ms / vec_ms:.2f}")
     print(f"python loop reference      : median {loop_ms:.0f} ms over {args.loop_repeats} runs")
+    print(f"speed-up vs the loop: {loop_ms / full_ms:.0f}x; occupied pixels {int(targets.mask.sum())}")
     print(
-        f"speed-up vs the loop: {loop_ms / vec_ms:.0f}x (depth + flow), {loop_ms / full_ms:.0f}x (full "
-        f"targets); occupied pixels {int(mask.sum())}"
+        f"agreement with the loop, float64: same occupied pixels = {same_pixels}, "
+        f"max |inverse depth diff| = {max_depth_diff:.1e}, max |flow diff| = {max_flow_diff:.1e} px"
     )
-    for name, (same_pixels, max_depth_diff, max_flow_diff) in agreement.items():
-        print(
-            f"agreement with the loop, float64, {name}: same occupied pixels = {same_pixels}, "
-            f"max |inverse depth diff| = {max_depth_diff:.1e}, max |flow diff| = {max_flow_diff:.1e} px"
-        )
 
 
 if __name__ == "__main__":

@@ -1,4 +1,7 @@
-"""Projection against OpenCV, the z-buffer against a brute-force loop, flow by construction."""
+"""Projection (three layouts) against OpenCV and by hand; the renderer's z-buffer and flow by construction.
+
+The renderer against a per-point loop is in test_geometry_rasterize_paths.py.
+"""
 
 import math
 
@@ -8,13 +11,16 @@ import pytest
 import torch
 
 from dxq_lightning.geometry import (
-    calibration_flow,
+    MIN_DEPTH,
     inverse_transform,
     project_points,
-    render_inverse_depth,
+    project_rows,
+    render_calibration_targets,
     sample_perturbation,
     se3_exp,
 )
+from dxq_lightning.geometry.numpy_projection import nearest_pixels_numpy, project_numpy
+from dxq_lightning.geometry.projection import project_subset_rows
 
 KITTI_K = torch.tensor([[721.5, 0.0, 609.6], [0.0, 721.5, 172.9], [0.0, 0.0, 1.0]], dtype=torch.float64)
 # LiDAR x forward, y left, z up -> camera x right, y down, z forward.
@@ -32,104 +38,120 @@ def _street_points(n, seed, behind=0.1):
     return pts
 
 
+def _three_layouts(points, T, K):
+    """``(uv (N, 2), inv_depth (N,), valid (N,))`` of one scan ``(N, 3)`` from every projection we ship."""
+    uv, inv, valid = project_points(points[None], T[None], K[None])
+    yield "project_points", uv[0], inv[0], valid[0]
+    uv, inv, valid = project_rows(points[None], K[None], T[None])
+    yield "project_rows", uv[0].T, inv[0], valid[0]
+    uv, z, front = project_numpy(points.numpy(), T.numpy(), K.numpy())
+    inv = np.where(front, 1.0 / np.where(front, z, 1.0), 0.0)
+    yield "project_numpy", torch.from_numpy(uv), torch.from_numpy(inv), torch.from_numpy(front)
+
+
 def test_projection_matches_cv2_project_points():
     pts = _street_points(500, seed=0, behind=0.0)
     T = AXES @ se3_exp(torch.tensor([[0.03, -0.02, 0.05, 0.01, -0.02, 0.015]], dtype=torch.float64))[0]
-    uv, inv_depth, valid = project_points(pts[None], T[None], KITTI_K[None])
     rvec, _ = cv2.Rodrigues(T[:3, :3].numpy())
     ref, _ = cv2.projectPoints(pts.numpy(), rvec, T[:3, 3].numpy(), KITTI_K.numpy(), None)
-    assert valid.all()
-    np.testing.assert_allclose(uv[0].numpy(), ref[:, 0, :], atol=1e-8)
     z = (pts @ T[:3, :3].T + T[:3, 3])[:, 2]
-    np.testing.assert_allclose(inv_depth[0].numpy(), (1 / z).numpy(), rtol=1e-12)
+    for name, uv, inv_depth, valid in _three_layouts(pts, T, KITTI_K):
+        assert valid.all(), name
+        np.testing.assert_allclose(uv.numpy(), ref[:, 0, :], atol=1e-8, err_msg=name)
+        np.testing.assert_allclose(inv_depth.numpy(), (1 / z).numpy(), rtol=1e-12, err_msg=name)
+
+
+def test_projection_honours_a_skewed_K():
+    K = torch.tensor([[700.0, 3.0, 600.0], [0.0, 710.0, 180.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    points = torch.tensor([[1.0, 2.0, 10.0], [-3.0, 0.5, 20.0]], dtype=torch.float64)
+    # by hand: u = (700 x + 3 y + 600 z) / z, v = (710 y + 180 z) / z
+    expected = torch.tensor([[670.6, 322.0], [495.075, 197.75]], dtype=torch.float64)
+    for name, uv, _, _ in _three_layouts(points, torch.eye(4, dtype=torch.float64), K):
+        torch.testing.assert_close(uv, expected, rtol=0, atol=1e-9, msg=name)
 
 
 def test_points_behind_camera_are_invalid_and_finite():
     pts = _street_points(200, seed=1, behind=0.5)
-    uv, inv_depth, valid = project_points(pts[None], AXES[None], KITTI_K[None])
     z = (pts @ AXES[:3, :3].T + AXES[:3, 3])[:, 2]
-    assert torch.equal(valid[0], z > 0.1)
-    assert torch.isfinite(uv).all() and torch.isfinite(inv_depth).all()
-    assert (inv_depth[~valid] == 0).all()
+    assert MIN_DEPTH == 0.1
+    for name, uv, inv_depth, valid in _three_layouts(pts, AXES, KITTI_K):
+        assert torch.equal(valid, z > 0.1), name
+        assert torch.isfinite(uv).all() and torch.isfinite(inv_depth).all(), name
+        assert (inv_depth[~valid] == 0).all(), name
 
 
 def test_projection_gradients_are_finite_behind_camera():
-    pts = _street_points(50, seed=2, behind=0.5)[None].requires_grad_(True)
-    uv, inv_depth, valid = project_points(pts, AXES[None], KITTI_K[None])
-    (uv[valid].sum() + inv_depth.sum()).backward()
-    assert torch.isfinite(pts.grad).all()
+    for layout in ("points", "rows"):
+        pts = _street_points(50, seed=2, behind=0.5)[None].requires_grad_(True)
+        if layout == "points":
+            uv, inv_depth, valid = project_points(pts, AXES[None], KITTI_K[None])
+            (uv[valid].sum() + inv_depth.sum()).backward()
+        else:
+            uv, inv_depth, valid = project_rows(pts, KITTI_K[None], AXES[None])
+            (uv.transpose(1, 2)[valid].sum() + inv_depth.sum()).backward()
+        assert torch.isfinite(pts.grad).all() and pts.grad.abs().sum() > 0, layout
 
 
-def _brute_force_zbuffer(uv, inv_depth, valid, H, W):
-    depth = np.zeros((H, W))
-    winner = -np.ones((H, W), dtype=np.int64)
-    for i in range(len(uv)):
-        if not valid[i]:
-            continue
-        c, r = math.floor(uv[i, 0] + 0.5), math.floor(uv[i, 1] + 0.5)
-        if 0 <= c < W and 0 <= r < H and inv_depth[i] > depth[r, c]:
-            depth[r, c] = inv_depth[i]
-            winner[r, c] = i
-    return depth, winner
+def test_subset_rows_equal_the_full_rows():
+    g = torch.Generator().manual_seed(8)
+    points = (torch.rand(2, 500, 3, generator=g, dtype=torch.float64) - 0.5) * 40
+    K = torch.tensor([[[700.0, 0.5, 600.0], [0.0, 710.0, 180.0], [0.0, 0.0, 1.0]]], dtype=torch.float64).repeat(2, 1, 1)
+    subset = torch.nonzero(torch.rand(2 * 500, generator=g) < 0.3).squeeze(1)  # b * N + n, sorted
+    for T in (sample_perturbation(2, generator=g), sample_perturbation(2, generator=g)):
+        uv, inv, valid = project_rows(points, K, T)
+        assert (~valid).any() and valid.any()
+        uv_s, inv_s, valid_s = project_subset_rows(points, K, T, subset // 500, subset)
+        torch.testing.assert_close(uv_s.T, uv.transpose(1, 2).reshape(-1, 2)[subset], rtol=1e-12, atol=1e-9)
+        assert torch.equal(valid_s, valid.reshape(-1)[subset])
+        torch.testing.assert_close(inv_s, inv.reshape(-1)[subset], rtol=1e-12, atol=0)
 
 
-@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-def test_zbuffer_matches_brute_force_with_collisions(dtype):
-    H, W, N = 12, 17, 600  # many more points than pixels: heavy collisions
-    g = torch.Generator().manual_seed(3)
-    uv = torch.rand(2, N, 2, generator=g, dtype=torch.float64) * torch.tensor([W + 2, H + 2]) - 1.5
-    inv_depth = torch.rand(2, N, generator=g, dtype=torch.float64) + 0.01
-    inv_depth[:, 1::7] = inv_depth[:, ::7][:, : inv_depth[:, 1::7].shape[1]]  # exact depth ties
-    uv[:, 1::7] = uv[:, ::7][:, : uv[:, 1::7].shape[1]]  # ... on the same pixel
-    valid = torch.rand(2, N, generator=g) > 0.2
-    uv, inv_depth = uv.to(dtype), inv_depth.to(dtype)
-    depth, winner = render_inverse_depth(uv, inv_depth, valid, H, W)
-    for b in range(2):
-        ref_depth, ref_winner = _brute_force_zbuffer(
-            uv[b].numpy(), inv_depth[b].numpy(), valid[b].numpy(), H, W
-        )
-        np.testing.assert_array_equal(winner[b].numpy(), ref_winner)
-        np.testing.assert_allclose(depth[b, 0].numpy(), ref_depth, rtol=0, atol=0)
-    assert valid.sum() > 2 * (winner >= 0).sum()  # the test really had heavy collisions
+def test_nearest_pixels_numpy_by_hand():
+    uv = np.array([[-0.5, 0.0], [-0.51, 0.0], [3.49, 1.5], [3.5, 0.0], [0.0, 2.49], [np.nan, 0.0], [np.inf, 1.0]])
+    col_row, inside = nearest_pixels_numpy(uv, 3, 4)  # H = 3, W = 4
+    np.testing.assert_array_equal(inside, [True, False, True, False, True, False, False])
+    np.testing.assert_array_equal(col_row[inside], [[0, 0], [3, 2], [0, 2]])
 
 
 def test_zbuffer_ties_go_to_lowest_index_and_depth_is_differentiable():
-    uv = torch.tensor([[[2.0, 1.0], [2.2, 0.9], [0.0, 0.0]]], dtype=torch.float64)
-    inv_depth = torch.tensor([[0.5, 0.5, 0.2]], dtype=torch.float64, requires_grad=True)
-    valid = torch.ones(1, 3, dtype=torch.bool)
-    depth, winner = render_inverse_depth(uv, inv_depth, valid, 3, 4)
-    assert winner[0, 1, 2] == 0 and winner[0, 0, 0] == 2
-    assert (winner >= 0).sum() == 2
-    depth.sum().backward()
-    torch.testing.assert_close(inv_depth.grad, torch.tensor([[1.0, 0.0, 1.0]], dtype=torch.float64))
+    # K = I, T = I: uv = (x, y) / z. A and B tie at pixel (2, 1), C owns (0, 0).
+    points = torch.tensor([[[4.0, 2.0, 2.0], [4.4, 1.8, 2.0], [0.0, 0.0, 5.0]]], dtype=torch.float64)
+    points.requires_grad_(True)
+    eye = torch.eye(4, dtype=torch.float64)[None]
+    t = render_calibration_targets(points, torch.eye(3, dtype=torch.float64)[None], eye, eye, 3, 4)
+    assert t.winner[0, 1, 2] == 0 and t.winner[0, 0, 0] == 2 and (t.winner >= 0).sum() == 2
+    assert t.depth[0, 0, 1, 2] == 0.5 and t.depth[0, 0, 0, 0] == 0.2
+    t.depth.sum().backward()  # d(1/z)/dz = -1/z^2 for the owners, nothing for B
+    expected = torch.tensor([[[0, 0, -0.25], [0, 0, 0], [0, 0, -0.04]]], dtype=torch.float64)
+    torch.testing.assert_close(points.grad, expected)
 
 
 def test_calibration_flow_moves_init_pixels_onto_gt_pixels():
     pts = _street_points(4000, seed=4)[None].expand(3, -1, -1).contiguous()
     T_gt = AXES.expand(3, 4, 4)
-    dT = sample_perturbation(3, generator=torch.Generator().manual_seed(5))
-    T_init = T_gt @ inverse_transform(dT)
-    K = KITTI_K.expand(3, 3, 3)
+    T_init = T_gt @ inverse_transform(sample_perturbation(3, generator=torch.Generator().manual_seed(5)))
     H, W = 375, 1242
-    flow, mask = calibration_flow(pts, K, T_gt, T_init, H, W)
-    uv_init, inv_init, valid_init = project_points(pts, T_init, K)
-    uv_gt, _, _ = project_points(pts, T_gt, K)
-    _, winner = render_inverse_depth(uv_init, inv_init, valid_init, H, W)
-    assert mask.sum() > 500
+    t = render_calibration_targets(pts, KITTI_K.expand(3, 3, 3), T_gt, T_init, H, W)
+    assert t.mask.sum() > 500
     for b in range(3):
-        rows, cols = torch.nonzero(mask[b, 0], as_tuple=True)
-        idx = winner[b, rows, cols]
-        moved = uv_init[b, idx] + flow[b, :, rows, cols].T
-        torch.testing.assert_close(moved, uv_gt[b, idx], atol=1e-9, rtol=0)
+        rows, cols = torch.nonzero(t.mask[b, 0], as_tuple=True)
+        idx = t.winner[b, rows, cols].numpy()
+        ref = {}
+        for name, T in (("init", T_init[b]), ("gt", T_gt[b])):
+            rvec, _ = cv2.Rodrigues(T[:3, :3].numpy())
+            ref[name] = cv2.projectPoints(pts[b, idx].numpy(), rvec, T[:3, 3].numpy(), KITTI_K.numpy(), None)[0][:, 0]
+        moved = ref["init"] + t.flow[b, :, rows, cols].T.numpy()
+        np.testing.assert_allclose(moved, ref["gt"], atol=1e-8, rtol=0)
         # and the winners really sit at those pixels in the miscalibrated image
-        np.testing.assert_array_equal(np.floor(uv_init[b, idx, 0].numpy() + 0.5), cols.numpy())
-    assert (flow[~mask.expand(-1, 2, -1, -1)] == 0).all()
+        np.testing.assert_array_equal(np.floor(ref["init"][:, 0] + 0.5), cols.numpy())
+        np.testing.assert_array_equal(np.floor(ref["init"][:, 1] + 0.5), rows.numpy())
+    assert (t.flow[~t.mask.expand(-1, 2, -1, -1)] == 0).all()
 
 
 def test_flow_is_zero_without_perturbation():
     pts = _street_points(1000, seed=6)[None]
-    flow, mask = calibration_flow(pts, KITTI_K[None], AXES[None], AXES[None], 375, 1242)
-    assert mask.any() and (flow == 0).all()
+    t = render_calibration_targets(pts, KITTI_K[None], AXES[None], AXES[None], 375, 1242)
+    assert t.mask.any() and (t.flow == 0).all()
 
 
 def test_sample_perturbation_ranges_and_reproducibility():
@@ -150,7 +172,7 @@ def test_sample_perturbation_ranges_and_reproducibility():
 
 
 def test_calibration_targets_visibility_padding_and_gather():
-    from dxq_lightning.geometry import gather_pixels, render_calibration_targets
+    from dxq_lightning.geometry import gather_pixels
 
     pts = _street_points(3000, seed=8)[None].expand(2, -1, -1).clone()
     point_mask = torch.ones(2, 3000, dtype=torch.bool)
@@ -170,45 +192,6 @@ def test_calibration_targets_visibility_padding_and_gather():
     per_point = gather_pixels(t.flow, t.pixel)
     vis = t.visible
     torch.testing.assert_close(per_point[vis], (t.uv_gt - t.uv_init)[vis], atol=1e-9, rtol=0)
-    # calibration_flow takes the fast path (render_depth_and_flow): same pixels, same flow up to
-    # the rounding of a differently ordered matrix product
-    flow, mask = calibration_flow(pts[:1], K[:1], T_gt[:1], T_init[:1], 375, 1242)
-    assert torch.equal(mask, t.mask[:1])
-    torch.testing.assert_close(flow, t.flow[:1], atol=1e-9, rtol=0)
-
-
-def test_renderer_projection_pass_equals_project_points():
-    from dxq_lightning.geometry.rasterize import _project_owner_rows, _project_rows
-
-    g = torch.Generator().manual_seed(8)
-    points = (torch.rand(2, 500, 3, generator=g, dtype=torch.float64) - 0.5) * 40
-    K = torch.tensor(
-        [[[700.0, 0.5, 600.0], [0.0, 710.0, 180.0], [0.0, 0.0, 1.0]]], dtype=torch.float64
-    ).repeat(2, 1, 1)
-    T_a = sample_perturbation(2, generator=g).double()
-    T_b = sample_perturbation(2, generator=g).double()
-    subset = torch.nonzero(torch.rand(2 * 500, generator=g) < 0.3).squeeze(1)  # b * N + n, sorted
-    for T in (T_a, T_b):
-        uv_rows, inv, valid = _project_rows(points, K, T)
-        uv = uv_rows.transpose(1, 2)
-        ref_uv, ref_inv, ref_valid = project_points(points, T, K)
-        assert torch.equal(valid, ref_valid) and (~valid).any() and valid.any()
-        torch.testing.assert_close(uv[valid], ref_uv[valid], rtol=1e-9, atol=1e-9)
-        torch.testing.assert_close(inv, ref_inv, rtol=1e-12, atol=0)
-        assert torch.isfinite(uv).all()
-        # the owners-only projection (one product per sample) gives the same rows
-        uv_s, inv_s, valid_s = _project_owner_rows(points, K, T, subset // 500, subset)
-        torch.testing.assert_close(uv_s.T, uv.reshape(-1, 2)[subset], rtol=1e-12, atol=1e-9)
-        assert torch.equal(valid_s, valid.reshape(-1)[subset])
-        torch.testing.assert_close(inv_s, inv.reshape(-1)[subset], rtol=1e-12, atol=0)
-
-
-def test_projection_honours_a_skewed_K():
-    K = torch.tensor([[[700.0, 3.0, 600.0], [0.0, 710.0, 180.0], [0.0, 0.0, 1.0]]], dtype=torch.float64)
-    points = torch.tensor([[[1.0, 2.0, 10.0], [-3.0, 0.5, 20.0]]], dtype=torch.float64)
-    uv, _, _ = project_points(points, torch.eye(4, dtype=torch.float64)[None], K)
-    expected = (K[0] @ points[0].T).T  # K X, then divide by Z
-    torch.testing.assert_close(uv[0], expected[:, :2] / expected[:, 2:], rtol=0, atol=1e-9)
 
 
 def _brute_force_depth_and_flow(points, K, T_gt, T_init, H, W, keep):
@@ -235,9 +218,7 @@ def _brute_force_depth_and_flow(points, K, T_gt, T_init, H, W, keep):
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-def test_render_depth_and_flow_matches_brute_force(dtype):
-    from dxq_lightning.geometry import render_calibration_targets, render_depth_and_flow
-
+def test_renderer_matches_brute_force_near_the_camera(dtype):
     H, W, N = 30, 52, 4000  # a small image: heavy collisions, many points near the borders
     K = torch.tensor([[40.0, 0.0, 25.3], [0.0, 40.0, 14.6], [0.0, 0.0, 1.0]], dtype=torch.float64)
     pts = _street_points(N, seed=11).expand(2, -1, -1).clone()
@@ -250,7 +231,7 @@ def test_render_depth_and_flow_matches_brute_force(dtype):
     near = torch.tensor([[0.1, 0.0, 0.0], [0.2, 0.05, 0.0], [0.05, -0.03, 0.01]], dtype=torch.float64)
     pts[:, :3] = near + torch.tensor([0.27, 0.0, -0.08], dtype=torch.float64)  # ~0.1 m ahead under T_gt
     point_mask = torch.rand(2, N, generator=torch.Generator().manual_seed(14)) > 0.1
-    out = render_depth_and_flow(
+    out = render_calibration_targets(
         pts.to(dtype), K.expand(2, 3, 3).to(dtype), T_gt.to(dtype), T_init.to(dtype), H, W,
         point_mask=point_mask,
     )  # fmt: skip
@@ -272,15 +253,3 @@ def test_render_depth_and_flow_matches_brute_force(dtype):
         collisions += landed - int((ref_depth > 0).sum())
     assert owned_without_flow > 0  # the T_gt-behind-camera case really happened
     assert collisions > int((out.depth > 0).sum())  # more points lost a z-buffer test than won one
-    # the full renderer gives the same images
-    t = render_calibration_targets(
-        pts.to(dtype),
-        K.expand(2, 3, 3).to(dtype),
-        T_gt.to(dtype),
-        T_init.to(dtype),
-        H,
-        W,
-        point_mask=point_mask,
-    )
-    assert torch.equal(t.mask, out.mask) and torch.equal(t.depth > 0, out.depth > 0)
-    torch.testing.assert_close(t.flow, out.flow, atol=1e-9 if dtype == torch.float64 else 1e-4, rtol=0)

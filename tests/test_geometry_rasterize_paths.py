@@ -111,22 +111,17 @@ def test_float32_flow_image_is_clean_after_serving_as_the_zbuffer_scratch():
     torch.testing.assert_close(t32.uv_gt.double(), t64.uv_gt, rtol=1e-5, atol=1e-3)
 
 
-def test_under_mixed_precision_autocast_the_renderers_stay_exact():
+def test_under_mixed_precision_autocast_the_renderer_stays_exact():
     """A validation or calibration round under ``--trainer.precision bf16-mixed`` re-renders inside
-    autocast: the renderers must not let it turn their projections into bfloat16 (pixels off by
+    autocast: the renderer must not let it turn its projections into bfloat16 (pixels off by
     several columns, or off the image). Same results as outside autocast, to the bit."""
-    from dxq_lightning.geometry import render_depth_and_flow
-
     points, K_b, T_gt, T_init, point_mask = _scene(2, 300, seed=12)
     inputs = [x.float() for x in (points, K_b, T_gt, T_init)]
     inputs[0] = inputs[0] * 10  # a wider scene at a larger camera, where bfloat16 columns are coarse
     inputs[1] = inputs[1] * torch.tensor([[20.0], [20.0], [1.0]])
     plain_t = render_calibration_targets(*inputs, 480, 800, point_mask=point_mask)
-    plain_f = render_depth_and_flow(*inputs, 480, 800, point_mask=point_mask)
     with torch.autocast(device_type="cpu", dtype=torch.bfloat16):
         auto_t = render_calibration_targets(*inputs, 480, 800, point_mask=point_mask)
-        auto_f = render_depth_and_flow(*inputs, 480, 800, point_mask=point_mask)
     assert plain_t.mask.sum() > 100
     for a, b in ((plain_t.depth, auto_t.depth), (plain_t.flow, auto_t.flow), (plain_t.uv_gt, auto_t.uv_gt)):
         assert a.dtype == b.dtype == torch.float32 and torch.equal(a, b)
-    assert torch.equal(plain_f.depth, auto_f.depth) and torch.equal(plain_f.flow, auto_f.flow)

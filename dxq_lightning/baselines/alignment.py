@@ -16,7 +16,8 @@ edge score loses its discrimination while MI keeps it; ``tests/test_baselines_al
 records what is measured on the shared frames.
 
 :func:`rotate_extrinsic` and :func:`rotated_extrinsics` build the rotated calibrations
-such checks compare against. :func:`project_lidar` is the one projection used here.
+such checks compare against. :func:`project_lidar` is the one projection used here
+(:func:`~dxq_lightning.geometry.numpy_projection.project_numpy`, NumPy on the CPU).
 """
 
 from __future__ import annotations
@@ -27,9 +28,8 @@ import cv2
 import numpy as np
 
 from dxq_lightning.data.frame import Frame
-
-MIN_DEPTH = 0.1
-"""Points closer than this (metres, camera z) are not projected; matches ``dxq_lightning.geometry``."""
+from dxq_lightning.geometry.numpy_projection import nearest_pixels_numpy, project_numpy
+from dxq_lightning.geometry.projection import MIN_DEPTH
 
 AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -83,31 +83,17 @@ def project_lidar(
 
 
 def _columns(points: np.ndarray) -> np.ndarray:
-    """``(N, >=3)`` points -> ``(3, N)`` float64 (the layout :func:`_project` works in)."""
-    return np.ascontiguousarray(np.asarray(points)[:, :3].T, dtype=np.float64)
+    """``(N, >=3)`` points -> ``(N, 3)`` float64 (the layout :func:`_project` works in)."""
+    return np.ascontiguousarray(np.asarray(points)[:, :3], dtype=np.float64)
 
 
 def _project(
     xyz: np.ndarray, T: np.ndarray, K: np.ndarray, image_size: tuple[int, int], min_depth: float
 ) -> Projection:
-    # Row by row on the (3, N) layout, with the depth test before the other two rows are
-    # computed: most of a 360-degree scan is behind the camera. K's last row is (0, 0, 1),
-    # so the third row of P = K [R | t] is the camera depth.
-    P = K @ T[:3]
-    z = P[2, :3] @ xyz + P[2, 3]
-    front = np.flatnonzero(z > min_depth)
-    sel, z = xyz[:, front], z[front]
-    u = (P[0, :3] @ sel + P[0, 3]) / z
-    v = (P[1, :3] @ sel + P[1, 3]) / z
-    col, row = np.floor(u + 0.5), np.floor(v + 0.5)
-    height, width = image_size
-    keep = np.flatnonzero((col >= 0) & (col < width) & (row >= 0) & (row < height))
-    return Projection(
-        uv=np.stack([u[keep], v[keep]], axis=1),
-        pixel=np.stack([col[keep], row[keep]], axis=1).astype(np.int64),
-        depth=z[keep],
-        index=front[keep],
-    )
+    uv, z, front = project_numpy(xyz, T, K, min_depth)
+    pixel, inside = nearest_pixels_numpy(uv, *image_size)
+    keep = np.flatnonzero(front & inside)
+    return Projection(uv=uv[keep], pixel=pixel[keep], depth=z[keep], index=keep)
 
 
 def grey_image(image: np.ndarray) -> np.ndarray:

@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dxq_lightning.calibration.direct.views import MIN_DEPTH_M, project
+from dxq_lightning.calibration.direct.views import NEAR_CUT_M
+from dxq_lightning.geometry.numpy_projection import project_numpy
 
 
 @dataclass
@@ -22,7 +23,8 @@ class Projection:
     Attributes:
         uv: ``(N, 2)`` pixel coordinates (pixel centres at integers).
         depth: ``(N,)`` depth along the optical axis, metres.
-        inside: ``(N,)`` bool, in front (beyond :data:`MIN_DEPTH_M`) and inside the image.
+        inside: ``(N,)`` bool, beyond the direct method's near cut
+            (:data:`~dxq_lightning.calibration.direct.views.NEAR_CUT_M`) and inside the image.
     """
 
     uv: np.ndarray
@@ -32,10 +34,10 @@ class Projection:
 
 def project_scan(points: np.ndarray, T: np.ndarray, K: np.ndarray, image_size: tuple[int, int]) -> Projection:
     """``points (N, 3)`` through ``T (4, 4)`` and ``K (3, 3)`` into an image of ``(H, W)``."""
-    uv, z = project(points, np.asarray(T, dtype=np.float64), K)
+    uv, z, _ = project_numpy(points, np.asarray(T, dtype=np.float64), K)
     H, W = image_size
     u, v = uv[:, 0], uv[:, 1]
-    inside = (z > MIN_DEPTH_M) & (u > -0.5) & (u < W - 0.5) & (v > -0.5) & (v < H - 0.5)
+    inside = (z > NEAR_CUT_M) & (u > -0.5) & (u < W - 0.5) & (v > -0.5) & (v < H - 0.5)
     return Projection(uv, z, inside)
 
 

@@ -2,6 +2,8 @@
 
 Everything here is a pure function on batched tensors (Kornia's habit): it works on
 any device and dtype, keeps autograd intact, and imports nothing else of ours.
+:mod:`~dxq_lightning.geometry.numpy_projection` mirrors the projection in NumPy for the
+CPU-only callers (the direct method, the alignment baselines).
 """
 
 from dxq_lightning.geometry.errors import ERROR_KEYS, calibration_error, geodesic_angle
@@ -12,16 +14,12 @@ from dxq_lightning.geometry.perturbation import (
     sample_perturbation,
     scale_unit_parameters,
 )
-from dxq_lightning.geometry.projection import project_points, transform_points
+from dxq_lightning.geometry.projection import MIN_DEPTH, project_points, project_rows, transform_points
 from dxq_lightning.geometry.rasterize import (
     CalibrationTargets,
-    DepthAndFlow,
-    calibration_flow,
     gather_pixels,
     pixel_indices,
     render_calibration_targets,
-    render_depth_and_flow,
-    render_inverse_depth,
 )
 from dxq_lightning.geometry.se3 import (
     euler_to_matrix,
@@ -34,10 +32,9 @@ from dxq_lightning.geometry.se3 import (
 
 __all__ = [
     "ERROR_KEYS",
+    "MIN_DEPTH",
     "CalibrationTargets",
-    "DepthAndFlow",
     "calibration_error",
-    "calibration_flow",
     "euler_to_matrix",
     "gather_pixels",
     "geodesic_angle",
@@ -49,9 +46,8 @@ __all__ = [
     "perturbation_from_parameters",
     "pixel_indices",
     "project_points",
+    "project_rows",
     "render_calibration_targets",
-    "render_depth_and_flow",
-    "render_inverse_depth",
     "sample_perturbation",
     "scale_unit_parameters",
     "se3_exp",

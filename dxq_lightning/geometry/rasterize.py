@@ -8,7 +8,7 @@ from typing import NamedTuple
 import torch
 
 from dxq_lightning.geometry._checks import check_shape
-from dxq_lightning.geometry.projection import MIN_DEPTH
+from dxq_lightning.geometry.projection import project_rows, project_subset_rows
 
 
 def pixel_indices(
@@ -28,13 +28,19 @@ def pixel_indices(
     """
     check_shape("uv", uv, "B", "N", 2)
     check_shape("valid", valid, uv.shape[0], uv.shape[1])
-    cr = torch.floor(uv.detach() + 0.5)
-    col, row = cr[..., 0], cr[..., 1]
+    return _pixel_rows(uv[..., 0], uv[..., 1], valid, height, width)
+
+
+def _pixel_rows(
+    u: torch.Tensor, v: torch.Tensor, valid: torch.Tensor, height: int, width: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`pixel_indices` of ``uv = (u, v)`` given as two ``(B, N)`` rows: ``(flat, inside)``."""
+    col, row = torch.floor(u.detach() + 0.5), torch.floor(v.detach() + 0.5)
     # NaN compares False and +-inf fails a bound, so these tests also reject non-finite uv.
     inside = valid & (col >= 0) & (col < width) & (row >= 0) & (row < height)
-    if cr.dtype != torch.float64 and height * width > 2**24:  # keep row * W + col exact
+    if col.dtype != torch.float64 and height * width > 2**24:  # keep row * W + col exact
         col, row = col.double(), row.double()
-    flat = torch.where(inside, row * width + col, torch.zeros_like(col)).long()
+    flat = torch.where(inside, row * width + col, 0.0).long()
     return flat, inside
 
 
@@ -48,22 +54,20 @@ class _ZBuffer(NamedTuple):
 
 
 def _zbuffer(
-    uv: torch.Tensor | None,
     inv_depth: torch.Tensor,
-    valid: torch.Tensor,
+    pixel: torch.Tensor,
+    inside: torch.Tensor,
     height: int,
     width: int,
-    pixel_inside: tuple[torch.Tensor, torch.Tensor] | None = None,
     scratch: torch.Tensor | None = None,
 ) -> _ZBuffer:
-    """``pixel_inside``: :func:`pixel_indices` of ``uv`` when the caller has it already.
+    """The z-buffer of points ``inv_depth (B, N)`` at their :func:`pixel_indices` ``(pixel, inside)``.
 
     ``scratch``: an optional all-zero int64 ``(B * H * W,)`` buffer for the z-buffer test (saves an
     allocation); the entries the test touched are zeroed again on return. The owner image is not
     built here: :func:`_winner_image` makes it from the returned lists where it is wanted.
     """
     B, N = inv_depth.shape
-    pixel, inside = pixel_indices(uv, valid, height, width) if pixel_inside is None else pixel_inside
     # Work on the compact list of points inside the image only: a full scan has ~5x more
     # points outside the camera view than inside it.
     flat_index = torch.nonzero(inside.view(-1)).squeeze(1)  # b * N + n
@@ -84,7 +88,7 @@ def _zbuffer(
 
 
 def _flow_as_scratch(flow: torch.Tensor) -> torch.Tensor | None:
-    """A zeroed float32 flow image ``(..., 2, H, W)`` seen as an all-zero int64 ``(B * H * W,)`` z-buffer
+    """A zeroed float32 flow image ``(B, 2, H, W)`` seen as an all-zero int64 ``(B * H * W,)`` z-buffer
     scratch (8 bytes per pixel, one allocation less); ``None`` for float64, which needs two passes."""
     return flow.view(-1).view(torch.int64) if flow.dtype == torch.float32 else None
 
@@ -137,38 +141,6 @@ def _nearest_per_pixel(
     first = torch.full((size,), num_points, dtype=torch.long, device=key.device)
     first.scatter_reduce_(0, key[nearest], point[nearest], reduce="amin")
     return first[key] == point
-
-
-def render_inverse_depth(
-    uv: torch.Tensor,
-    inv_depth: torch.Tensor,
-    valid: torch.Tensor,
-    height: int,
-    width: int,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Rasterise points into a sparse inverse-depth image with a z-buffer.
-
-    Each pixel keeps the point with the LARGEST inverse depth (the nearest surface);
-    ties go to the lowest point index, so the result is deterministic. Vectorised with
-    ``scatter_reduce``; no loop over points. Sparse depth is never resampled: render at
-    the resolution you need with the matching K.
-
-    Args:
-        uv: ``(B, N, 2)`` pixel coordinates.
-        inv_depth: ``(B, N)`` inverse depths (> 0 for valid points).
-        valid: ``(B, N)`` bool.
-        height: image height H.
-        width: image width W.
-
-    Returns:
-        - ``depth`` ``(B, 1, H, W)``: inverse depth of the winning point, 0 where empty.
-          Differentiable w.r.t. ``inv_depth``.
-        - ``winner`` ``(B, H, W)`` long: index of the point that owns each pixel, -1 if none.
-    """
-    check_shape("inv_depth", inv_depth, uv.shape[0], uv.shape[1])
-    zb = _zbuffer(uv, inv_depth, valid, height, width)
-    winner = _winner_image(zb.key, zb.point, uv.shape[0], height, width)
-    return _depth_image(inv_depth, zb, height, width), winner
 
 
 def _take_points(per_point: torch.Tensor, batch: torch.Tensor, point: torch.Tensor) -> torch.Tensor:
@@ -231,7 +203,7 @@ class CalibrationTargets(NamedTuple):
     @property
     def uv_gt(self) -> torch.Tensor:
         """``(B, N, 2)`` pixels of the points under ``T_gt`` (the layout of :attr:`uv_init`)."""
-        return _project_rows(self.points, self.K, self.T_gt)[0].transpose(1, 2)
+        return project_rows(self.points, self.K, self.T_gt)[0].transpose(1, 2)
 
     @property
     def winner(self) -> torch.Tensor:
@@ -263,7 +235,15 @@ def render_calibration_targets(
     width: int,
     point_mask: torch.Tensor | None = None,
 ) -> CalibrationTargets:
-    """Project a (padded) batch of scans once and derive depth image, flow and visibility.
+    """The renderer: project a (padded) batch of scans once and derive depth image, flow and visibility.
+
+    Each pixel keeps the point with the largest inverse depth under ``T_init`` (the nearest
+    surface), ties going to the lowest point index, so the result is deterministic; vectorised
+    with ``scatter_reduce``, no loop over points. The flow is the ground-truth calibration flow
+    ``F_gt(p~_i) = p_i - p~_i`` of the paper's eq. 3: every owned pixel of the miscalibrated image
+    holds ``uv_gt - uv_init`` of its owner, where the owner is in front of the camera under
+    ``T_gt`` too. Sparse depth is never resampled: render at the resolution you need with the
+    matching K. Training, the datasets and inference all render through here.
 
     Args:
         points: LiDAR points ``(B, N, 3)``.
@@ -280,19 +260,19 @@ def render_calibration_targets(
     _check_scan_inputs(points, K, T_gt, T_init, point_mask)
     B, N = points.shape[:2]
     # Per-point work on contiguous (B, N) rows; uv_init is returned as a (B, N, 2) view of them.
-    uv_init, inv_init, valid_init = _project_rows(points, K, T_init)
+    uv_init, inv_init, valid_init = project_rows(points, K, T_init)
     u_init, v_init = uv_init.unbind(1)
     if point_mask is not None:
         valid_init = valid_init & point_mask
-    pixel_inside = _pixel_indices_rows(u_init, v_init, valid_init, height, width)
+    pixel, inside = _pixel_rows(u_init, v_init, valid_init, height, width)
     flow = u_init.new_zeros(B, 2, height, width)
-    zb = _zbuffer(None, inv_init, valid_init, height, width, pixel_inside, _flow_as_scratch(flow))
+    zb = _zbuffer(inv_init, pixel, inside, height, width, _flow_as_scratch(flow))
     depth = _depth_image(inv_init, zb, height, width)
 
     # Only the pixel owners are projected under T_gt, and they get a flow where they are also in
     # front of the camera there.
     owner = zb.batch * N + zb.point
-    uv_gt, _, valid_gt = _project_owner_rows(points, K, T_gt, zb.batch, owner)
+    uv_gt, _, valid_gt = project_subset_rows(points, K, T_gt, zb.batch, owner)
     has_flow = torch.nonzero(valid_gt).squeeze(1)
     owner, key = owner.index_select(0, has_flow), zb.key.index_select(0, has_flow)
     visible = torch.zeros(B * N, dtype=torch.bool, device=points.device)
@@ -308,222 +288,6 @@ def render_calibration_targets(
         depth, flow, mask.view(B, 1, height, width), uv_init.transpose(1, 2), zb.pixel, visible.view(B, N),
         zb.key, zb.point, points, K, T_gt,
     )  # fmt: skip
-
-
-def _project_rows(points: torch.Tensor, K: torch.Tensor, T: torch.Tensor):
-    """:func:`~dxq_lightning.geometry.project_points` as rows: ``uv (B, 2, N)``, ``inv_depth (B, N)``
-    and ``valid (B, N)``.
-
-    The same pinhole model (``uv = K X / Z``, invalid where ``Z <= MIN_DEPTH``, their ``uv``
-    finite). ``K [R | t]`` as one ``(B, 3, 4)`` matrix times the ``(B, 3, N)`` points, and every
-    per-point operation after it runs on contiguous rows (on strided ``(B, N, 2)`` views they take
-    ~1.5x longer); ``u`` and ``v`` land in one ``(B, 2, N)`` buffer, so no stacking copy follows.
-    A test checks it against ``project_points``.
-    """
-    P = K @ T[:, :3]  # (B, 3, 4)
-    xyz = torch.baddbmm(P[:, :, 3:], P[:, :, :3], points.transpose(1, 2))  # (B, 3, N)
-    return _divide_rows(xyz)
-
-
-def _divide_rows(xyz: torch.Tensor):
-    """``(x, y, z)`` rows ``(..., 3, M)`` -> ``uv (..., 2, M)``, ``inv_depth (..., M)``, ``valid (..., M)``."""
-    z = xyz[..., 2, :]
-    valid = z > MIN_DEPTH
-    inv = 1.0 / torch.where(valid, z, MIN_DEPTH)  # finite behind the camera
-    uv = torch.mul(xyz[..., :2, :], inv.unsqueeze(-2))
-    return uv, torch.where(valid, inv, 0.0), valid
-
-
-def _project_owner_rows(
-    points: torch.Tensor, K: torch.Tensor, T: torch.Tensor, batch: torch.Tensor, owner: torch.Tensor
-):
-    """:func:`_project_rows` of a subset: ``(M,)`` flat indices ``b * N + n`` sorted by ``batch``.
-
-    Returns ``uv (2, M)``, ``inv_depth (M,)`` and ``valid (M,)``. One product per sample on its own
-    points (the subset is sorted by sample, as the z-buffer's owner list is).
-    """
-    B, N = points.shape[:2]
-    P = K @ T[:, :3]  # (B, 3, 4)
-    chosen = points.reshape(B * N, 3).index_select(0, owner)  # (M, 3)
-    if B == 1:
-        xyz = torch.addmm(P[0, :, 3:], P[0, :, :3], chosen.T)
-    else:
-        counts = torch.bincount(batch, minlength=B).tolist()
-        parts = chosen.split(counts)
-        xyz = torch.cat([torch.addmm(P[b, :, 3:], P[b, :, :3], part.T) for b, part in enumerate(parts)], dim=1)
-    return _divide_rows(xyz)
-
-
-def _pixel_indices_rows(u: torch.Tensor, v: torch.Tensor, valid: torch.Tensor, height: int, width: int):
-    """:func:`pixel_indices` of ``uv = (u, v)`` given as ``(B, N)`` rows: ``(flat, inside)``."""
-    col, row = torch.floor(u.detach() + 0.5), torch.floor(v.detach() + 0.5)
-    # NaN compares False and +-inf fails a bound, so these tests also reject non-finite uv.
-    inside = valid & (col >= 0) & (col < width) & (row >= 0) & (row < height)
-    if col.dtype != torch.float64 and height * width > 2**24:  # keep row * W + col exact
-        col, row = col.double(), row.double()
-    flat = torch.where(inside, row * width + col, 0.0).long()
-    return flat, inside
-
-
-class DepthAndFlow(NamedTuple):
-    """A scan's sparse inverse-depth image and calibration flow (:func:`render_depth_and_flow`).
-
-    Attributes:
-        depth: ``(B, 1, H, W)`` inverse depth under ``T_init``, 0 where empty.
-        flow: ``(B, 2, H, W)`` ``uv_gt - uv_init`` of the pixel's owner, 0 outside ``mask``.
-        mask: ``(B, 1, H, W)`` bool, owned pixels whose point is in front of the camera under ``T_gt``.
-    """
-
-    depth: torch.Tensor
-    flow: torch.Tensor
-    mask: torch.Tensor
-
-
-#: Pixels of slack in the division-free pre-test of :func:`render_depth_and_flow`; the exact
-#: test on the survivors decides. Any value > 0 covers float rounding.
-_CULL_MARGIN_PX = 1.0
-
-
-@_autocast_off
-def render_depth_and_flow(
-    points: torch.Tensor,
-    K: torch.Tensor,
-    T_gt: torch.Tensor,
-    T_init: torch.Tensor,
-    height: int,
-    width: int,
-    point_mask: torch.Tensor | None = None,
-) -> DepthAndFlow:
-    """Depth image, flow and mask of full scans: the fast path of :func:`render_calibration_targets`.
-
-    The same z-buffer (largest inverse depth, ties to the lowest point index), flow and mask,
-    without the per-point outputs. A full scan has ~6x more points outside the camera view
-    than inside it, so every point first meets the four side planes of the view frustum of
-    ``T_init`` (one small matrix product, with a pixel of slack), only the survivors are
-    projected exactly, and only the pixel owners are projected under ``T_gt``. Use it where
-    only the images are needed (a full scan, :func:`calibration_flow`);
-    :func:`render_calibration_targets` gives ``uv`` of every point, which training needs.
-
-    Args: as :func:`render_calibration_targets` (points ``(B, N, 3)``, K ``(B, 3, 3)``, T_gt and
-    T_init ``(B, 4, 4)``, H, W, optional ``(B, N)`` point_mask).
-
-    Returns:
-        A :class:`DepthAndFlow` (depth ``(B, 1, H, W)``, flow ``(B, 2, H, W)``, mask ``(B, 1, H, W)``).
-    """
-    _check_scan_inputs(points, K, T_gt, T_init, point_mask)
-    B = points.shape[0]
-    P_init, P_gt = K @ T_init[:, :3], K @ T_gt[:, :3]  # (B, 3, 4) each
-    depth = points.new_zeros(B, height * width)
-    flow = points.new_zeros(B, height * width, 2)
-    mask = torch.zeros(B, height * width, dtype=torch.bool, device=points.device)
-    for b in range(B):  # full scans come one or a few at a time; per sample, no batch offsets
-        _render_one(
-            points[b], P_init[b], P_gt[b], height, width, depth[b], flow[b], mask[b],
-            None if point_mask is None else point_mask[b],
-        )  # fmt: skip
-    return DepthAndFlow(
-        depth.view(B, 1, height, width),
-        flow.view(B, height, width, 2).permute(0, 3, 1, 2),
-        mask.view(B, 1, height, width),
-    )
-
-
-def _frustum_planes(P: torch.Tensor, height: int, width: int) -> torch.Tensor:
-    """(4, 4) planes ``a . [X; 1] > 0`` inside which ``K [R | t] X`` may land in the image.
-
-    With ``(x, y, z) = P [X; 1]``, a pixel column ``floor(x / z + 0.5)`` lies in ``[0, W)`` when
-    ``-0.5 z <= x < (W - 0.5) z``; each bound gets ``_CULL_MARGIN_PX`` of slack for rounding.
-    Together the four also imply ``z > 0``.
-    """
-    lo, m = 0.5 + _CULL_MARGIN_PX, _CULL_MARGIN_PX - 0.5
-    x, y, z = P
-    return torch.stack((x + lo * z, (width + m) * z - x, y + lo * z, (height + m) * z - y))
-
-
-def _render_one(points, P_init, P_gt, height, width, depth, flow, mask, point_mask) -> None:
-    """:func:`render_depth_and_flow` for one scan ``(N, 3)``, writing into zeroed ``depth`` (HW,),
-    ``flow`` (HW, 2) and ``mask`` (HW,)."""
-    planes = _frustum_planes(P_init, height, width)
-    # (4, N) = planes . X as contiguous rows; the offsets go to the right-hand side, since a
-    # broadcast add over N rows of 4 costs more than the product itself.
-    side = planes[:, :3] @ points.T
-    bound = -planes[:, 3]
-    keep = (side[0] > bound[0]) & (side[1] > bound[1]) & (side[2] > bound[2]) & (side[3] > bound[3])
-    if point_mask is not None:
-        keep &= point_mask
-    point = torch.nonzero(keep).squeeze(1)
-    candidates = points.index_select(0, point)
-    # Exact projection, as in _project_rows: uv = (x, y) * (1 / z), on (M,) rows.
-    x, y, z = _rows(P_init, candidates)
-    inside = z > MIN_DEPTH
-    inv = 1.0 / torch.where(inside, z, torch.ones_like(z))
-    u, v = x * inv, y * inv
-    col, row = torch.floor(u.detach() + 0.5), torch.floor(v.detach() + 0.5)
-    if col.dtype != torch.float64 and height * width > 2**24:  # keep row * W + col exact
-        col, row = col.double(), row.double()
-    inside &= (col >= 0) & (col < width) & (row >= 0) & (row < height)
-    # Candidates that miss the image vote for pixel 0 with inverse depth 0 and never own it
-    # (masked below): cheaper than compacting them out.
-    key = torch.where(inside, row * width + col, 0.0).long()
-    inv = torch.where(inside, inv, 0.0)
-    size = height * width
-    scratch = _flow_as_scratch(flow)
-    owns = _nearest_per_pixel(key, inv, point, points.shape[0], size, scratch)
-    if scratch is not None:  # zeroed again before the flow is written
-        scratch.index_fill_(0, key, 0)
-    owner = torch.nonzero(owns & inside).squeeze(1)
-    key, inv = key.index_select(0, owner), inv.index_select(0, owner)
-    depth.scatter_(0, key, inv)
-
-    # Only the owners are projected under T_gt.
-    x_gt, y_gt, z_gt = _rows(P_gt, candidates.index_select(0, owner))
-    has_flow = z_gt > MIN_DEPTH  # no flow for a point behind the camera under T_gt
-    inv_gt = 1.0 / torch.where(has_flow, z_gt, torch.ones_like(z_gt))
-    du = torch.where(has_flow, x_gt * inv_gt - u.index_select(0, owner), 0.0)
-    dv = torch.where(has_flow, y_gt * inv_gt - v.index_select(0, owner), 0.0)
-    flow_flat = flow.view(-1)  # (u, v) interleaved per pixel
-    flow_flat.scatter_(0, 2 * key, du)
-    flow_flat.scatter_(0, 2 * key + 1, dv)
-    mask.scatter_(0, key, has_flow)
-
-
-def _rows(P: torch.Tensor, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """``P [X; 1]`` for ``P`` (3, 4) and points (M, 3) as three contiguous (M,) rows x, y, z.
-
-    The (3, M) product and a scalar add per row: a broadcast add over (M, 3) is slower.
-    """
-    q = P[:, :3] @ points.T
-    return q[0] + P[0, 3], q[1] + P[1, 3], q[2] + P[2, 3]
-
-
-def calibration_flow(
-    points: torch.Tensor,
-    K: torch.Tensor,
-    T_gt: torch.Tensor,
-    T_init: torch.Tensor,
-    height: int,
-    width: int,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Ground-truth calibration flow ``F_gt(p~_i) = p_i - p~_i`` (the paper's eq. 3).
-
-    The flow lives on the miscalibrated image: every pixel owned by a point when the
-    scan is projected with ``T_init`` holds ``uv_gt - uv_init`` of that point.
-
-    Args:
-        points: LiDAR points ``(B, N, 3)``.
-        K: intrinsics ``(B, 3, 3)``.
-        T_gt: true extrinsics ``(B, 4, 4)``.
-        T_init: miscalibrated extrinsics ``(B, 4, 4)``.
-        height: image height H.
-        width: image width W.
-
-    Returns:
-        - ``flow`` ``(B, 2, H, W)``: ``(du, dv)`` in pixels, 0 where the mask is False.
-        - ``mask`` ``(B, 1, H, W)`` bool: pixel owned by a point that is also in front of
-          the camera under ``T_gt``.
-    """
-    rendered = render_depth_and_flow(points, K, T_gt, T_init, height, width)
-    return rendered.flow, rendered.mask
 
 
 def gather_pixels(image: torch.Tensor, pixel: torch.Tensor) -> torch.Tensor:

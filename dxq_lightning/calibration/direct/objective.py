@@ -23,7 +23,8 @@ from dxq_lightning.calibration.direct.histogram import (
 )
 from dxq_lightning.calibration.direct.edges import edge_score_map
 from dxq_lightning.calibration.direct.gradients import image_gradients, orientation_alignment
-from dxq_lightning.calibration.direct.views import MIN_DEPTH_M, FrameView
+from dxq_lightning.calibration.direct.views import NEAR_CUT_M, FrameView
+from dxq_lightning.geometry.numpy_projection import project_numpy
 
 MEASURES = ("nid", "mi")
 BACKGROUND_STEP = 8
@@ -217,13 +218,10 @@ def _sample(points: np.ndarray, T: np.ndarray, K: np.ndarray, image: np.ndarray)
     """Project ``points (N, 3)`` through ``T``/``K`` and sample ``image`` bilinearly.
 
     Returns:
-        ``(values (M,), front (N,) bool, inside (F,) bool)``: values of the points in front
-        of the camera (``front``) that land inside the image (``inside``, among the front ones).
+        ``(values (M,), front (N,) bool, inside (F,) bool)``: values of the points beyond
+        :data:`~dxq_lightning.calibration.direct.views.NEAR_CUT_M` (``front``) that land inside
+        the image (``inside``, among the front ones).
     """
-    P = K @ T[:3]  # (3, 4) projection matrix
-    h = points @ P[:, :3].T + P[:, 3]
-    z = h[:, 2]
-    front = z > MIN_DEPTH_M
-    uv = h[front, :2] / z[front, None]
-    values, inside = sample_bilinear(image, uv)
+    uv, _, front = project_numpy(points, T, K, NEAR_CUT_M)
+    values, inside = sample_bilinear(image, uv[front])
     return values, front, inside

@@ -15,7 +15,8 @@ import itertools
 import numpy as np
 
 from dxq_lightning.calibration.direct.objective import correction_matrix
-from dxq_lightning.calibration.direct.views import MIN_DEPTH_M, FrameView, project
+from dxq_lightning.calibration.direct.views import NEAR_CUT_M, FrameView
+from dxq_lightning.geometry.numpy_projection import project_numpy
 
 
 def box_corners(centre: np.ndarray, half_widths: np.ndarray) -> np.ndarray:
@@ -43,7 +44,7 @@ def in_view_throughout(view: FrameView, corrections: np.ndarray) -> np.ndarray:
     H, W = view.pyramid[0].shape
     keep = np.ones(len(view.points), dtype=bool)
     for p in np.atleast_2d(corrections):
-        uv, z = project(view.points, view.T_start @ correction_matrix(p), view.K)
+        uv, z, _ = project_numpy(view.points, view.T_start @ correction_matrix(p), view.K)
         u, v = uv[:, 0], uv[:, 1]
-        keep &= (z > MIN_DEPTH_M) & (u >= 0) & (u < W - 1) & (v >= 0) & (v < H - 1)  # as sample_bilinear
+        keep &= (z > NEAR_CUT_M) & (u >= 0) & (u < W - 1) & (v >= 0) & (v < H - 1)  # as sample_bilinear
     return keep

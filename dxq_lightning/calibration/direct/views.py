@@ -19,9 +19,12 @@ import numpy as np
 from dxq_lightning.calibration.direct.edges import depth_edge_points, scanner_neighbours
 from dxq_lightning.calibration.direct.gradients import lidar_intensity_gradients
 from dxq_lightning.data.frame import Frame
+from dxq_lightning.geometry.numpy_projection import project_numpy
 
-MIN_DEPTH_M = 1.0
-"""Points nearer than this are dropped: a tiny pose change moves them many pixels."""
+NEAR_CUT_M = 1.0
+"""The direct method leaves out points nearer than this (metres along the optical axis): a tiny pose
+change moves them many pixels. A choice of the objective, on top of the projection's own
+:data:`~dxq_lightning.geometry.MIN_DEPTH` (0.1 m, in front of the camera at all)."""
 VIEW_MARGIN = 0.25
 """Keep points landing within this fraction of the image size outside it (the start is off)."""
 OCCLUSION_CELL_PX = 8
@@ -88,19 +91,11 @@ def grey_pyramid(image: np.ndarray, levels: int) -> list[np.ndarray]:
     return out
 
 
-def project(points: np.ndarray, T: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Pixels ``uv (N, 2)`` and depths ``z (N,)`` of ``points (N, 3)`` under ``T (4, 4)`` and ``K (3, 3)``."""
-    cam = points @ T[:3, :3].T + T[:3, 3]
-    z = cam[:, 2]
-    uv = (cam @ K.T)[:, :2] / np.maximum(z, 1e-6)[:, None]
-    return uv, z
-
-
 def _within(uv: np.ndarray, z: np.ndarray, W: int, H: int, margin_u: float, margin_v: float) -> np.ndarray:
-    """``(N,)`` bool: in front (beyond :data:`MIN_DEPTH_M`) and inside the image grown by the margins."""
+    """``(N,)`` bool: beyond :data:`NEAR_CUT_M` and inside the image grown by the margins."""
     u, v = uv[:, 0], uv[:, 1]
     in_u = (u >= -margin_u) & (u <= W - 1 + margin_u)
-    return (z > MIN_DEPTH_M) & in_u & (v >= -margin_v) & (v <= H - 1 + margin_v)
+    return (z > NEAR_CUT_M) & in_u & (v >= -margin_v) & (v <= H - 1 + margin_v)
 
 
 def visible_from_camera(uv: np.ndarray, z: np.ndarray, cell: int = OCCLUSION_CELL_PX) -> np.ndarray:
@@ -132,7 +127,7 @@ def prepare_view(frame: Frame, T_start: np.ndarray, levels: int = 4) -> FrameVie
     H, W = frame.image_size
     name = f"frame {frame.frame_id}"
     xyz = frame.points[:, :3].astype(np.float64)
-    uv, z = project(xyz, T_start, frame.K)
+    uv, z, _ = project_numpy(xyz, T_start, frame.K)
     inside = _within(uv, z, W, H, 0.0, 0.0)
     in_view = int(inside.sum())
     if in_view == 0:
