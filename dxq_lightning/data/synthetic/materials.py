@@ -11,86 +11,38 @@ reflectivity.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from dxq_lightning.data.synthetic import scene as sc
+from dxq_lightning.data.synthetic.materials_actors import car_body, car_cabin, head, person, wheel
 from dxq_lightning.data.synthetic.noise import fbm, fbm3, hash_uniform, value_noise, value_noise3
 from dxq_lightning.data.synthetic.raycast import HOLE_SEED, Surface
 from dxq_lightning.data.synthetic.scene import Scene
-
-# Material ids.
-SKY, ASPHALT, PAINT, PAVING, KERB, GRASS, DIRT, WALL, GLASS, FRAME, ROOF = range(11)
-METAL, SIGN, BARK, LEAVES, CAR_PAINT, CAR_GLASS, RUBBER, CLOTH, SKIN, LAMP, PLATE = range(11, 22)
-MATERIAL_NAMES = (
-    "sky",
-    "asphalt",
-    "paint",
-    "paving",
-    "kerb",
-    "grass",
-    "dirt",
-    "wall",
-    "glass",
-    "frame",
-    "roof",
-    "metal",
-    "sign",
-    "bark",
-    "leaves",
-    "car_paint",
-    "car_glass",
-    "rubber",
-    "cloth",
-    "skin",
-    "lamp",
-    "plate",
+from dxq_lightning.data.synthetic.shading import (
+    ASPHALT,
+    BARK,
+    DIRT,
+    FRAME,
+    GLASS,
+    GRASS,
+    KERB,
+    LEAVES,
+    METAL,
+    PAINT,
+    PAVING,
+    ROOF,
+    SIGN,
+    TRANSPARENT,
+    WALL,
+    Appearance,
+    ShadeBuffer,
+    box_half,
 )
-TRANSPARENT = (GLASS, CAR_GLASS)
-"""Materials the LiDAR mostly sees through (no return)."""
+
+__all__ = ["ASPHALT", "LEAVES", "PAINT", "TRANSPARENT", "Appearance", "appearance"]
 
 
-@dataclass
-class Appearance:
-    """Per hit point ``(M,)``.
-
-    Attributes:
-        material: uint8 material id.
-        albedo: ``(M, 3)`` float32 linear RGB.
-        reflect: float32 LiDAR reflectivity.
-        interior: float32 depth in metres of what lies behind a transparent surface
-            (a room behind a window, the seats behind a car window), 0 elsewhere.
-        mirror: float32 brightness in ``[0, 1]`` (relative to the horizon sky) of what a
-            glass surface reflects (sky, the street opposite), 0 on other materials.
-    """
-
-    material: np.ndarray
-    albedo: np.ndarray
-    reflect: np.ndarray
-    interior: np.ndarray
-    mirror: np.ndarray
-
-
-class _Out:
-    def __init__(self, m: int) -> None:
-        self.material = np.zeros(m, np.uint8)
-        self.albedo = np.zeros((m, 3), np.float32)
-        self.reflect = np.zeros(m, np.float32)
-        self.interior = np.zeros(m, np.float32)
-        self.mirror = np.zeros(m, np.float32)
-
-    def set(self, idx, material, albedo, reflect) -> None:
-        self.material[idx] = material
-        self.albedo[idx] = albedo
-        self.reflect[idx] = reflect
-
-
-def _col(x) -> np.ndarray:
-    return np.asarray(x, np.float32)[:, None]
-
-
-def _ground(scene: Scene, s: Surface, idx, fine, seed, out: _Out) -> None:
+def _ground(scene: Scene, s: Surface, idx, fine, seed, out: ShadeBuffer) -> None:
     road = scene.road
     x, y = s.uv[idx, 0], s.uv[idx, 1]
     f = fine[idx]
@@ -158,15 +110,11 @@ def _ground(scene: Scene, s: Surface, idx, fine, seed, out: _Out) -> None:
     out.set(idx, material, albedo, reflect)
 
 
-def _box_half(scene: Scene, prim: np.ndarray) -> np.ndarray:
-    return scene.boxes[prim - scene.box_offset, 3:6].astype(np.float32)
-
-
 def _sidewalk(scene, s, idx, fine, seed, out) -> None:
     prim = s.prim[idx]
     p = scene.params[prim].astype(np.float32)
     road_dir, kerb_w, tile = p[:, 0], p[:, 1], p[:, 2]
-    h = _box_half(scene, prim)
+    h = box_half(scene, prim)
     u, v = s.uv[idx, 0], s.uv[idx, 1]
     face = s.face[idx]
     top = face == 5
@@ -188,7 +136,7 @@ def _building(scene, s, idx, fine, seed, out) -> None:
     prim = s.prim[idx]
     p = scene.params[prim].astype(np.float32)
     floor_h, spacing, win_w, win_h, sill, ground_type, tseed, pattern = p.T
-    h = _box_half(scene, prim)
+    h = box_half(scene, prim)
     u, v = s.uv[idx, 0], s.uv[idx, 1]
     face = s.face[idx]
     f = fine[idx]
@@ -312,7 +260,7 @@ def _bark(scene, s, idx, fine, seed, out) -> None:
 def _sign(scene, s, idx, fine, seed, out) -> None:
     prim = s.prim[idx]
     facing = scene.params[prim, 0]
-    h = _box_half(scene, prim)
+    h = box_half(scene, prim)
     u, v = s.uv[idx, 0], s.uv[idx, 1]
     front = s.face[idx] == np.where(facing > 0, 1, 0)
     border = (u < 0.05) | (u > 2 * h[:, 1] - 0.05) | (v < 0.05) | (v > 2 * h[:, 2] - 0.05)
@@ -326,88 +274,6 @@ def _sign(scene, s, idx, fine, seed, out) -> None:
     out.set(idx, np.where(front, SIGN, METAL).astype(np.uint8), albedo, reflect)
 
 
-def _car_body(scene, s, idx, fine, seed, out) -> None:
-    prim = s.prim[idx]
-    h = _box_half(scene, prim)
-    u, v = s.uv[idx, 0], s.uv[idx, 1]
-    face = s.face[idx]
-    paint = scene.albedo[prim].astype(np.float32)
-    refl = scene.reflect[prim].astype(np.float32)
-    albedo = paint * (0.95 + 0.1 * value_noise(u * 2.0, v * 2.0, seed + 61))[:, None]
-    reflect = refl.copy()
-    material = np.full(idx.size, CAR_PAINT, np.uint8)
-    is_car = scene.params[prim, 1] > 0
-    W, H = 2 * h[:, 1], 2 * h[:, 2]
-    rear, front = face == 0, face == 1
-    fu, fv = u / np.maximum(W, 1e-3), v / np.maximum(H, 1e-3)
-    lamp = (rear | front) & (fv > 0.5) & (fv < 0.85) & ((fu < 0.22) | (fu > 0.78)) & (fu > 0.03) & (fu < 0.97)
-    plate = (rear | front) & is_car & (np.abs(fu - 0.5) < 0.12) & (fv > 0.15) & (fv < 0.38)
-    grille = front & is_car & (np.abs(fu - 0.5) < 0.22) & (fv > 0.45) & (fv < 0.75)
-    trim = (face == 2) | (face == 3)
-    trim &= (v < 0.07) | (np.abs(u - h[:, 0]) < 0.012)
-    albedo = np.where(grille[:, None] | trim[:, None], np.float32([0.03, 0.03, 0.03]), albedo)
-    reflect = np.where(grille | trim, 0.08, reflect)
-    material[grille | trim] = RUBBER
-    lamp_col = np.where(rear[:, None], np.float32([0.45, 0.02, 0.02]), np.float32([0.7, 0.7, 0.68]))
-    albedo = np.where(lamp[:, None], lamp_col, albedo)
-    reflect = np.where(lamp, np.where(rear, 0.9, 0.65), reflect)
-    material[lamp] = LAMP
-    albedo = np.where(plate[:, None], np.float32([0.75, 0.75, 0.7]), albedo)
-    reflect = np.where(plate, 0.95, reflect)
-    material[plate] = PLATE
-    out.set(idx, material, albedo, reflect)
-
-
-def _car_cabin(scene, s, idx, fine, seed, out) -> None:
-    prim = s.prim[idx]
-    h = _box_half(scene, prim)
-    u, v = s.uv[idx, 0], s.uv[idx, 1]
-    face = s.face[idx]
-    truck = scene.params[prim, 0] > 0
-    width = np.where(face < 2, 2 * h[:, 1], 2 * h[:, 0])
-    pillar = 0.09
-    glass = (face < 4) & (u > pillar) & (u < width - pillar) & (v > 0.06) & (v < 2 * h[:, 2] - 0.06)
-    glass &= ~truck | (v > h[:, 2])
-    paint = scene.albedo[prim].astype(np.float32)
-    sheen = np.clip(v / np.maximum(2 * h[:, 2], 1e-3), 0, 1)
-    glass_col = np.float32([0.03, 0.035, 0.04]) + np.float32([0.1, 0.12, 0.15]) * sheen[:, None]
-    albedo = np.where(glass[:, None], glass_col, paint)
-    reflect = np.where(glass, 0.05, scene.reflect[prim]).astype(np.float32)
-    out.set(idx, np.where(glass, CAR_GLASS, CAR_PAINT).astype(np.uint8), albedo, reflect)
-    out.interior[idx] = np.where(glass, 0.4 + 0.8 * hash_uniform(seed + 29, prim), 0.0)
-    out.mirror[idx] = np.where(glass, 0.4 + 0.5 * hash_uniform(seed + 30, prim), 0.0)
-
-
-def _wheel(scene, s, idx, fine, seed, out) -> None:
-    prim = s.prim[idx]
-    r = scene.params[prim, 0].astype(np.float32)
-    u, v = s.uv[idx, 0], s.uv[idx, 1]
-    side = (s.face[idx] == 2) | (s.face[idx] == 3)
-    rim = side & (np.hypot(u - r, v - r) < 0.55 * r)
-    albedo = np.where(rim[:, None], np.float32([0.4, 0.4, 0.42]), np.float32([0.03, 0.03, 0.03]))
-    reflect = np.where(rim, 0.3, scene.reflect[prim]).astype(np.float32)
-    out.set(idx, np.where(rim, METAL, RUBBER).astype(np.uint8), albedo, reflect)
-
-
-def _person(scene, s, idx, fine, seed, out) -> None:
-    prim = s.prim[idx]
-    v = s.uv[idx, 1]
-    height = (
-        scene.cylinders[prim - scene.cylinder_offset, 3] - scene.cylinders[prim - scene.cylinder_offset, 2]
-    )
-    legs = v < 0.45 * height.astype(np.float32)
-    trousers = hash_uniform(seed + 71, prim)[:, None] * np.float32([0.15, 0.15, 0.25]) + 0.03
-    albedo = np.where(legs[:, None], trousers, scene.albedo[prim].astype(np.float32))
-    out.set(idx, CLOTH, albedo, scene.reflect[prim].astype(np.float32))
-
-
-def _head(scene, s, idx, fine, seed, out) -> None:
-    prim = s.prim[idx]
-    hair = s.normal[idx, 2] > 0.3
-    albedo = np.where(hair[:, None], np.float32([0.05, 0.04, 0.03]), scene.albedo[prim].astype(np.float32))
-    out.set(idx, np.where(hair, CLOTH, SKIN).astype(np.uint8), albedo, scene.reflect[prim].astype(np.float32))
-
-
 _SHADERS = {
     sc.KIND_GROUND: _ground,
     sc.KIND_SIDEWALK: _sidewalk,
@@ -419,11 +285,11 @@ _SHADERS = {
     sc.KIND_SIGN: _sign,
     sc.KIND_TRUNK: _bark,
     sc.KIND_CANOPY: _foliage,
-    sc.KIND_CAR_BODY: _car_body,
-    sc.KIND_CAR_CABIN: _car_cabin,
-    sc.KIND_WHEEL: _wheel,
-    sc.KIND_PERSON: _person,
-    sc.KIND_HEAD: _head,
+    sc.KIND_CAR_BODY: car_body,
+    sc.KIND_CAR_CABIN: car_cabin,
+    sc.KIND_WHEEL: wheel,
+    sc.KIND_PERSON: person,
+    sc.KIND_HEAD: head,
     sc.KIND_CLUTTER: _plain(METAL, 1.5, 0.3, 0.2),
 }
 
@@ -440,7 +306,7 @@ def appearance(scene: Scene, surf: Surface, fine: np.ndarray) -> Appearance:
     Returns:
         :class:`Appearance`.
     """
-    out = _Out(len(surf.prim))
+    out = ShadeBuffer(len(surf.prim))
     kinds = scene.kind[surf.prim]
     seed = scene.texture_seed
     for kind, shader in _SHADERS.items():
