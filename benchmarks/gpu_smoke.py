@@ -94,10 +94,10 @@ def main(argv=None) -> int:
         num_workers=min(workers, 8), max_rotation_deg=5.0, max_translation=0.10,
     )  # fmt: skip
     L.seed_everything(0, workers=True)
-    module = DXQNetModule(
+    module = DXQNetModule.from_hparams(dict(
         size=args.size, iterations=args.iterations, depth_dilation=3, feature_loss_weight=0.5,
         pose_prior_strength=0.1, lr=args.lr, panel_every_n_steps=0,
-    )  # fmt: skip
+    ))  # fmt: skip
     timer = StepTimer()
     logger = CSVLogger(str(args.out), name="csv")
     steps_per_epoch = max(1, args.frames // (args.batch_size * args.devices))

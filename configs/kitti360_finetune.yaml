@@ -6,8 +6,9 @@
 #           --data.root /datasets/KITTI-360 --model.init_from runs/kitti_odometry/.../best.ckpt \
 #           --trainer.max_epochs 10 --test_after_fit true
 model:
+  optim:
+    lr: 3.0e-5
   init_from: null           # set to the KITTI-odometry checkpoint (required)
-  lr: 3.0e-5
 trainer:
   max_epochs: 1             # 1 or 10, as the paper
   default_root_dir: runs/kitti360_finetune

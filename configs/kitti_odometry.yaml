@@ -17,21 +17,26 @@ trainer:
   log_every_n_steps: 50
   default_root_dir: runs/kitti_odometry
 model:
-  size: paper
-  iterations: 12
-  corr: all_pairs           # on_demand: same numbers, no O((HW)^2) correlation volume
-  radius: 4
-  uncertainty: laplace
-  pose_loss: true
-  pose_solver: gauss_newton
-  flow_weight: 1.0
-  pose_weight: 10.0
-  gamma: 0.8
-  gn_iterations: 10
-  gate_threshold: 0.5
-  lr: 3.0e-5
-  weight_decay: 4.0e-4
-  pct_start: 0.05
+  network:
+    size: paper
+    iterations: 12
+    corr: all_pairs           # on_demand: same numbers, no O((HW)^2) correlation volume
+    radius: 4
+  pose_layer:
+    iterations: 10
+  inference:
+    uncertainty: laplace
+    pose_solver: gauss_newton
+    gate_threshold: 0.5
+  loss:
+    pose_loss: true
+    flow_weight: 1.0
+    geodesic_weight: 10.0
+    gamma: 0.8
+  optim:
+    lr: 3.0e-5
+    weight_decay: 4.0e-4
+    pct_start: 0.05
   panel_every_n_steps: 1000
 data:
   train:

@@ -3,8 +3,10 @@
 #
 #   dxq fit --config configs/kitti_odometry.yaml --config configs/kitti_odometry_base.yaml --data.root ...
 model:
-  uncertainty: none
-  pose_loss: false
-  pose_solver: epnp_ransac
+  inference:
+    uncertainty: none
+    pose_solver: epnp_ransac
+  loss:
+    pose_loss: false
 trainer:
   default_root_dir: runs/kitti_odometry_base

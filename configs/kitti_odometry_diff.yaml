@@ -3,8 +3,10 @@
 #
 #   dxq fit --config configs/kitti_odometry.yaml --config configs/kitti_odometry_diff.yaml --data.root ...
 model:
-  uncertainty: none
-  pose_loss: true
-  pose_solver: gauss_newton
+  inference:
+    uncertainty: none
+    pose_solver: gauss_newton
+  loss:
+    pose_loss: true
 trainer:
   default_root_dir: runs/kitti_odometry_diff

@@ -142,7 +142,7 @@ def make_trainer(max_steps: int, quick: bool) -> L.Trainer:
 def make_module(
     variant: str, s: Settings, init_from: str | None = None, lr: float | None = None
 ) -> DXQNetModule:
-    return DXQNetModule(
+    return DXQNetModule.from_hparams(dict(
         size="small",
         iterations=s.iterations,
         lr=lr or s.lr,
@@ -151,7 +151,7 @@ def make_module(
         nll_beta=1.0,  # as configs/synthetic_cpu.yaml: the plain NLL barely learns in CPU budgets
         pose_prior_strength=s.pose_prior,
         **VARIANTS[variant],
-    )
+    ))
 
 
 def seconds_per_step(s: Settings, train: list[SourceConfig], steps: int = 4) -> float:

@@ -8,6 +8,8 @@ from types import ModuleType
 
 import yaml
 
+from dxq_lightning.model.config import nested_hparams
+
 TINY_SIZE = [64, 208]
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
@@ -41,13 +43,15 @@ def tiny_config(root_dir: Path, data: dict, max_epochs: int = 1, extra_model: di
             "num_sanity_val_steps": 0,
             "gradient_clip_val": 1.0,
         },
-        "model": {
-            "size": "small",
-            "iterations": 2,
-            "lr": 2.0e-4,
-            "panel_every_n_steps": 2,
-            **(extra_model or {}),
-        },
+        # extra_model may use the flat names of earlier checkpoints: the converter nests them
+        "model": nested_hparams(
+            {
+                "network": {"size": "small", "iterations": 2},
+                "optim": {"lr": 2.0e-4},
+                "panel_every_n_steps": 2,
+                **(extra_model or {}),
+            }
+        ),
         "data": {"image_size": TINY_SIZE, "batch_size": 2, "num_workers": 0, "max_points": 3000, **data},
     }
 

@@ -47,7 +47,7 @@ def save_checkpoint(module, path):
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
     torch.manual_seed(0)
-    module = DXQNetModule(size="small", iterations=2)
+    module = DXQNetModule.from_hparams(dict(size="small", iterations=2))
     return save_checkpoint(module, tmp_path_factory.mktemp("ckpt") / "untrained.ckpt")
 
 

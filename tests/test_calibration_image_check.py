@@ -68,7 +68,7 @@ def test_swapped_samples_take_the_image_half_the_set_away():
 def image_blind_checkpoint(tmp_path_factory):
     """An untrained small model made blind to the image: zero RGB features, no image in the context."""
     torch.manual_seed(0)
-    module = DXQNetModule(size="small", iterations=2)
+    module = DXQNetModule.from_hparams(dict(size="small", iterations=2))
     with torch.no_grad():
         module.net.rgb_encoder.head.weight.zero_()
         module.net.rgb_encoder.head.bias.zero_()

@@ -149,7 +149,7 @@ def test_print_config_shows_the_paper_defaults(capsys):
         main(["fit", "--config", "configs/kitti_odometry.yaml", "--data.root", ".", "--print_config"])
     assert exit_info.value.code == 0
     config = yaml.safe_load(capsys.readouterr().out)
-    assert config["model"]["lr"] == 3.0e-5 and config["model"]["weight_decay"] == 4.0e-4
+    assert config["model"]["optim"]["lr"] == 3.0e-5 and config["model"]["optim"]["weight_decay"] == 4.0e-4
     assert config["trainer"]["devices"] == 4 and config["data"]["batch_size"] == 8
     assert config["data"]["train"]["sequences"][0] == "01" and config["data"]["test"]["sequences"] == ["00"]
 
@@ -158,7 +158,7 @@ def test_print_config_shows_the_paper_defaults(capsys):
     ("override", "message"),
     [
         (["--model.no_such_option", "1"], "no_such_option"),
-        (["--model.iterations", "many"], "model.iterations"),
+        (["--model.network.iterations", "many"], "model.network.iterations"),
         (["--data.image_size", "[100, 208]"], "data.image_size"),
         (["--data.train.root", "/no/such/kitti", "--data.train.kind", "kitti_object"], "/no/such/kitti"),
         (["--data.train.kind", "velodyne_magic"], "data.train.kind"),
@@ -187,7 +187,7 @@ def _shrunk_main_job(subcommand, tmp_path, *extra):
         "--config", "configs/synthetic_cpu.yaml",
         "--trainer.default_root_dir", str(tmp_path / "run"),
         "--trainer.enable_progress_bar", "false",
-        "--model.iterations", "2",
+        "--model.network.iterations", "2",
         "--data.train.render_size", tiny,
         "--data.val.num_frames", "2",
         "--data.val.render_size", tiny,
@@ -214,7 +214,7 @@ def test_the_main_job_config_runs_shrunk(tmp_path, capsys):
     assert "| calibrated | Mean |" in out
     assert (tmp_path / "cache" / "COMPLETE").is_file()
     hparams = yaml.safe_load(_single_run_dir(tmp_path / "run").joinpath("hparams.yaml").read_text())
-    assert hparams["pose_prior_strength"] > 0 and hparams["nll_beta"] == 1.0
+    assert hparams["pose_layer"]["prior_strength"] > 0 and hparams["loss"]["nll_beta"] == 1.0
 
 
 @pytest.mark.parametrize(

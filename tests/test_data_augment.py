@@ -150,7 +150,7 @@ def test_in_a_fit_the_network_sees_augmented_training_and_plain_validation_image
     dm = _datamodule(PhotometricAugmentation(p=1.0))
     recorder = _ImageRecorder()
     torch.manual_seed(0)
-    module = DXQNetModule(size="small", iterations=2, panel_every_n_steps=0, feature_warmup_steps=100)
+    module = DXQNetModule.from_hparams(dict(size="small", iterations=2, panel_every_n_steps=0, feature_warmup_steps=100))
     trainer = L.Trainer(
         accelerator="cpu", max_steps=2, logger=False, enable_checkpointing=False, enable_progress_bar=False,
         enable_model_summary=False, limit_val_batches=1, num_sanity_val_steps=0,

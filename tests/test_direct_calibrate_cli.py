@@ -67,7 +67,7 @@ def test_mi_without_a_checkpoint_recovers_the_rotation(synthetic_root, tmp_path,
 
 def test_dxq_then_mi_adds_a_direct_round_after_the_model(synthetic_root, tmp_path, capsys):
     torch.manual_seed(0)
-    module = DXQNetModule(size="small", iterations=2)  # untrained: this checks the plumbing
+    module = DXQNetModule.from_hparams(dict(size="small", iterations=2))  # untrained: this checks the plumbing
     ckpt = tmp_path / "untrained.ckpt"
     torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams),
                 "pytorch-lightning_version": lightning.__version__}, ckpt)  # fmt: skip

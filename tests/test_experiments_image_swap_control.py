@@ -28,7 +28,7 @@ def synthetic_samples(n: int) -> list[dict]:
 def test_control_conditions_use_the_modules_own_path():
     control = load_experiment("image_swap_control")
     torch.manual_seed(0)
-    module = DXQNetModule(size="small", iterations=2).eval()
+    module = DXQNetModule.from_hparams(dict(size="small", iterations=2)).eval()
     samples = synthetic_samples(3)
 
     calibrator = module.calibrator

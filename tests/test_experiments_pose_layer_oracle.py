@@ -28,7 +28,7 @@ def _batch(module: DXQNetModule, n: int = 3) -> dict:
 def test_network_row_is_the_modules_gated_solve_and_exact_flow_is_recovered():
     oracle = load_experiment("pose_layer_oracle")
     torch.manual_seed(0)
-    module = DXQNetModule(size="small", iterations=2, pose_prior_strength=0.5, gn_iterations=8).eval()
+    module = DXQNetModule.from_hparams(dict(size="small", iterations=2, pose_prior_strength=0.5, gn_iterations=8)).eval()
     batch = _batch(module)
     errors, initial = oracle.run_oracle(
         [batch], module.calibrator, (0.0,), (0.0, 0.5), module.pose_layer.iterations, torch.Generator().manual_seed(0)

@@ -149,7 +149,7 @@ def test_settings_come_from_a_checkpoints_hparams_with_overrides():
 def test_a_checkpoint_whose_weights_do_not_fit_its_hparams_names_the_file(tmp_path):
     from dxq_lightning.training.module import DXQNetModule
 
-    module = DXQNetModule(size="small", iterations=1)
+    module = DXQNetModule.from_hparams(dict(size="small", iterations=1))
     hparams = {**dict(module.hparams), "size": "paper"}
     path = tmp_path / "mismatch.ckpt"
     torch.save({"state_dict": module.state_dict(), "hyper_parameters": hparams}, path)

@@ -112,9 +112,9 @@ def test_flip_averaging_cancels_a_constant_horizontal_bias(batch, monkeypatch):
 def test_the_setting_travels_from_the_module_hyperparameters():
     assert CalibratorSettings().flip_averaging is False
     assert CalibratorSettings.from_hparams({"flip_averaging": 1}).flip_averaging is True
-    module = DXQNetModule(size="small", flip_averaging=True)
+    module = DXQNetModule.from_hparams(dict(size="small", flip_averaging=True))
     assert module.calibrator.settings.flip_averaging is True
-    assert DXQNetModule(size="small").calibrator.settings.flip_averaging is False
+    assert DXQNetModule.from_hparams(dict(size="small")).calibrator.settings.flip_averaging is False
 
 
 def test_fuse_flows_is_the_inverse_variance_estimate():

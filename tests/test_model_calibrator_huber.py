@@ -65,8 +65,8 @@ def test_the_huber_kernel_resists_gross_flow_errors(batch, monkeypatch):
 
 
 def test_the_module_passes_it_to_the_pose_layer_and_rejects_bad_values():
-    assert DXQNetModule(size="small").pose_layer.huber_delta is None
-    assert DXQNetModule(size="small", pose_huber_delta=2.0).pose_layer.huber_delta == 2.0
+    assert DXQNetModule.from_hparams(dict(size="small")).pose_layer.huber_delta is None
+    assert DXQNetModule.from_hparams(dict(size="small", pose_huber_delta=2.0)).pose_layer.huber_delta == 2.0
     for bad in (0.0, -1.0, math.nan):
-        with pytest.raises(ValueError, match="model.pose_huber_delta"):
-            DXQNetModule(size="small", pose_huber_delta=bad)
+        with pytest.raises(ValueError, match="huber_delta must be > 0"):
+            DXQNetModule.from_hparams(dict(size="small", pose_huber_delta=bad))

@@ -67,4 +67,4 @@ def test_each_round_removes_its_share_of_the_remaining_error(batch, monkeypatch)
 
 def test_rounds_must_be_positive():
     with pytest.raises(ValueError, match="refinement_rounds"):
-        DXQNetModule(size="small", refinement_rounds=0)
+        DXQNetModule.from_hparams(dict(size="small", refinement_rounds=0))

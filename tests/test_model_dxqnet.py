@@ -438,7 +438,7 @@ def test_depth_only_context_lets_the_image_in_through_the_correlation_alone():
             torch.testing.assert_close(flow_a, flow_b)
         else:
             assert (flow_a - flow_b).abs().max() > 1e-4
-    module = DXQNetModule(size="small", iterations=1, context_input="depth")
-    assert module.net.context_input == "depth" and module.hparams.context_input == "depth"
+    module = DXQNetModule.from_hparams(dict(size="small", iterations=1, context_input="depth"))
+    assert module.net.context_input == "depth" and module.hparams.network["context_input"] == "depth"
     with pytest.raises(ValueError, match="context_input"):
         DXQNet(size="small", context_input="rgb")

@@ -209,7 +209,7 @@ def test_notebook_runs_on_a_real_frame_with_a_dxq_fit_checkpoint(
     nb, summary, stdout = _execute(tmp_path, overrides)
     assert summary["use_real"] is True
     assert summary["frame_id"].startswith("2011_09_26_drive_unknown_sync/")
-    assert summary["gru_iterations"] == saved["hyper_parameters"]["iterations"] != 1
+    assert summary["gru_iterations"] == saved["hyper_parameters"]["network"]["iterations"] != 1
     assert summary["net_sum"] == pytest.approx(net_sum, rel=1e-9)  # the checkpoint's weights, untouched
     assert checkpoint.name in summary["model_label"]
     assert _figures(nb) == 5  # no training curve: nothing was trained

@@ -111,33 +111,33 @@ def _test_run(cfg, ckpt, root, *options):
 def test_inference_options_override_the_checkpoint(tiny_trained_run, tmp_path, capsys):
     """The checkpoint says gauss_newton / gate 0.5; the command line wins, and it shows in the results."""
     cfg, ckpt = tiny_trained_run
-    trained = torch.load(ckpt, weights_only=True)["hyper_parameters"]
+    trained = torch.load(ckpt, weights_only=True)["hyper_parameters"]["inference"]
     assert trained["pose_solver"] == "gauss_newton" and trained["gate_threshold"] == 0.5
     code, hparams, rows = _test_run(cfg, ckpt, tmp_path / "gn")
-    assert code == 0 and hparams["pose_solver"] == "gauss_newton"
+    assert code == 0 and hparams["inference"]["pose_solver"] == "gauss_newton"
     assert all(math.isfinite(float(r["rms_px"])) for r in rows)  # the gated GN reports an RMS
 
     code, hparams, rows = _test_run(
-        cfg, ckpt, tmp_path / "epnp", "--model.pose_solver", "epnp_ransac", "--model.gate_threshold", "0.3",
-        "--model.gn_iterations", "3", "--model.iterations", "1",
+        cfg, ckpt, tmp_path / "epnp", "--model.inference.pose_solver", "epnp_ransac",
+        "--model.inference.gate_threshold", "0.3", "--model.pose_layer.iterations", "3", "--model.network.iterations", "1",
     )  # fmt: skip
     capsys.readouterr()
     assert code == 0
-    assert (hparams["pose_solver"], hparams["gate_threshold"]) == ("epnp_ransac", 0.3)
-    assert (hparams["gn_iterations"], hparams["iterations"]) == (3, 1)
+    assert (hparams["inference"]["pose_solver"], hparams["inference"]["gate_threshold"]) == ("epnp_ransac", 0.3)
+    assert (hparams["pose_layer"]["iterations"], hparams["network"]["iterations"]) == (3, 1)
     assert all(not math.isfinite(float(r["rms_px"] or "nan")) for r in rows)  # EPnP has no RMS
 
 
 def test_an_inference_option_in_a_config_overrides_the_checkpoint(tiny_trained_run, tmp_path, capsys):
     cfg, ckpt = tiny_trained_run
-    extra = write_config(tmp_path / "extra.yaml", {"model": {"pose_solver": "epnp_ransac"}})
+    extra = write_config(tmp_path / "extra.yaml", {"model": {"inference": {"pose_solver": "epnp_ransac"}}})
     code, hparams, _ = _test_run(cfg, ckpt, tmp_path / "run", "--config", str(extra))
     capsys.readouterr()
-    assert code == 0 and hparams["pose_solver"] == "epnp_ransac"
+    assert code == 0 and hparams["inference"]["pose_solver"] == "epnp_ransac"
 
 
 @pytest.mark.parametrize(
-    ("option", "value"), [("--model.size", "paper"), ("--model.context_input", "depth"), ("--model.radius", "3")]
+    ("option", "value"), [("--model.network.size", "paper"), ("--model.network.context_input", "depth"), ("--model.network.radius", "3")]
 )
 def test_options_that_contradict_the_weights_are_refused(tiny_trained_run, tmp_path, capsys, option, value):
     cfg, ckpt = tiny_trained_run
@@ -150,20 +150,26 @@ def test_options_that_contradict_the_weights_are_refused(tiny_trained_run, tmp_p
 
 
 def test_merge_rules():
-    trained = {"size": "small", "size_config": None, "pose_solver": "gauss_newton", "lr": 1e-4}
-    same = merge_checkpoint_hparams(trained, {"size": "small", "size_config": {}, "lr": 3e-5}, "m.ckpt")
-    assert same == {"size": "small", "size_config": {}, "pose_solver": "gauss_newton", "lr": 3e-5}
+    trained = {
+        "network": {"size": "small", "size_config": None},
+        "inference": {"pose_solver": "gauss_newton"},
+        "optim": {"lr": 1e-4},
+    }
+    explicit = {"network": {"size": "small", "size_config": {}}, "optim": {"lr": 3e-5}}
+    same = merge_checkpoint_hparams(trained, explicit, "m.ckpt")
+    assert same == {**explicit, "inference": {"pose_solver": "gauss_newton"}}
     assert merge_checkpoint_hparams(trained, {}, "m.ckpt") == trained
     for key in WEIGHT_OPTIONS:
         with pytest.raises(ValueError, match=f"model.{key}"):
-            merge_checkpoint_hparams({**trained, key: 1}, {key: 2}, "m.ckpt")
+        section, field = key.split(".")
+            merge_checkpoint_hparams({section: {field: 1}}, {section: {field: 2}}, "m.ckpt")
 
 
 def test_init_from_another_size_is_a_config_error(tiny_trained_run, tmp_path, capsys):
     cfg, ckpt = tiny_trained_run
     root = tmp_path / "run"
     code = main(["fit", "--config", str(cfg), "--trainer.default_root_dir", str(root),
-                 "--model.init_from", str(ckpt), "--model.size", "paper"])  # fmt: skip
+                 "--model.init_from", str(ckpt), "--model.network.size", "paper"])  # fmt: skip
     err = capsys.readouterr().err
     assert code == 2 and _one_line_naming(err, ckpt) and "model.init_from" in err
     assert not root.exists()

@@ -134,7 +134,7 @@ def test_a_stored_size_is_refused_before_any_memory_is_taken(tiny_trained_run, t
     """``size_config`` claiming a network of 10^12 weights: named at once, not a MemoryError later."""
     _, ckpt = tiny_trained_run
     checkpoint = _load(ckpt)
-    checkpoint["hyper_parameters"]["size_config"] = {"hidden_dim": 10**6}
+    checkpoint["hyper_parameters"]["network"]["size_config"] = {"hidden_dim": 10**6}
     crafted = _save(checkpoint, tmp_path / "huge.ckpt")
     start = time.perf_counter()
     with pytest.raises(

@@ -22,7 +22,7 @@ def test_every_committed_checkpoint_is_small_and_loads_safely(path):
     checkpoint = torch.load(path, map_location="cpu", weights_only=True)
     assert "optimizer_states" not in checkpoint
     # what `--model.init_from` does with it: the weights fit the network its hyper-parameters describe
-    module = DXQNetModule(size=checkpoint["hyper_parameters"]["size"])
+    module = DXQNetModule.from_hparams(dict(size=checkpoint["hyper_parameters"]["size"]))
     load_network_weights(module, path)
     assert len(checkpoint["datamodule_hyper_parameters"]["image_size"]) == 2  # `dxq calibrate` reads it
 

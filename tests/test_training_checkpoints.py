@@ -21,11 +21,11 @@ def _test_rows(cfg, ckpt, root, capsys):
 def test_release_checkpoint_is_small_safe_and_tests_identically(tiny_trained_run, tmp_path, capsys):
     cfg, ckpt = tiny_trained_run
     released_path = tmp_path / "release" / "model.ckpt"
-    export_release_checkpoint(ckpt, released_path, {"gate_threshold": 0.4})
+    export_release_checkpoint(ckpt, released_path, {"inference.gate_threshold": 0.4})
     released = torch.load(released_path, map_location="cpu", weights_only=True)
     assert "optimizer_states" not in released and "loops" not in released
     assert released_path.stat().st_size < ckpt.stat().st_size
-    assert released["hyper_parameters"]["gate_threshold"] == 0.4
+    assert released["hyper_parameters"]["inference"]["gate_threshold"] == 0.4
     # the training size travels with the release (dxq calibrate runs the model at it)
     assert list(released["datamodule_hyper_parameters"]["image_size"]) == [64, 208]
     from dxq_lightning.calibration.estimate import training_image_size
@@ -49,9 +49,13 @@ def test_release_checkpoint_is_small_safe_and_tests_identically(tiny_trained_run
 def test_export_checkpoint_command(tiny_trained_run, tmp_path, capsys):
     _, ckpt = tiny_trained_run
     target = tmp_path / "out" / "release.ckpt"
-    assert main(["export-checkpoint", str(ckpt), str(target), "--set", "gate_per_axis=true"]) == 0
+    assert main(["export-checkpoint", str(ckpt), str(target), "--set", "inference.gate_per_axis=true"]) == 0
     assert "wrote" in capsys.readouterr().out
-    assert torch.load(target, weights_only=True)["hyper_parameters"]["gate_per_axis"] is True
+    assert torch.load(target, weights_only=True)["hyper_parameters"]["inference"]["gate_per_axis"] is True
+    # the flat names of earlier checkpoints still work
+    assert main(["export-checkpoint", str(ckpt), str(target), "--set", "gn_iterations=4"]) == 0
+    capsys.readouterr()
+    assert torch.load(target, weights_only=True)["hyper_parameters"]["pose_layer"]["iterations"] == 4
     assert main(["export-checkpoint", str(tmp_path / "missing.ckpt"), str(target)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "missing.ckpt" in err[0]

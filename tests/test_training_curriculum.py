@@ -40,7 +40,7 @@ def test_a_fit_draws_each_batch_within_the_range_of_its_step(tmp_path):
     recorder = _Recorder(schedule)
     torch.manual_seed(0)
     # encoder-only steps: cheap, and the schedule does not care what trains
-    module = DXQNetModule(size="small", iterations=2, panel_every_n_steps=0, feature_warmup_steps=100)
+    module = DXQNetModule.from_hparams(dict(size="small", iterations=2, panel_every_n_steps=0, feature_warmup_steps=100))
     trainer = L.Trainer(
         accelerator="cpu", max_steps=10, logger=False, enable_checkpointing=False, enable_progress_bar=False,
         enable_model_summary=False, limit_val_batches=0, default_root_dir=str(tmp_path),

@@ -10,9 +10,14 @@ import torch
 from dxq_lightning.data.dataset import CalibrationDataset, collate_calibration, render_batch_targets
 from dxq_lightning.data.synthetic import SyntheticScenes
 from dxq_lightning.geometry import calibration_error
-from dxq_lightning.training.losses import geodesic_loss
+from dxq_lightning.model import CalibratorSettings
+from dxq_lightning.model.config import NetworkConfig
 from dxq_lightning.training.checkpoints import load_network_weights
+from dxq_lightning.training.losses import geodesic_loss
 from dxq_lightning.training.module import DXQNetModule, warmup_fraction
+from dxq_lightning.training.settings import LossConfig, OptimConfig
+
+SMALL = NetworkConfig(size="small", iterations=2)
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +34,7 @@ def _prepared(module, batch):
 def test_ground_truth_flow_recovers_the_true_extrinsic(batch):
     """Oracle: feeding F_gt through the same gather + pose path must give T_gt (wiring check)."""
     torch.manual_seed(0)
-    m = DXQNetModule(size="small", iterations=2)
+    m = DXQNetModule(network=SMALL)
     b = _prepared(m, batch)
     t = b["targets"]
     sigma = torch.ones_like(t.flow)
@@ -44,7 +49,7 @@ def test_ground_truth_flow_recovers_the_true_extrinsic(batch):
 
 def test_geodesic_loss_trains_the_network_through_the_pose_layer(batch):
     torch.manual_seed(0)
-    m = DXQNetModule(size="small", iterations=2)
+    m = DXQNetModule(network=SMALL)
     b = _prepared(m, batch)
     flows, sigmas = m.net(b["image"], b["targets"].depth)
     T_pred, _, _, _ = m.solve_pose(b, flows[-1], sigmas[-1], mode="weighted")
@@ -58,12 +63,12 @@ def test_geodesic_loss_trains_the_network_through_the_pose_layer(batch):
 
 def test_gating_follows_the_uncertainty_option(batch):
     torch.manual_seed(0)
-    b = _prepared(DXQNetModule(size="small", iterations=2), batch)
+    b = _prepared(DXQNetModule(network=SMALL), batch)
     t = b["targets"]
     g = torch.Generator().manual_seed(3)
     sigma = torch.rand(t.flow.shape, generator=g) + 0.1
     for uncertainty, expected_fraction in (("laplace", 0.5), ("none", 1.0)):
-        m = DXQNetModule(size="small", iterations=2, uncertainty=uncertainty)
+        m = DXQNetModule(network=SMALL, inference=CalibratorSettings(uncertainty=uncertainty))
         _, diagnostics, _, visible = m.solve_pose(b, t.flow, sigma, mode="gated")
         kept = diagnostics["effective_points"] / visible.sum(1)
         assert torch.allclose(kept.float(), torch.full_like(kept.float(), expected_fraction), atol=0.01)
@@ -72,7 +77,7 @@ def test_gating_follows_the_uncertainty_option(batch):
 def test_inference_weighting_options(batch):
     """Per-axis gate and 1/sigma^2 weights at inference, against corrupted ground-truth flow."""
     torch.manual_seed(0)
-    b = _prepared(DXQNetModule(size="small", iterations=2), batch)
+    b = _prepared(DXQNetModule(network=SMALL), batch)
     t = b["targets"]
     g = torch.Generator().manual_seed(4)
     bad_u = torch.rand(t.mask.shape, generator=g) < 0.4
@@ -86,10 +91,10 @@ def test_inference_weighting_options(batch):
         T_pred, _, _, _ = module.solve_pose(b, flow, sigma, mode=mode)
         return calibration_error(T_pred.double(), b["T_gt"].double())["E_r"].max().item()
 
-    per_axis = DXQNetModule(size="small", iterations=2, gate_per_axis=True)
-    joint = DXQNetModule(size="small", iterations=2)
+    per_axis = DXQNetModule(network=SMALL, inference=CalibratorSettings(gate_per_axis=True))
+    joint = DXQNetModule(network=SMALL)
     assert error(per_axis) < 0.05 < error(joint)
-    weighted = DXQNetModule(size="small", iterations=2, inference_weighting="weighted")
+    weighted = DXQNetModule(network=SMALL, inference=CalibratorSettings(inference_weighting="weighted"))
     T_a, _, _, _ = weighted.solve_pose(b, flow, sigma, mode="gated")  # evaluation asks for "gated"
     T_b, _, _, _ = weighted.solve_pose(b, flow, sigma, mode="weighted")
     assert torch.equal(T_a, T_b)  # ... and gets the training weights
@@ -99,10 +104,10 @@ def test_inference_weighting_options(batch):
 @pytest.mark.parametrize(
     "variant",
     [
-        {"pose_loss": False, "uncertainty": "none", "pose_solver": "epnp_ransac"},
-        {"pose_loss": True, "uncertainty": "none"},
-        {"pose_loss": True, "uncertainty": "paper"},
-        {"pose_loss": True, "uncertainty": "laplace"},
+        ({"pose_loss": False}, {"uncertainty": "none", "pose_solver": "epnp_ransac"}),
+        ({"pose_loss": True}, {"uncertainty": "none"}),
+        ({"pose_loss": True}, {"uncertainty": "paper"}),
+        ({"pose_loss": True}, {"uncertainty": "laplace"}),
     ],
 )
 def test_every_ablation_setting_trains_and_evaluates(tmp_path, variant):
@@ -115,7 +120,11 @@ def test_every_ablation_setting_trains_and_evaluates(tmp_path, variant):
     dm = DXQDataModule(
         train=src, val=src, test=src, image_size=(64, 208), batch_size=2, num_workers=0, max_points=2000
     )
-    m = DXQNetModule(size="small", iterations=2, panel_every_n_steps=0, lr=1e-3, **variant)
+    loss, inference = variant
+    m = DXQNetModule(
+        network=SMALL, inference=CalibratorSettings(**inference), loss=LossConfig(**loss),
+        optim=OptimConfig(lr=1e-3), panel_every_n_steps=0,
+    )  # fmt: skip
     before = [p.detach().clone() for p in m.net.parameters()]
     trainer = L.Trainer(
         accelerator="cpu",
@@ -130,7 +139,7 @@ def test_every_ablation_setting_trains_and_evaluates(tmp_path, variant):
     trainer.fit(m, datamodule=dm)
     assert any(not torch.equal(a, p) for a, p in zip(before, m.net.parameters()))
     assert torch.isfinite(trainer.callback_metrics["train_loss"])
-    assert ("train_geodesic_loss" in trainer.callback_metrics) == variant["pose_loss"]
+    assert ("train_geodesic_loss" in trainer.callback_metrics) == loss["pose_loss"]
     trainer.test(m, datamodule=dm, verbose=False)
     report = m.test_report
     assert report is not None and torch.isfinite(report.calibrated["E_r"]).all()
@@ -139,16 +148,16 @@ def test_every_ablation_setting_trains_and_evaluates(tmp_path, variant):
 
 def test_init_from_copies_only_matching_network_weights(tmp_path):
     torch.manual_seed(0)
-    source = DXQNetModule(size="small", iterations=2)
+    source = DXQNetModule(network=SMALL)
     ckpt = tmp_path / "source.ckpt"
     torch.save({"state_dict": source.state_dict(), "hyper_parameters": dict(source.hparams)}, ckpt)
-    target = DXQNetModule(size="small", iterations=2, init_from=str(ckpt))
+    target = DXQNetModule(network=SMALL, init_from=str(ckpt))
     assert not torch.equal(target.net.rgb_encoder.head.weight, source.net.rgb_encoder.head.weight)
     target.setup("fit")
     for a, b in zip(source.net.state_dict().values(), target.net.state_dict().values()):
         assert torch.equal(a, b)
     with pytest.raises(ValueError, match=r"source\.ckpt: network weights do not fit this model"):
-        load_network_weights(DXQNetModule(size="paper", iterations=2), ckpt)
+        load_network_weights(DXQNetModule(network=NetworkConfig(size="paper", iterations=2)), ckpt)
     (tmp_path / "junk.ckpt").write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match=r"junk\.ckpt: not a readable PyTorch checkpoint"):
         load_network_weights(target, tmp_path / "junk.ckpt")
@@ -190,7 +199,7 @@ def test_feature_warmup_trains_only_the_encoders_then_everything(tmp_path, batch
     from dxq_lightning.data.sources import SourceConfig
 
     torch.manual_seed(0)
-    probe = DXQNetModule(size="small", iterations=2)
+    probe = DXQNetModule(network=SMALL)
     b = _prepared(probe, batch)
     with torch.no_grad():
         _, _, features = probe.net(b["image"], b["targets"].depth, return_features=True)
@@ -203,7 +212,7 @@ def test_feature_warmup_trains_only_the_encoders_then_everything(tmp_path, batch
     parts = ("rgb_encoder", "depth_encoder", "context_encoder", "update_block")
     for max_steps, changed in ((2, {"rgb_encoder", "depth_encoder"}), (3, set(parts))):
         torch.manual_seed(0)
-        m = DXQNetModule(size="small", iterations=2, panel_every_n_steps=0, lr=1e-3, feature_warmup_steps=2)
+        m = DXQNetModule(network=SMALL, panel_every_n_steps=0, optim=OptimConfig(lr=1e-3, feature_warmup_steps=2))
         before = {n: [p.detach().clone() for p in getattr(m.net, n).parameters()] for n in parts}
         trainer = L.Trainer(
             accelerator="cpu", max_steps=max_steps, logger=False, enable_checkpointing=False,
@@ -218,10 +227,10 @@ def test_feature_warmup_trains_only_the_encoders_then_everything(tmp_path, batch
         }
         assert moved == changed, (max_steps, moved)
         assert ("train_geodesic_loss" in trainer.callback_metrics) == (max_steps > 2)
-    with pytest.raises(ValueError, match="feature_warmup_steps"):
-        DXQNetModule(size="small", feature_warmup_steps=-1)
-    with pytest.raises(ValueError, match="pose_translation_weight"):
-        DXQNetModule(size="small", pose_translation_weight=-1.0)
+    with pytest.raises(ValueError, match="model.optim.feature_warmup_steps"):
+        OptimConfig(feature_warmup_steps=-1)
+    with pytest.raises(ValueError, match="model.loss.translation_weight"):
+        DXQNetModule(network=SMALL, loss={"translation_weight": -1.0})  # a checkpoint's mapping
 
 
 @pytest.mark.parametrize(("pose_loss", "translation_weight"), [(True, 1.0), (False, 1.0), (True, 4.0)])
@@ -230,13 +239,14 @@ def test_training_step_loss_is_the_hand_built_sum_of_its_terms(batch, pose_loss,
     from dxq_lightning.training.losses import feature_matching_loss, flow_loss, geodesic_loss
 
     torch.manual_seed(0)
-    m = DXQNetModule(
-        size="small", iterations=2, nll_beta=1.0, feature_loss_weight=0.5, pose_loss=pose_loss,
-        pose_weight=10.0, flow_weight=2.0, panel_every_n_steps=0, pose_translation_weight=translation_weight,
+    loss_config = LossConfig(
+        nll_beta=1.0, feature_weight=0.5, pose_loss=pose_loss, geodesic_weight=10.0, flow_weight=2.0,
+        translation_weight=translation_weight,
     )  # fmt: skip
+    m = DXQNetModule(network=SMALL, loss=loss_config, panel_every_n_steps=0)
     b = _prepared(m, batch)
     with pytest.warns(UserWarning, match="self.log"):  # no Trainer attached: logging is skipped
-        loss = m.training_step(b, 0)
+        loss = m.training_step(b, 0)["loss"]
     t = b["targets"]
     flows, sigmas, (f_depth, f_rgb) = m.net(b["image"], t.depth, return_features=True)
     loss_f, _ = flow_loss(flows, sigmas, t.flow, t.mask, gamma=0.8, uncertainty="laplace", nll_beta=1.0)

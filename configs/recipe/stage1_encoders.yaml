@@ -1,7 +1,6 @@
-# Stage 1 of the CPU training recipe (checkpoints/README.md): the two encoders alone learn to
-# match the depth image to the camera image, on the feature-matching cross-entropy.
-#
-#   dxq fit --config configs/synthetic_cpu.yaml --config configs/recipe/stage1_encoders.yaml
+# Stage 1 of the CPU training recipe (configs/recipe/recipe.yaml, docs/recipe.md): the two encoders
+# alone learn to match the depth image to the camera image, on the feature-matching cross-entropy.
+# Stacked on configs/synthetic_cpu.yaml, from scratch.
 #
 # Such a step skips the context encoder, the GRU and the pose layer (about a third of the cost
 # of a full step on the CPU), so thousands of them are affordable; the GRU of stage 2 then reads
@@ -11,22 +10,19 @@ trainer:
   max_epochs: -1
   max_steps: 2500
   val_check_interval: 256
-  default_root_dir: runs/recipe/stage1
-  logger:
-    - class_path: lightning.pytorch.loggers.TensorBoardLogger
-      init_args: {save_dir: runs/recipe/stage1}
-    - class_path: lightning.pytorch.loggers.CSVLogger
-      init_args: {save_dir: runs/recipe/stage1, name: csv}
 test_after_fit: false
 checkpoint:
   monitor: val_match_u_err
   filename: best-step{step:06d}-matchu{val_match_u_err:.2f}
 model:
-  depth_dilation: 3
-  feature_warmup_steps: 2500
-  lr: 1.0e-3
+  network:
+    depth_dilation: 3
+  inference:
+    refinement_rounds: 1          # validation as in the run (the base config now evaluates 4 rounds)
+  optim:
+    feature_warmup_steps: 2500
+    lr: 1.0e-3
   panel_every_n_steps: 0
-  refinement_rounds: 1          # validation as in the run (the base config now evaluates 4 rounds)
 data:
   train:
     kind: synthetic
@@ -36,7 +32,7 @@ data:
     scan: fov
     rig_rotation_deg: 3.0
     root: runs/recipe/data/train
-  # Stages 1-3 run at 128 x 416; configs/synthetic_cpu.yaml evaluates at the shipped model's 192 x 624.
+  # Stages 1-3 run at 128 x 416; configs/synthetic_cpu.yaml evaluates at the shipped model's 256 x 832.
   val:
     kind: synthetic
     num_frames: 16

@@ -1,9 +1,7 @@
-# Stage 3 of the CPU training recipe (checkpoints/README.md): the whole network again, with half
-# of the training samples perturbed within the small residual a first pass leaves (rotation
-# within +-1 deg per axis, translation still +-10 cm), and two rounds at evaluation.
-#
-#   dxq fit --config configs/synthetic_cpu.yaml --config configs/recipe/stage3_residual.yaml \
-#       --model.init_from STAGE2.ckpt
+# Stage 3 of the CPU training recipe (configs/recipe/recipe.yaml, docs/recipe.md): the whole network
+# again, with half of the training samples perturbed within the small residual a first pass leaves
+# (rotation within +-1 deg per axis, translation still +-10 cm), and two rounds at evaluation.
+# Stacked on configs/synthetic_cpu.yaml, from stage 2's weights.
 #
 # Why: after stage 2 the flow's errors are spatially structured, not noise: the network
 # under-predicts the depth-dependent part of the flow (parallax), which is what carries the
@@ -13,12 +11,6 @@ trainer:
   max_epochs: -1
   max_steps: 1536
   val_check_interval: 256
-  default_root_dir: runs/recipe/stage3
-  logger:
-    - class_path: lightning.pytorch.loggers.TensorBoardLogger
-      init_args: {save_dir: runs/recipe/stage3}
-    - class_path: lightning.pytorch.loggers.CSVLogger
-      init_args: {save_dir: runs/recipe/stage3, name: csv}
 test_after_fit: true
 checkpoint:
   monitor: val_E_t_mean
@@ -26,12 +18,17 @@ checkpoint:
 last_checkpoint:
   every_n_train_steps: 128
 model:
-  depth_dilation: 3
-  feature_loss_weight: 0.5
-  pose_prior_strength: 0.1
-  inference_weighting: weighted
-  refinement_rounds: 2
-  lr: 2.0e-4
+  network:
+    depth_dilation: 3
+  pose_layer:
+    prior_strength: 0.1
+  inference:
+    inference_weighting: weighted
+    refinement_rounds: 2
+  loss:
+    feature_weight: 0.5
+  optim:
+    lr: 2.0e-4
   panel_every_n_steps: 256
 data:
   train:
@@ -42,7 +39,7 @@ data:
     scan: fov
     rig_rotation_deg: 3.0
     root: runs/recipe/data/train
-  # Stages 1-3 run at 128 x 416; configs/synthetic_cpu.yaml evaluates at the shipped model's 192 x 624.
+  # Stages 1-3 run at 128 x 416; configs/synthetic_cpu.yaml evaluates at the shipped model's 256 x 832.
   val:
     kind: synthetic
     num_frames: 16

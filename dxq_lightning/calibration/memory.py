@@ -199,5 +199,5 @@ def check_batch_fits(image_size: tuple[int, int], batch_size: int, net, device: 
         raise ValueError(
             f"data.image_size {list(image_size)} at data.batch_size {batch_size}: one network pass needs about "
             f"{need / 2**30:.1f} GiB, {free / 2**30:.1f} GiB available (memory, ulimit or cgroup); lower "
-            "data.batch_size or data.image_size, or use --model.corr on_demand"
+            "data.batch_size or data.image_size, or use --model.network.corr on_demand"
         )

@@ -3,7 +3,8 @@
 ``extractor`` (encoders) -> ``corr`` (correlation pyramid) -> ``update`` (GRU and heads)
 -> ``upsample`` (convex upsampling) -> ``dxqnet`` (the composition); ``gate`` turns the
 per-point uncertainty into weights, ``gauss_newton`` and ``pnp_ransac`` turn the flow into a pose;
-``calibrator`` (:class:`DXQCalibrator`) runs them all, from an image and a scan to an extrinsic.
+``calibrator`` (:class:`DXQCalibrator`) runs them all, from an image and a scan to an extrinsic;
+``config`` (:class:`NetworkConfig`, :class:`PoseLayerConfig`) holds the settings that build them.
 """
 
 from dxq_lightning.model.corr import (
@@ -38,8 +39,10 @@ __all__ = [
     "DXQNet",
     "Encoder",
     "GaussNewtonPose",
+    "NetworkConfig",
     "NetworkSize",
     "OnDemandCorrelation",
+    "PoseLayerConfig",
     "UpdateBlock",
     "build_correlation",
     "convex_upsample",
@@ -54,4 +57,5 @@ __all__ = [
 from dxq_lightning.model.gate import weights_from_uncertainty
 from dxq_lightning.model.gauss_newton import GaussNewtonPose
 from dxq_lightning.model.pnp_ransac import solve_pnp_ransac
+from dxq_lightning.model.config import NetworkConfig, PoseLayerConfig
 from dxq_lightning.model.calibrator import CalibrationResult, CalibratorSettings, DXQCalibrator, fuse_flows, mirrored_flow

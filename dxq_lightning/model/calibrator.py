@@ -22,6 +22,7 @@ import torch
 from torch import nn
 
 from dxq_lightning.geometry import CalibrationTargets, gather_pixels, render_calibration_targets
+from dxq_lightning.model.config import NetworkConfig, PoseLayerConfig, nested_hparams
 from dxq_lightning.model.dxqnet import DXQNet
 from dxq_lightning.model.gate import weights_from_uncertainty
 from dxq_lightning.model.gauss_newton import GaussNewtonPose
@@ -31,31 +32,9 @@ __all__ = [
     "CalibrationResult",
     "CalibratorSettings",
     "DXQCalibrator",
-    "NETWORK_HPARAMS",
     "fuse_flows",
     "mirrored_flow",
 ]
-
-NETWORK_HPARAMS = (
-    "size",
-    "iterations",
-    "corr",
-    "radius",
-    "size_config",
-    "encoder_init",
-    "depth_dilation",
-    "context_input",
-)
-"""Hyper-parameters of a DXQ-Net checkpoint that are :class:`DXQNet` arguments of the same name."""
-
-POSE_LAYER_HPARAMS = {
-    "gn_iterations": "iterations",
-    "pose_prior_strength": "prior_strength",
-    "pose_prior_sigmas": "prior_sigmas",
-    "pose_huber_delta": "huber_delta",
-}
-"""Checkpoint hyper-parameter -> :class:`GaussNewtonPose` argument."""
-
 
 def mirrored_flow(flow: torch.Tensor) -> torch.Tensor:
     """A flow map predicted on left-right mirrored inputs, expressed in the unmirrored image.
@@ -134,13 +113,15 @@ class CalibratorSettings:
 
     @classmethod
     def from_hparams(cls, hparams: Mapping[str, Any], **overrides: Any) -> CalibratorSettings:
-        """The settings named in ``hparams`` (a checkpoint's ``hyper_parameters``), then ``overrides``;
-        names a checkpoint predates keep their defaults."""
+        """The ``inference`` settings of ``hparams`` (a checkpoint's ``hyper_parameters``, nested or
+        flat, :func:`~dxq_lightning.model.config.nested_hparams`), then ``overrides``; names a
+        checkpoint predates keep their defaults."""
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(overrides) - names)
         if unknown:
             raise ValueError(f"unknown calibrator settings {unknown}; known: {sorted(names)}")
-        values = {k: hparams[k] for k in names if k in hparams and hparams[k] is not None}
+        stored = nested_hparams(hparams).get("inference") or {}
+        values = {k: stored[k] for k in names if k in stored and stored[k] is not None}
         values.update(overrides)
         for flag in ("gate_per_axis", "flip_averaging"):
             if flag in values:
@@ -224,14 +205,13 @@ class DXQCalibrator(nn.Module):
     def from_hparams(cls, hparams: Mapping[str, Any], **overrides: Any) -> DXQCalibrator:
         """A calibrator with random weights built from a checkpoint's ``hyper_parameters``.
 
-        Only the names in :data:`NETWORK_HPARAMS`, :data:`POSE_LAYER_HPARAMS` and
-        :class:`CalibratorSettings` are read; the others (training settings) are ignored.
+        Only the ``network``, ``pose_layer`` and ``inference`` groups are read (nested or flat,
+        :func:`~dxq_lightning.model.config.nested_hparams`); the training settings are ignored.
         """
-        net = DXQNet(**{k: hparams[k] for k in NETWORK_HPARAMS if k in hparams})
-        layer_args = {arg: hparams[k] for k, arg in POSE_LAYER_HPARAMS.items() if k in hparams}
-        if "prior_sigmas" in layer_args:
-            layer_args["prior_sigmas"] = tuple(layer_args["prior_sigmas"])
-        return cls(net, GaussNewtonPose(**layer_args), CalibratorSettings.from_hparams(hparams, **overrides))
+        nested = nested_hparams(hparams)
+        net = NetworkConfig(**(nested.get("network") or {})).build()
+        layer = PoseLayerConfig(**(nested.get("pose_layer") or {})).build()
+        return cls(net, layer, CalibratorSettings.from_hparams(nested, **overrides))
 
     @classmethod
     def from_checkpoint(

@@ -14,6 +14,7 @@ from typing import Any
 import torch
 
 from dxq_lightning.model.checkpoint_content import check_checkpoint_content
+from dxq_lightning.model.config import NetworkConfig, PoseLayerConfig, nested_hparams
 
 __all__ = ["NETWORK_PREFIX", "check_architecture", "read_checkpoint", "read_network_state", "run_data_config"]
 
@@ -28,6 +29,10 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
             pickled objects, which could run code), cannot be read by ``torch.load``, is not a
             DXQ-Net checkpoint (no ``state_dict`` with ``net.*`` weights), or holds more than a
             resume or an inference restores (:func:`check_checkpoint_content`, a ``DataError``).
+
+    The ``hyper_parameters`` come back in the nested layout (``network``, ``pose_layer``,
+    ``inference``, ``loss``, ``optim`` ...), whichever layout the file holds
+    (:func:`~dxq_lightning.model.config.nested_hparams`).
     """
     path = Path(path)
     if path.is_dir():
@@ -56,6 +61,8 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
             f"{path}: not a DXQ-Net checkpoint (no 'state_dict' with '{NETWORK_PREFIX}*' weights)"
         )
     check_checkpoint_content(checkpoint, path)
+    if checkpoint.get("hyper_parameters"):  # the nested layout, also for an earlier flat checkpoint
+        checkpoint["hyper_parameters"] = nested_hparams(checkpoint["hyper_parameters"])
     check_architecture(checkpoint, path)
     return checkpoint
 
@@ -70,15 +77,20 @@ def check_architecture(checkpoint: dict[str, Any], path: str | Path) -> None:
         DataError: naming ``path``, the size hyper-parameters and the first weight that differs.
     """
     from dxq_lightning.data.errors import DataError
-    from dxq_lightning.model.calibrator import DXQCalibrator
 
     hparams = checkpoint.get("hyper_parameters")
     if not hparams:
         return  # nothing claims a size: the weights are checked against the caller's model
-    sizes = {k: hparams.get(k) for k in ("size", "size_config") if k in hparams}
+    nested = nested_hparams(hparams)
+    network = nested.get("network") if isinstance(nested.get("network"), dict) else {}
+    sizes = {f"network.{k}": network.get(k) for k in ("size", "size_config") if k in network}
     try:
         with torch.device("meta"):
-            expected = DXQCalibrator.from_hparams(hparams).state_dict()
+            parts = {
+                "net.": NetworkConfig(**network).build(),
+                "pose_layer.": PoseLayerConfig(**(nested.get("pose_layer") or {})).build(),
+            }
+            expected = {prefix + k: v for prefix, part in parts.items() for k, v in part.state_dict().items()}
     except Exception as err:  # noqa: BLE001 -- any constructor error is the stored values' fault
         raise DataError(
             path, f"its hyper-parameters {sizes} do not build a DXQ-Net ({type(err).__name__}: {err})"

@@ -18,6 +18,7 @@ from typing import Any
 import torch
 
 from dxq_lightning.data.errors import DataError
+from dxq_lightning.model.config import SECTIONS, nested_hparams
 
 __all__ = ["CALLBACK_PREFIXES", "CHECKPOINT_KEYS", "COUNT_BOUNDS", "check_checkpoint_content", "path_inside"]
 
@@ -60,13 +61,13 @@ CHECKPOINT_STATE_KEYS = frozenset(
     }
 )
 COUNT_BOUNDS = {
-    "iterations": (1, 1000),
-    "gn_iterations": (0, 1000),
-    "refinement_rounds": (1, 100),
-    "radius": (1, 32),
-    "depth_dilation": (1, 64),
+    "network.iterations": (1, 1000),
+    "pose_layer.iterations": (0, 1000),
+    "inference.refinement_rounds": (1, 100),
+    "network.radius": (1, 32),
+    "network.depth_dilation": (1, 64),
 }
-"""Hyper-parameters a run loops over: a value beyond these would run for hours, not calibrate better."""
+"""Hyper-parameters a run loops over (nested names): a value beyond these would run for hours, not calibrate better."""
 PATH_KEYS = ("best_model_path", "kth_best_model_path", "last_model_path")
 MAX_DEPTH = 12
 MAX_TEXT = 4096
@@ -204,6 +205,17 @@ def _check_data_sizes(data: Mapping[str, Any], path: Path) -> None:
         raise _refuse(path, f"{key}.max_points", f"({points!r}) is not a count from 1 to 10**9")
 
 
+def _leaves(hparams: Mapping[str, Any]) -> list[tuple[str, Any]]:
+    """``(name, value)`` of the top-level values and of one nested level (``"network.iterations"``)."""
+    leaves: list[tuple[str, Any]] = []
+    for k, v in hparams.items():
+        if isinstance(v, Mapping) and k in SECTIONS:
+            leaves += [(f"{k}.{field}", value) for field, value in v.items()]
+        else:
+            leaves.append((str(k), v))
+    return leaves
+
+
 def check_checkpoint_content(checkpoint: Mapping[str, Any], path: str | Path) -> None:
     """Refuse a checkpoint with anything beyond what a resume or an inference restores.
 
@@ -227,7 +239,9 @@ def check_checkpoint_content(checkpoint: Mapping[str, Any], path: str | Path) ->
         if not isinstance(hparams, Mapping):
             raise _refuse(path, name, "is not a mapping")
         _check_plain(hparams, path, name, tensors=False)
-        for k, v in hparams.items():
+        if name == "hyper_parameters":  # the nested layout, also for an earlier flat checkpoint
+            hparams = nested_hparams(hparams)
+        for k, v in _leaves(hparams):
             if isinstance(v, float) and not math.isfinite(v):
                 raise _refuse(path, f"{name}.{k}", f"is {v}")
             low, high = COUNT_BOUNDS.get(k, (None, None)) if name == "hyper_parameters" else (None, None)

@@ -163,7 +163,7 @@ class GaussNewtonPose(nn.Module):
             )
         if min_points < 3:
             raise ValueError(f"min_points must be >= 3 (6 unknowns, 2 equations per point), got {min_points}")
-        if huber_delta is not None and huber_delta <= 0:
+        if huber_delta is not None and not huber_delta > 0:  # also rejects NaN
             raise ValueError(f"huber_delta must be > 0 or None, got {huber_delta}")
         if grad_iterations is not None and not 0 <= grad_iterations <= iterations:
             raise ValueError(f"grad_iterations must be in [0, iterations], got {grad_iterations}")

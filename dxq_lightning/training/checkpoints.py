@@ -8,17 +8,17 @@ without Lightning); this module builds on it.
 from __future__ import annotations
 
 import logging
-import random
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from dxq_lightning.data.errors import DataError
-from dxq_lightning.model.checkpoint import read_checkpoint, read_network_state, run_data_config
+from dxq_lightning.model.checkpoint import read_checkpoint, run_data_config
+from dxq_lightning.model.config import SECTIONS, nested_hparams
 from dxq_lightning.safe_files import atomic_write, sigterm_as_interrupt
 from dxq_lightning.safe_yaml import load_yaml_text
+from dxq_lightning.training.resume import collect_rng_states, load_network_weights, restore_rng_states
 
 logger = logging.getLogger(__name__)
 
@@ -67,8 +67,11 @@ def export_release_checkpoint(
         source: a checkpoint written by ``dxq fit``.
         target: the file to write (its folder is created).
         hparam_updates: hyper-parameters to set in the copy, e.g. inference settings such as
-            ``{"pose_prior_strength": 0.1}``; unknown names or values the module does not
-            accept raise ``ValueError``.
+            ``{"inference.refinement_rounds": 2}`` (dotted names of the nested groups; the flat
+            names of earlier checkpoints, ``{"pose_prior_strength": 0.1}``, are read too); unknown
+            names or values the module does not accept raise ``ValueError``.
+
+    The copy's ``hyper_parameters`` are in the nested layout, whichever layout ``source`` holds.
 
     Returns:
         The written dictionary.
@@ -84,10 +87,15 @@ def export_release_checkpoint(
         recorded = {k: data[k] for k in RELEASE_DATA_KEYS if k in data}
         if recorded:
             released["datamodule_hyper_parameters"] = recorded
-    hparams = dict(released.get("hyper_parameters", {}))
+    hparams = nested_hparams(released.get("hyper_parameters", {}))  # a flat (earlier) checkpoint too
     check_hyper_parameters(hparams, str(source))
-    check_hyper_parameters(hparam_updates or {}, "--set")
-    hparams.update(hparam_updates or {})
+    updates = nested_hparams(hparam_updates or {})
+    check_hyper_parameters(updates, "--set")
+    for name, value in updates.items():
+        if name in SECTIONS and isinstance(hparams.get(name), dict):
+            hparams[name] = {**hparams[name], **value}
+        else:
+            hparams[name] = value
     hparams["init_from"] = None  # the weights are in the file; the training run's source may not exist
     released["hyper_parameters"] = hparams
     target = Path(target)
@@ -144,46 +152,3 @@ def export_main(argv: list[str] | None = None) -> int:
     size_mb = args.target.stat().st_size / 1e6
     sys.stdout.write(f"wrote {args.target} ({size_mb:.1f} MB, step {released.get('global_step', '?')})\n")
     return 0
-
-
-def collect_rng_states() -> dict[str, Any]:
-    """States of Python's, NumPy's and torch's (CPU and CUDA) global random generators."""
-    # Plain types and tensors only, so that checkpoints still load with weights_only=True.
-    kind, keys, pos, has_gauss, cached = np.random.get_state()
-    states: dict[str, Any] = {
-        "python": random.getstate(),
-        "numpy": (kind, torch.from_numpy(keys.astype(np.int64)), int(pos), int(has_gauss), float(cached)),
-        "torch": torch.get_rng_state(),
-    }
-    if torch.cuda.is_available():
-        states["torch_cuda"] = torch.cuda.get_rng_state_all()
-    return states
-
-
-def restore_rng_states(states: dict[str, Any]) -> None:
-    """Inverse of :func:`collect_rng_states`."""
-    random.setstate(states["python"])
-    kind, keys, pos, has_gauss, cached = states["numpy"]
-    np.random.set_state((kind, keys.numpy().astype(np.uint32), pos, has_gauss, cached))
-    torch.set_rng_state(states["torch"])
-    if "torch_cuda" in states and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(states["torch_cuda"])
-
-
-def load_network_weights(module, checkpoint: str | Path) -> None:
-    """Copy the network weights of a DXQ-Net checkpoint into ``module`` (no optimizer state).
-
-    Raises:
-        ValueError: the file is missing, is not a DXQ-Net checkpoint, or its network has
-            other shapes (a different ``size``/``size_config``).
-    """
-    state = read_network_state(checkpoint)
-    try:
-        module.net.load_state_dict(state, strict=True)
-    except RuntimeError as err:
-        first = str(err).splitlines()[1:2] or [str(err)]
-        raise ValueError(
-            f"{checkpoint}: network weights do not fit this model ({first[0].strip()}); "
-            "was it trained with another model.size / model.size_config?"
-        ) from None
-    logger.info("initialised the network from %s", checkpoint)

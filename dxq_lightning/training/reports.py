@@ -1,4 +1,4 @@
-"""Test reports (paper-format tables, per-frame CSV, uncertainty fit) and image panels."""
+"""Test reports: paper-format tables, per-frame CSV, uncertainty fit (the training panel is in ``probes``)."""
 
 from __future__ import annotations
 
@@ -9,12 +9,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from dxq_lightning.geometry import ERROR_KEYS
 from dxq_lightning.training.metrics import format_table
-from dxq_lightning.calibration.visualize import label, overlay_points, stack_panels
 
 DIAGNOSTIC_COLUMNS = ("rms_px", "effective_points", "ok")
 
@@ -92,41 +90,3 @@ def _num_value(v: Any) -> float | None:
 def _num(v: Any, fmt: str = ".3f") -> str:
     value = _num_value(v)
     return "n/a" if value is None or isinstance(value, list) else format(value, fmt)
-
-
-def calibration_panel(
-    batch: dict[str, Any], b: int, uv_pred: torch.Tensor, sigma_pts: torch.Tensor, visible: torch.Tensor
-) -> np.ndarray:
-    """Four rows: miscalibrated, predicted and ground-truth projections, and the uncertainty.
-
-    Args:
-        batch: a batch after ``on_after_batch_transfer`` (holds ``targets``).
-        b: which sample of the batch.
-        uv_pred: ``(N, 2)`` pixels of the points under the predicted extrinsic.
-        sigma_pts: ``(N,)`` per-point uncertainty (sigma in pixels).
-        visible: ``(N,)`` bool, points that own a pixel in the miscalibrated depth image.
-
-    Returns:
-        ``(4 H, W, 3)`` uint8 RGB.
-    """
-    t = batch["targets"]
-    image = (batch["image"][b].permute(1, 2, 0).detach().cpu().float().numpy() * 255).astype(np.uint8)
-    mask = batch["point_mask"][b].cpu().numpy()
-    points = batch["points"][b].detach().cpu().double()
-    T_gt = batch["T_gt"][b].detach().cpu().double()
-    # Colour by the true inverse depth in every row, so the rows differ only in position.
-    inv_depth = (1.0 / (points @ T_gt[:3, :3].T + T_gt[:3, 3])[:, 2].clamp(min=0.1)).numpy()
-    vis = visible.cpu().numpy()
-    vmin, vmax = float(np.percentile(inv_depth[mask], 2)), float(np.percentile(inv_depth[mask], 98))
-
-    def draw(uv: torch.Tensor, values: np.ndarray, keep: np.ndarray, text: str, **kw) -> np.ndarray:
-        uv_np = uv.detach().cpu().double().numpy()[keep]
-        return label(overlay_points(image, uv_np, values[keep], **kw), text)
-
-    rows = [
-        draw(t.uv_init[b], inv_depth, mask, "miscalibrated (T_init)", vmin=vmin, vmax=vmax),
-        draw(uv_pred, inv_depth, mask, "predicted (T_pred)", vmin=vmin, vmax=vmax),
-        draw(t.uv_gt[b], inv_depth, mask, "ground truth (T_gt)", vmin=vmin, vmax=vmax),
-        draw(t.uv_init[b], sigma_pts.detach().cpu().double().numpy(), vis, "uncertainty sigma (red = high)"),
-    ]
-    return stack_panels(rows)

@@ -1,8 +1,6 @@
-# Stage 5 of the CPU training recipe (checkpoints/README.md): the whole network at 192 x 624
-# (1.5x the main job's linear size), from the stage-3 weights.
-#
-#   dxq fit --config configs/synthetic_cpu.yaml --config configs/recipe/stage5_resolution.yaml \
-#       --model.init_from STAGE3.ckpt
+# Stage 4 of the CPU training recipe (configs/recipe/recipe.yaml, docs/recipe.md): the whole network
+# at 192 x 624 (1.5x the linear size of stages 1-3), from stage 3's weights. Stacked on
+# configs/synthetic_cpu.yaml; stages 5-10 stack on this file too.
 #
 # Why: the translation lives in the parallax, the depth-dependent part of the flow, and at
 # 128 x 416 (f = 241 px) a 5 cm lateral shift moves a point at 5 m by 2.4 px and one at 30 m by
@@ -15,12 +13,6 @@ trainer:
   max_epochs: -1
   max_steps: 640
   val_check_interval: 128
-  default_root_dir: runs/recipe/stage5
-  logger:
-    - class_path: lightning.pytorch.loggers.TensorBoardLogger
-      init_args: {save_dir: runs/recipe/stage5}
-    - class_path: lightning.pytorch.loggers.CSVLogger
-      init_args: {save_dir: runs/recipe/stage5, name: csv}
 test_after_fit: true
 checkpoint:
   monitor: val_E_t_mean
@@ -28,12 +20,17 @@ checkpoint:
 last_checkpoint:
   every_n_train_steps: 64
 model:
-  depth_dilation: 3
-  feature_loss_weight: 0.5
-  pose_prior_strength: 0.1
-  inference_weighting: weighted
-  refinement_rounds: 2
-  lr: 2.0e-4
+  network:
+    depth_dilation: 3
+  pose_layer:
+    prior_strength: 0.1
+  inference:
+    inference_weighting: weighted
+    refinement_rounds: 2
+  loss:
+    feature_weight: 0.5
+  optim:
+    lr: 2.0e-4
   panel_every_n_steps: 256
 data:
   train:

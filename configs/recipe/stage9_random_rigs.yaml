@@ -1,10 +1,7 @@
-# Stage 12 of the CPU training recipe (checkpoints/README.md): the shipped model's settings on
-# randomized rigs, each image whole at its own camera's aspect, from the shipped weights.
-# Stacked on stage 5's, stage 8's and stage 11's configs:
-#
-#   dxq fit --config configs/synthetic_cpu.yaml --config configs/recipe/stage5_resolution.yaml \
-#       --config configs/recipe/stage8_resolution256.yaml --config configs/recipe/stage11_pose_weight.yaml \
-#       --config configs/recipe/stage12_random_rigs.yaml --model.init_from checkpoints/dxq_small_synthetic.ckpt
+# Stage 9 of the CPU training recipe (configs/recipe/recipe.yaml, docs/recipe.md): the shipped model's
+# settings on randomized rigs, each image whole at its own camera's aspect, from stage 8's weights
+# (checkpoints/dxq_small_synthetic.ckpt). Stacked on stage 4's, stage 7's and stage 8's configs. Its
+# export is checkpoints/dxq_small_anyrig.ckpt.
 #
 # Why: the shipped model learnt one rig (a KITTI-like camera, an HDL-64E, one mount) and on the
 # rigs of other datasets it moves the extrinsic by metres. Here every training scene draws its own
@@ -16,15 +13,11 @@
 trainer:
   max_steps: 384
   val_check_interval: 128
-  default_root_dir: runs/recipe/stage12
-  logger:
-    - class_path: lightning.pytorch.loggers.TensorBoardLogger
-      init_args: {save_dir: runs/recipe/stage12}
-    - class_path: lightning.pytorch.loggers.CSVLogger
-      init_args: {save_dir: runs/recipe/stage12, name: csv}
 model:
-  lr: 2.0e-4
-  pose_weight: 40.0
+  loss:
+    geodesic_weight: 40.0
+  optim:
+    lr: 2.0e-4
 data:
   pixel_budget: 212992          # 256 x 832; every image at its own aspect
   train:

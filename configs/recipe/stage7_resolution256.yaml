@@ -1,27 +1,19 @@
-# Stage 8 of the CPU training recipe (checkpoints/README.md): stage 5's settings at 256 x 832
-# (4/3 of stage 5's linear size), stacked on stage 5's config, from stage 7's weights.
+# Stage 7 of the CPU training recipe (configs/recipe/recipe.yaml, docs/recipe.md): stage 4's settings
+# at 256 x 832 (4/3 of stage 4's linear size), stacked on stage 4's config, from stage 6's weights.
 #
-#   dxq fit --config configs/synthetic_cpu.yaml --config configs/recipe/stage5_resolution.yaml \
-#       --config configs/recipe/stage8_resolution256.yaml --model.init_from STAGE7.ckpt
-#
-# Why: after stage 7 the lateral translation (E_y, 3.5 of 5.5 cm) is the error left, and it is not
+# Why: after stage 6 the lateral translation (E_y, 3.5 of 5.5 cm) is the error left, and it is not
 # the pose prior's doing (without the prior E_y is 3.41 cm, E_t worse). The lateral shift shows only
 # in the parallax, the depth-dependent part of the horizontal flow, and the one stage that moved E_y
-# was stage 5's step from 128 x 416 to 192 x 624 (5.2 -> 4.4 cm); stages 6 and 7 at that size did
+# was stage 4's step from 128 x 416 to 192 x 624 (5.2 -> 4.4 cm); stages 5 and 6 at that size did
 # not. At 256 x 832 a 5 cm lateral shift moves a point at 10 m by about 2.4 px instead of 1.8 px,
 # and a 1/8-resolution cell covers 3/4 of the scene it did. About 1.8x the cost of a step.
-# The first 1,024 scenes of stages 5-7 (seed 100), rendered at this size; validation and test too.
+# The first 1,024 scenes of stages 4-6 (seed 100), rendered at this size; validation and test too.
 trainer:
   max_steps: 384
   val_check_interval: 128
-  default_root_dir: runs/recipe/stage8
-  logger:
-    - class_path: lightning.pytorch.loggers.TensorBoardLogger
-      init_args: {save_dir: runs/recipe/stage8}
-    - class_path: lightning.pytorch.loggers.CSVLogger
-      init_args: {save_dir: runs/recipe/stage8, name: csv}
 model:
-  lr: 1.0e-4
+  optim:
+    lr: 1.0e-4
 data:
   train:
     kind: synthetic

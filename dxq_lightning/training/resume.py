@@ -1,0 +1,64 @@
+"""Exact resume and fine-tuning: the random generators' states and a checkpoint's network weights.
+
+Both are what :class:`~dxq_lightning.training.DXQNetModule` itself needs; the release of a
+checkpoint (``dxq export-checkpoint``) is in :mod:`dxq_lightning.training.checkpoints`.
+"""
+
+from __future__ import annotations
+
+import logging
+import random
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from dxq_lightning.model.checkpoint import read_network_state
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["collect_rng_states", "load_network_weights", "restore_rng_states"]
+
+
+def collect_rng_states() -> dict[str, Any]:
+    """States of Python's, NumPy's and torch's (CPU and CUDA) global random generators."""
+    # Plain types and tensors only, so that checkpoints still load with weights_only=True.
+    kind, keys, pos, has_gauss, cached = np.random.get_state()
+    states: dict[str, Any] = {
+        "python": random.getstate(),
+        "numpy": (kind, torch.from_numpy(keys.astype(np.int64)), int(pos), int(has_gauss), float(cached)),
+        "torch": torch.get_rng_state(),
+    }
+    if torch.cuda.is_available():
+        states["torch_cuda"] = torch.cuda.get_rng_state_all()
+    return states
+
+
+def restore_rng_states(states: dict[str, Any]) -> None:
+    """Inverse of :func:`collect_rng_states`."""
+    random.setstate(states["python"])
+    kind, keys, pos, has_gauss, cached = states["numpy"]
+    np.random.set_state((kind, keys.numpy().astype(np.uint32), pos, has_gauss, cached))
+    torch.set_rng_state(states["torch"])
+    if "torch_cuda" in states and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(states["torch_cuda"])
+
+
+def load_network_weights(module, checkpoint: str | Path) -> None:
+    """Copy the network weights of a DXQ-Net checkpoint into ``module`` (no optimizer state).
+
+    Raises:
+        ValueError: the file is missing, is not a DXQ-Net checkpoint, or its network has
+            other shapes (a different ``size``/``size_config``).
+    """
+    state = read_network_state(checkpoint)
+    try:
+        module.net.load_state_dict(state, strict=True)
+    except RuntimeError as err:
+        first = str(err).splitlines()[1:2] or [str(err)]
+        raise ValueError(
+            f"{checkpoint}: network weights do not fit this model ({first[0].strip()}); "
+            "was it trained with another model.size / model.size_config?"
+        ) from None
+    logger.info("initialised the network from %s", checkpoint)
