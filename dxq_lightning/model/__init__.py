@@ -2,8 +2,10 @@
 
 ``extractor`` (encoders) -> ``corr`` (correlation pyramid) -> ``update`` (GRU and heads)
 -> ``upsample`` (convex upsampling) -> ``dxqnet`` (the composition); ``gate`` turns the
-per-point uncertainty into weights, ``gauss_newton`` and ``pnp_ransac`` turn the flow into a pose;
-``calibrator`` (:class:`DXQCalibrator`) runs them all, from an image and a scan to an extrinsic;
+per-point uncertainty into weights, ``gauss_newton`` (with ``pose_problem``, ``pose_jacobian`` and
+``pose_diagnostics``) and ``pnp_ransac`` turn the flow into a pose; ``calibrator``
+(:class:`DXQCalibrator`) runs them all, from an image and a scan to an extrinsic, with its
+``calibrator_settings``, ``calibration_result`` and ``flip_averaging``;
 ``config`` (:class:`NetworkConfig`, :class:`PoseLayerConfig`) holds the settings that build them.
 """
 

@@ -8,22 +8,29 @@ inverse-depth image through ``T_init`` -> :class:`~dxq_lightning.model.DXQNet` (
 re-rendered through the last estimate. It needs no ground truth and no Lightning; the training
 module (:class:`~dxq_lightning.training.DXQNetModule`) wraps the same object, so ``dxq test``,
 ``dxq calibrate``, the benchmarks and the notebook all run this code.
+
+Its settings are a :class:`~dxq_lightning.model.CalibratorSettings`
+(:mod:`~dxq_lightning.model.calibrator_settings`), its result a
+:class:`~dxq_lightning.model.CalibrationResult` (:mod:`~dxq_lightning.model.calibration_result`), the
+flip averaging's two helpers are in :mod:`~dxq_lightning.model.flip_averaging`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import torch
 from torch import nn
 
 from dxq_lightning.geometry import CalibrationTargets, gather_pixels, render_calibration_targets
 from dxq_lightning.model.config import NetworkConfig, PoseLayerConfig, nested_hparams
+from dxq_lightning.model.calibration_result import CalibrationResult
+from dxq_lightning.model.calibrator_settings import CalibratorSettings
 from dxq_lightning.model.dxqnet import DXQNet
+from dxq_lightning.model.flip_averaging import fuse_flows, mirrored_flow
 from dxq_lightning.model.gate import weights_from_uncertainty
 from dxq_lightning.model.gauss_newton import GaussNewtonPose
 from dxq_lightning.model.pnp_ransac import solve_pnp_ransac
@@ -35,144 +42,6 @@ __all__ = [
     "fuse_flows",
     "mirrored_flow",
 ]
-
-def mirrored_flow(flow: torch.Tensor) -> torch.Tensor:
-    """A flow map predicted on left-right mirrored inputs, expressed in the unmirrored image.
-
-    Mirroring maps column ``x`` to ``W - 1 - x`` and a horizontal displacement ``u`` to ``-u``; the
-    vertical component is unchanged. Its own inverse. (An uncertainty map mirrors back with a plain
-    ``flip(-1)``: it has no sign.)
-
-    Args:
-        flow: ``(B, 2, H, W)`` flow ``(u, v)`` in pixels, on the mirrored image's pixel grid.
-
-    Returns:
-        ``(B, 2, H, W)`` the same flow on the original grid.
-    """
-    flow = flow.flip(-1)
-    return torch.cat([-flow[:, :1], flow[:, 1:]], dim=1)
-
-
-def fuse_flows(
-    flow_a: torch.Tensor, sigma_a: torch.Tensor, flow_b: torch.Tensor, sigma_b: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Two flow estimates of the same pixels combined per component by inverse variance.
-
-    ``flow = (w_a flow_a + w_b flow_b) / (w_a + w_b)`` with ``w = 1 / sigma^2``, and
-    ``sigma = (w_a + w_b)^(-1/2)``: the estimate the pose layer's ``1 / sigma^2`` weights would make
-    of two independent Gaussian measurements. Equal sigmas give the plain mean.
-
-    Args:
-        flow_a, sigma_a, flow_b, sigma_b: ``(B, 2, H, W)`` flows (pixels) and their sigma (> 0).
-
-    Returns:
-        ``(flow, sigma)`` each ``(B, 2, H, W)``.
-    """
-    w_a, w_b = sigma_a.pow(-2), sigma_b.pow(-2)
-    total = w_a + w_b
-    return (w_a * flow_a + w_b * flow_b) / total, total.rsqrt()
-
-
-@dataclass(frozen=True)
-class CalibratorSettings:
-    """How the correspondences become a pose (the inference settings of a checkpoint).
-
-    Attributes:
-        pose_solver: ``"gauss_newton"`` (weighted by the gate) or ``"epnp_ransac"`` (CFNet, unweighted).
-        uncertainty: the training's uncertainty term; ``"none"`` means the network's sigma is
-            untrained, so every visible point gets weight 1.
-        gate_threshold: the gate on the normalised uncertainty (paper: 0.5).
-        gate_normalisation: ``"rank"`` or ``"minmax"`` (:func:`weights_from_uncertainty`).
-        gate_per_axis: gate each flow component on its own sigma.
-        inference_weighting: ``"gated"`` (the paper's hard gate) or ``"weighted"`` (``1 / sigma^2``,
-            as in training).
-        ransac_reprojection_px: EPnP-RANSAC inlier threshold in pixels.
-        refinement_rounds: rounds; round ``k > 1`` re-renders through round ``k - 1``'s estimate.
-        flip_averaging: run the network a second time on the mirrored image and depth image (left
-            to right) and fuse the two flows by their uncertainty (:func:`mirrored_flow`,
-            :func:`fuse_flows`); twice the network's cost (not in the paper).
-    """
-
-    pose_solver: Literal["gauss_newton", "epnp_ransac"] = "gauss_newton"
-    uncertainty: Literal["laplace", "paper", "none"] = "laplace"
-    gate_threshold: float = 0.5
-    gate_normalisation: Literal["rank", "minmax"] = "rank"
-    gate_per_axis: bool = False
-    inference_weighting: Literal["gated", "weighted"] = "gated"
-    ransac_reprojection_px: float = 3.0
-    refinement_rounds: int = 1
-    flip_averaging: bool = False
-
-    def __post_init__(self) -> None:
-        if self.pose_solver not in ("gauss_newton", "epnp_ransac"):
-            raise ValueError(f"pose_solver must be 'gauss_newton' or 'epnp_ransac', got {self.pose_solver!r}")
-        if self.inference_weighting not in ("gated", "weighted"):
-            raise ValueError(f"inference_weighting must be 'gated' or 'weighted', got {self.inference_weighting!r}")
-        if int(self.refinement_rounds) < 1:
-            raise ValueError(f"refinement_rounds must be >= 1, got {self.refinement_rounds}")
-
-    @classmethod
-    def from_hparams(cls, hparams: Mapping[str, Any], **overrides: Any) -> CalibratorSettings:
-        """The ``inference`` settings of ``hparams`` (a checkpoint's ``hyper_parameters``, nested or
-        flat, :func:`~dxq_lightning.model.config.nested_hparams`), then ``overrides``; names a
-        checkpoint predates keep their defaults."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(overrides) - names)
-        if unknown:
-            raise ValueError(f"unknown calibrator settings {unknown}; known: {sorted(names)}")
-        stored = nested_hparams(hparams).get("inference") or {}
-        values = {k: stored[k] for k in names if k in stored and stored[k] is not None}
-        values.update(overrides)
-        for flag in ("gate_per_axis", "flip_averaging"):
-            if flag in values:
-                values[flag] = bool(values[flag])
-        return cls(**values)
-
-
-@dataclass
-class CalibrationResult:
-    """What :meth:`DXQCalibrator.forward` returns.
-
-    ``T_pred`` and ``diagnostics`` are the last round's; the per-point fields are round 1's,
-    whose pixels are those of the caller's ``T_init`` (so they can be compared with the input).
-
-    Attributes:
-        T_pred: ``(B, 4, 4)`` the estimated extrinsic (LiDAR to camera).
-        T_init: ``(B, 4, 4)`` the extrinsic the first round started from.
-        uv_init: ``(B, N, 2)`` the points' pixels under ``T_init``.
-        corrected: ``(B, N, 2)`` the flow-corrected pixels ``p_hat = uv_init + flow``.
-        flow: ``(B, N, 2)`` the network's flow at the points (pixels).
-        sigma: ``(B, N, 2)`` its uncertainty at the points (pixels).
-        visible: ``(B, N)`` bool, points that own their pixel (the pose layer's candidates).
-        weights: ``(B, N)`` or ``(B, N, 2)`` the pose layer's weights (0: unused).
-        kept: ``(B, N)`` bool, the points the uncertainty gate keeps (either component with a
-            per-axis gate), whatever ``inference_weighting`` is.
-        kept_points: ``(B,)`` number of kept points.
-        mean_sigma_kept: ``(B,)`` mean sigma (pixels) of the kept points.
-        diagnostics: ``(B,)`` tensors ``rms_px`` (NaN for EPnP), ``effective_points`` (the RANSAC
-            inlier count for EPnP), ``ok`` and, for Gauss-Newton, ``condition``.
-        flow_map: ``(B, 2, H, W)`` the network's last flow (round 1; with ``flip_averaging``, fused).
-        sigma_map: ``(B, 2, H, W)`` its uncertainty (round 1).
-        rounds: ``[(B, 4, 4)]`` the estimate after each round.
-        features: ``(f_depth, f_rgb)`` each ``(B, C, H/8, W/8)`` (round 1), with ``return_features``.
-    """
-
-    T_pred: torch.Tensor
-    T_init: torch.Tensor
-    uv_init: torch.Tensor
-    corrected: torch.Tensor
-    flow: torch.Tensor
-    sigma: torch.Tensor
-    visible: torch.Tensor
-    weights: torch.Tensor
-    kept: torch.Tensor
-    kept_points: torch.Tensor
-    mean_sigma_kept: torch.Tensor
-    diagnostics: dict[str, torch.Tensor]
-    flow_map: torch.Tensor
-    sigma_map: torch.Tensor
-    rounds: list[torch.Tensor] = field(default_factory=list)
-    features: tuple[torch.Tensor, torch.Tensor] | None = None
 
 
 class DXQCalibrator(nn.Module):
