@@ -11,7 +11,7 @@ import yaml
 from test_calibration_cli import checkpoint, write_rig  # noqa: F401 -- checkpoint is a fixture
 
 from dxq_lightning.calibration import CalibrateError, CalibrationRun, calibrate
-from dxq_lightning.calibration.cli import calibrate_main
+from dxq_lightning.cli.calibrate import calibrate_main
 
 SMALL = {"image_size": (64, 208), "max_points": 3000, "overlays": 0, "progress": False, "image_check_frames": 0,
          "start_check": False}  # an untrained model: the checks off, so the verdict is uncertain, not failed
@@ -35,7 +35,7 @@ def test_a_drive_folder_calibrates_like_the_root_with_date_and_drive(checkpoint,
     assert all(p.is_file() for p in run.paths)
     with (tmp_path / "lib" / "frames.csv").open() as f:
         assert [r["frame_id"] for r in csv.DictReader(f)] == [r["frame_id"] for r in run.rows]
-    assert run.summary["kind"] == "kitti_raw" and run.summary["frames_total"] == 3
+    assert run.summary.kind == "kitti_raw" and run.summary.frames_total == 3
 
     # the command line with the dataset root and the date and drive spelt out: the same answer
     argv = ["--ckpt", str(checkpoint), "--data", str(data_root / "kitti_raw"), "--date", "2011_09_26",
@@ -52,7 +52,7 @@ def test_warnings_go_to_the_callback_and_bad_options_raise(checkpoint, tmp_path)
     rig = write_rig(tmp_path / "rig", n=3, behind=(1,))  # frame 1's points are behind the camera
     warnings: list[str] = []
     run = calibrate(rig, tmp_path / "out", checkpoint, min_points=200, warn=warnings.append, **SMALL)
-    assert run.summary["kind"] == "folder" and run.summary["frames_total"] == 3
+    assert run.summary.kind == "folder" and run.summary.frames_total == 3
     assert [r["status"] for r in run.rows].count("skipped") == 1
     assert len(warnings) == 1 and "000001.bin" in warnings[0] and "skipped" in warnings[0]
     with pytest.raises(CalibrateError, match="--iterations 0: must be >= 1"):

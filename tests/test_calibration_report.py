@@ -17,6 +17,7 @@ from dxq_lightning.calibration.edge_view import (
 from dxq_lightning.calibration.frame_drawing import FrameDrawing
 from dxq_lightning.calibration.overlay import depth_bar, depth_overlay, overlay_figure
 from dxq_lightning.calibration.report import write_report
+from dxq_lightning.calibration.summary import CalibrationSummary, PoseSummary, RoundSummary
 from dxq_lightning.calibration.verdict_banner import verdict_banner
 from dxq_lightning.calibration.visualize import BAR_HEIGHT, BAR_RAMP_ROWS, DEPTH_COLORMAP, depth_range
 from dxq_lightning.calibration.zoom_crops import largest_shift_crops
@@ -156,15 +157,15 @@ def test_the_banner_shows_the_verdict_its_reasons_and_the_half_widths():
 
 
 def summary_and_rows(**extra):
-    pose = {"translation_m": [0.1, 0.2, 0.3], "rotation_quaternion_wxyz": [1.0, 0.0, 0.0, 0.0]}
-    correction = {"translation_m": [0.0, 0.0, 0.0], "rotation_rpy_deg": [0.5, 0.0, 0.0]}
-    summary = {
-        "command": "dxq calibrate ...", "checkpoint": "none (--method mi)", "data": "rig", "image_size": [60, 80],
-        "frames_used": 1, "frames_total": 1, "frames_skipped": 0, "frames_rejected": 0, "has_truth": False,
-        "initial": pose, "final": pose, "correction": correction | {"angle_deg": 0.5},
-        "rounds": [{"round": 1, "frames_used": 1, "inliers": 1, "threshold_cm": float("inf"),
-                    "correction_from_initial": correction}],
-    } | extra  # fmt: skip
+    pose = PoseSummary.of(np.eye(4))
+    correction = {"translation_m": [0.0, 0.0, 0.0], "rotation_rpy_deg": [0.5, 0.0, 0.0], "angle_deg": 0.5}
+    one_round = RoundSummary(round=1, frames_used=1, inliers=1, refused=0, threshold_cm=float("inf"), pose=pose,
+                             correction_from_initial=correction, errors={}, skipped=0)  # fmt: skip
+    summary = CalibrationSummary(
+        command="dxq calibrate ...", checkpoint="none (--method mi)", data_path="rig", kind="folder", camera="camera",
+        image_size=[60, 80], methods=["mi"], frames_total=1, frames_used=1, frames_skipped=0, frames_rejected=0,
+        frames_refused=0, rounds=[one_round], initial=pose, final=pose, correction=correction, **extra,
+    )  # fmt: skip
     rows = [{"round": 1, "index": 0, "frame_id": "000000", "status": "inlier", "kept_points": 400, "weight": 1.0,
              "mean_sigma_px": 1.2, "rms_px": 0.5, "distance_cm": 0.0, "message": ""}]  # fmt: skip
     return summary, rows

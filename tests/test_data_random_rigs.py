@@ -249,7 +249,7 @@ def test_the_data_module_batches_random_rigs_by_size(tmp_path):
 def test_calibrate_runs_a_budget_model_at_the_rigs_own_aspect(tmp_path):
     from types import SimpleNamespace
 
-    from dxq_lightning.calibration.pipeline import network_image_size as calibrate_size
+    from dxq_lightning.calibration.methods import network_image_size as calibrate_size
 
     frames = [_frame(900, 1600)]
     args = SimpleNamespace(image_size=None, ckpt=str(tmp_path / "m.ckpt"), data="rig")

@@ -2,7 +2,8 @@
 
 ``frames.csv`` has one row per frame and round (status, pose, correction, quality, weight, distance
 to the aggregate and, with a ground truth, the errors); the summary feeds ``extrinsic.yaml``, the
-report and the printed lines. :class:`OutputFolder` makes the folder appear complete or not at all.
+report and the printed lines (:class:`~dxq_lightning.calibration.summary.CalibrationSummary`).
+:class:`OutputFolder` makes the folder appear complete or not at all.
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ from __future__ import annotations
 import csv
 import math
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -20,22 +21,22 @@ from dxq_lightning.calibration.extrinsic_io import (
     correction_fields,
     kitti_tr_line,
     rotation_fields,
-    translation_and_rpy,
     write_extrinsic_yaml,
     write_kitti_tr,
 )
 from dxq_lightning.calibration.output_folder import OutputFolder
 from dxq_lightning.geometry import ERROR_KEYS, calibration_error
 
+if TYPE_CHECKING:
+    from dxq_lightning.calibration.summary import CalibrationSummary
+
 __all__ = [
     "ERROR_COLUMNS",
     "OutputFolder",
-    "build_summary",
     "mean_errors",
     "pick_overlays",
     "quality_lines",
     "round_rows",
-    "round_summary",
     "summary_lines",
     "write_frames_csv",
     "write_outputs",
@@ -181,142 +182,71 @@ def pick_overlays(rows: list[dict[str, Any]], count: int) -> list[dict[str, Any]
     return chosen[:count]
 
 
-
-
-def round_summary(number: int, outcome, first_starts: dict[int, np.ndarray], truth: dict[int, np.ndarray]) -> dict[str, Any]:
-    """One round of the summary (``extrinsic.yaml``'s ``rounds``) from its ``RoundOutcome``."""
-    mean = outcome.mean
-    t, rpy = translation_and_rpy(mean)
-    return {
-        "round": number,
-        "frames_used": len(outcome.used),
-        "inliers": len(outcome.usable()),
-        "refused": len(outcome.refused),
-        "threshold_cm": outcome.result.threshold * 100,
-        "translation_m": t,
-        **rotation_fields(mean),
-        "rotation_rpy_deg": rpy,
-        "correction_from_initial": correction_fields(next(iter(first_starts.values()), mean), mean),
-        "T": mean,
-        "errors": mean_errors(mean, truth) if truth else {},
-        "skipped": sum(e.skipped is not None for e in outcome.estimates),
-    }
-
-
-def build_summary(
-    command: str,
-    checkpoint: str,
-    data: str,
-    kind: str,
-    camera: str,
-    image_size: tuple[int, int],
-    n_frames: int,
-    rows: list[dict[str, Any]],
-    rounds: list[dict[str, Any]],
-    truth: dict[int, np.ndarray],
-    first_starts: dict[int, np.ndarray],
-) -> dict[str, Any]:
-    """What the report, ``extrinsic.yaml`` and the printed lines say."""
-    last = [row for row in rows if row["round"] == len(rounds)]
-    mean = rounds[-1]["T"]
-    T_initial = next(iter(first_starts.values())) if first_starts else mean
-    summary: dict[str, Any] = {
-        "command": command,
-        "checkpoint": checkpoint,
-        "data": f"{data} ({kind}, camera {camera})",
-        "data_path": str(data),
-        "kind": kind,
-        "camera": camera,
-        "image_size": list(image_size),
-        "frames_total": n_frames,
-        "frames_used": rounds[-1]["inliers"],
-        "frames_skipped": sum(row["status"] in ("skipped", "failed") for row in last),
-        "frames_rejected": sum(row["status"] == "rejected" for row in last),
-        "frames_refused": rounds[-1].get("refused", 0),
-        "rounds": rounds,
-        "has_truth": bool(truth),
-    }
-    for name, T in (("initial", T_initial), ("final", mean)):
-        t, rpy = translation_and_rpy(T)
-        summary[name] = {"T": T, "translation_m": t, **rotation_fields(T), "rotation_rpy_deg": rpy}
-    summary["correction"] = correction_fields(T_initial, mean)
-    if truth:
-        summary["initial_errors"] = mean_errors(first_starts, truth)
-        summary["final_errors"] = mean_errors(mean, truth)
-    return summary
-
-
-def write_outputs(out: Path, summary: dict[str, Any], rows: list[dict[str, Any]]) -> list[Path]:
+def write_outputs(out: Path, summary: CalibrationSummary, rows: list[dict[str, Any]]) -> list[Path]:
     """``extrinsic.yaml``, ``extrinsic_kitti.txt`` and ``frames.csv``."""
-    mean = summary["final"]["T"]
+    mean = summary.final.T
     extra: dict[str, Any] = {
-        "camera": summary["camera"],
-        "data": summary["data_path"],
-        "kind": summary["kind"],
-        "checkpoint": summary["checkpoint"],
-        "image_size": summary["image_size"],
-        "frames": {k: summary[f"frames_{k}"] for k in ("total", "used", "rejected", "skipped")},
-        "initial": {
-            "T_cam_lidar": summary["initial"]["T"].tolist(),
-            **{k: v for k, v in summary["initial"].items() if k != "T"},
-        },
-        "rounds": [
-            {k: v for k, v in rd.items() if k != "T"} | {"T_cam_lidar": rd["T"].tolist()}
-            for rd in summary["rounds"]
-        ],
+        "camera": summary.camera,
+        "data": summary.data_path,
+        "kind": summary.kind,
+        "checkpoint": summary.checkpoint,
+        "image_size": summary.image_size,
+        "frames": {k: getattr(summary, f"frames_{k}") for k in ("total", "used", "rejected", "skipped")},
+        "initial": {"T_cam_lidar": summary.initial.T.tolist(), **summary.initial.fields()},
+        "rounds": [rd.yaml_fields() for rd in summary.rounds],
     }
-    if summary.get("image_check") is not None:
-        extra["image_check"] = summary["image_check"]
-    if summary.get("quality_evidence") is not None:
-        extra["quality_evidence"] = summary["quality_evidence"]
-    if summary["has_truth"]:
+    if summary.image_check is not None:
+        extra["image_check"] = summary.image_check
+    if summary.quality_evidence is not None:
+        extra["quality_evidence"] = summary.quality_evidence
+    if summary.has_truth:
         extra["errors"] = {
-            "initial": summary["initial_errors"],
-            "final": summary["final_errors"],
+            "initial": summary.initial_errors,
+            "final": summary.final_errors,
             "units": "E_t, E_x, E_y, E_z in cm; E_r, E_roll, E_pitch, E_yaw, geodesic_deg in degrees",
         }
-    quality = summary.get("quality")
-    paths = [write_extrinsic_yaml(out / "extrinsic.yaml", mean, extra, T_initial=summary["initial"]["T"], quality=quality)]
-    if quality is None or quality["verdict"] != "failed":  # a KITTI line has no room for a verdict
+    quality = summary.quality
+    paths = [write_extrinsic_yaml(out / "extrinsic.yaml", mean, extra, T_initial=summary.initial.T, quality=quality)]
+    if not summary.failed:  # a KITTI line has no room for a verdict
         paths.append(write_kitti_tr(out / "extrinsic_kitti.txt", mean))
     return paths + [write_frames_csv(out / "frames.csv", rows)]
 
 
-def summary_lines(summary: dict[str, Any]) -> list[str]:
+def summary_lines(summary: CalibrationSummary) -> list[str]:
     """The lines ``dxq calibrate`` prints at the end."""
 
-    def pose(e: dict[str, Any]) -> str:
-        t, q = e["translation_m"], e["rotation_quaternion_wxyz"]
+    def pose(e) -> str:
+        t, q = e.translation_m, e.rotation_quaternion_wxyz
         return f"t = [{', '.join(f'{v:+.4f}' for v in t)}] m, q(wxyz) = [{', '.join(f'{v:+.5f}' for v in q)}]"
 
     lines = [
-        f"dxq calibrate: {summary['frames_used']} of {summary['frames_total']} frames used "
-        f"({summary['frames_rejected']} rejected, {summary['frames_skipped']} skipped"
-        + (f", {summary['frames_refused']} of them refused beyond --max-correction" if summary.get("frames_refused") else "")
-        + f"), {len(summary['rounds'])} round(s)",
-        f"  initial {pose(summary['initial'])}",
-        f"  final   {pose(summary['final'])}",
+        f"dxq calibrate: {summary.frames_used} of {summary.frames_total} frames used "
+        f"({summary.frames_rejected} rejected, {summary.frames_skipped} skipped"
+        + (f", {summary.frames_refused} of them refused beyond --max-correction" if summary.frames_refused else "")
+        + f"), {len(summary.rounds)} round(s)",
+        f"  initial {pose(summary.initial)}",
+        f"  final   {pose(summary.final)}",
     ]
-    c = summary["correction"]
+    c = summary.correction
     lines.append(
         f"  correction inv(initial) @ final: t = [{', '.join(f'{v:+.4f}' for v in c['translation_m'])}] m, "
         f"rpy = [{', '.join(f'{v:+.3f}' for v in c['rotation_rpy_deg'])}] deg ({c['angle_deg']:.3f} deg)"
     )
-    if summary["has_truth"]:
-        a, b = summary["initial_errors"], summary["final_errors"]
+    if summary.has_truth:
+        a, b = summary.initial_errors, summary.final_errors
         lines.append(
             f"  error vs ground truth: E_t {a['E_t']:.2f} -> {b['E_t']:.2f} cm, E_r {a['E_r']:.3f} -> {b['E_r']:.3f} deg"
         )
-    check = summary.get("image_check")
+    check = summary.image_check
     if check is not None:
         verdict = {True: "passed", False: "FAILED", None: "not testable"}[check["passed"]]
         lines.append(f"  image check {verdict}: {check['message']}")
-    for line in summary.get("direct_lines", []):
+    for line in summary.direct_lines:
         lines.append(f"  {line}")
-    lines += quality_lines(summary.get("quality"))
-    if (summary.get("quality") or {}).get("verdict") != "failed":
-        lines.append(f"  {kitti_tr_line(summary['final']['T'])}")
-    lines.append("  written: " + ", ".join(str(p) for p in summary["paths"]))
+    lines += quality_lines(summary.quality)
+    if not summary.failed:
+        lines.append(f"  {kitti_tr_line(summary.final.T)}")
+    lines.append("  written: " + ", ".join(str(p) for p in summary.paths))
     return lines
 
 

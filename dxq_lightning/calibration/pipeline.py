@@ -10,6 +10,10 @@
 5. The outputs (:mod:`~dxq_lightning.calibration.outputs`): ``extrinsic.yaml``,
    ``extrinsic_kitti.txt``, ``frames.csv``, ``report.html`` + ``figures/``.
 
+What differs between the methods (the model, the direct fit, both) is asked of one
+:class:`~dxq_lightning.calibration.methods.CalibrationMethod`; the summary is a
+:class:`~dxq_lightning.calibration.summary.CalibrationSummary`.
+
 Where the start comes from: ``initial`` (all frames), else the data's own calibration, moved by
 ``perturb`` when given. Ground truth (for errors): the dataset's own calibration for KITTI data
 and for ``perturb``, or ``ground_truth``; a rig folder without them has none.
@@ -28,36 +32,16 @@ from typing import Any
 import numpy as np
 import torch
 
-from dxq_lightning.calibration.direct.calibrate_round import (
-    append_to_outputs,
-    confidence_lines,
-    frame_image_size,
-    resolve_method,
-    round_methods,
-)
 from dxq_lightning.calibration.errors import CalibrateError
-from dxq_lightning.data.sizing import network_image_size as aspect_image_size
-from dxq_lightning.calibration.estimate import (
-    FrameEstimate,
-    load_model,
-    prepare_sample,
-    training_image_size,
-    training_pixel_budget,
-)
+from dxq_lightning.calibration.estimate import FrameEstimate
 from dxq_lightning.calibration.extrinsic_io import read_extrinsic
-from dxq_lightning.calibration.memory import fit_to_memory
-from dxq_lightning.calibration.outputs import (
-    OutputFolder,
-    build_summary,
-    pick_overlays,
-    round_rows,
-    round_summary,
-    write_outputs,
-)
+from dxq_lightning.calibration.methods import calibration_method
+from dxq_lightning.calibration.outputs import OutputFolder, pick_overlays, round_rows, write_outputs
 from dxq_lightning.calibration.quality import assess_quality, check_settings
 from dxq_lightning.calibration.report import write_report
-from dxq_lightning.calibration.report_frames import NetworkViews, frame_edge_agreements, report_drawings
-from dxq_lightning.calibration.rounds import quality_evidence, run_image_check, run_rounds, start_check
+from dxq_lightning.calibration.report_frames import frame_edge_agreements, report_drawings
+from dxq_lightning.calibration.rounds import quality_evidence, run_rounds, start_check
+from dxq_lightning.calibration.summary import CalibrationSummary, build_summary, round_summary
 from dxq_lightning.data.errors import DataError
 from dxq_lightning.data.layout import layout_source_config
 from dxq_lightning.data.sources import DEFAULT_CAMERA, build_source
@@ -126,18 +110,28 @@ class CalibrationRun:
 
     extrinsic: np.ndarray
     rows: list[dict[str, Any]]
-    summary: dict[str, Any]
+    summary: CalibrationSummary
     paths: list[Path]
 
     @property
     def image_check(self) -> dict[str, Any] | None:
         """The image-swap check's outcome (:class:`~dxq_lightning.calibration.ImageCheck` as a dict)."""
-        return self.summary.get("image_check")
+        return self.summary.image_check
 
     @property
     def quality(self) -> dict[str, Any]:
         """``{"verdict", "reasons", "uncertainty_95"}``; with ``failed``, ``extrinsic`` is the rejected result."""
-        return self.summary["quality"]
+        return self.summary.quality
+
+    @property
+    def verdict(self) -> str:
+        """``"ok"``, ``"uncertain"`` or ``"failed"`` (then ``extrinsic`` is not a calibration)."""
+        return self.quality["verdict"]
+
+    @property
+    def uncertainty_95(self) -> dict[str, float]:
+        """The 95 % half-width per axis: ``x_cm``, ``y_cm``, ``z_cm``, ``roll_deg``, ``pitch_deg``, ``yaw_deg``."""
+        return self.quality["uncertainty_95"]
 
 
 def calibrate(
@@ -176,11 +170,11 @@ def calibrate(
     output = OutputFolder(args.out, args.overwrite, inputs)
     try:
         summary, rows = _calibrate_into(output.staging, args, warn or logger.warning)
-        summary["paths"] = output.publish(summary["paths"])
+        summary.paths = output.publish(summary.paths)
     except BaseException:
         output.discard()
         raise
-    return CalibrationRun(summary["final"]["T"], rows, summary, summary["paths"])
+    return CalibrationRun(summary.final.T, rows, summary, summary.paths)
 
 
 COUNT_LIMITS = {
@@ -274,45 +268,6 @@ def select_frames(n: int, wanted: int | None) -> list[int]:
     return sorted(set(np.linspace(0, n - 1, wanted).round().astype(int).tolist()))
 
 
-def network_image_size(args: CalibrateOptions, calibrator, checkpoint, source, indices) -> tuple[int, int]:
-    """``--image-size``; else the camera's own aspect at the training pixel budget (a model trained on
-    whole images of many cameras); else the training size; else the first frame's size rounded down to 8."""
-    if args.image_size is not None:
-        H, W = args.image_size
-        origin = f"--image-size {H} {W}"
-    else:
-        budget = training_pixel_budget(checkpoint, args.ckpt)
-        size = None if budget is not None else training_image_size(checkpoint, args.ckpt)
-        if size is not None:
-            (H, W), origin = size, f"the training image size {size[0]}x{size[1]} of {args.ckpt}"
-        else:
-            frame_size = getattr(source, "image_size", None)
-            for i in indices if frame_size is None else ():
-                try:
-                    frame_size = source[i].image_size
-                    break
-                except (DataError, ValueError):
-                    continue
-            if frame_size is None:
-                raise CalibrateError(f"--data {args.data}: no frame could be read to find the image size")
-            if budget is not None:
-                H, W = aspect_image_size(*frame_size, budget)
-                origin = (
-                    f"the image size {H}x{W} (frames of {frame_size[0]}x{frame_size[1]} at the "
-                    f"{budget}-pixel budget of {args.ckpt})"
-                )
-            else:
-                H, W = (s // 8 * 8 for s in frame_size)
-                origin = f"the image size {H}x{W} (frames of {frame_size[0]}x{frame_size[1]} rounded down to multiples of 8)"
-    smallest = calibrator.smallest_input
-    if H % 8 or W % 8 or H < smallest or W < smallest:
-        raise CalibrateError(
-            f"{origin}: the model needs both sides to be multiples of 8 and at least {smallest}; "
-            "pass e.g. --image-size 256 832"
-        )
-    return int(H), int(W)
-
-
 def _device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -325,31 +280,24 @@ def _device(name: str) -> torch.device:
     return device
 
 
-def _calibrate_into(out: Path, args: CalibrateOptions, warn: Callable[[str], None]) -> tuple[dict, list]:
+def _calibrate_into(
+    out: Path, args: CalibrateOptions, warn: Callable[[str], None]
+) -> tuple[CalibrationSummary, list[dict[str, Any]]]:
     """The whole calibration, its files written into the (staging) folder ``out``: ``(summary, rows)``."""
     device = _device(args.device)
-    calibrator = checkpoint = None
     try:
         settings = check_settings(args.max_correction, args.accuracy, args.min_frames)
-        method = resolve_method(args.method, args.ckpt)
-        methods = round_methods(method, args.iterations)
-        if args.flip_averaging is not None and "dxq" not in methods:
-            raise CalibrateError("--flip-averaging: applies to the model, and --method mi uses none")
-        if "dxq" in methods:
-            overrides = {} if args.flip_averaging is None else {"flip_averaging": args.flip_averaging}
-            calibrator, checkpoint = load_model(args.ckpt, device, **overrides)
     except ValueError as err:
         raise CalibrateError(str(err)) from None
+    method = calibration_method(args, device)
     source, kind, camera = open_source(args)
     indices = select_frames(len(source), args.frames)
-    image_size = (
-        network_image_size(args, calibrator, checkpoint, source, indices) if calibrator else frame_image_size(source, indices)
-    )
-    if calibrator is not None:
-        args.batch_size = fit_to_memory(calibrator, image_size, args.batch_size, device, args.memory_limit_gb, warn)
+    image_size = method.image_size(args, source, indices)
+    method.fit_batches(args, image_size, warn)
     policy = StartPolicy.from_options(args, kind, camera)
 
-    outcomes, first_starts = run_rounds(args, methods, calibrator, source, indices, policy.start, image_size, settings)
+    outcomes, first_starts = run_rounds(args, method.rounds, method.calibrator, source, indices, policy.start,
+                                        image_size, settings)  # fmt: skip
     warned: set[str] = set()
     truth: dict[int, np.ndarray] = {}
     for est in (e for o in outcomes for e in o.estimates):
@@ -358,43 +306,36 @@ def _calibrate_into(out: Path, args: CalibrateOptions, warn: Callable[[str], Non
             warn(est.skipped)
         if (T_truth := policy.truth(est)) is not None:
             truth[est.index] = T_truth
-    image_check = None
-    if outcomes[0].direct is None:
-        image_check = run_image_check(args, calibrator, source, policy.start, image_size, outcomes[0].estimates, select_frames)
-        if image_check is not None and image_check.passed is False:
-            warn(image_check.message)
+    image_check = method.image_check(args, source, policy.start, image_size, outcomes[0], select_frames)
+    if image_check is not None and image_check.passed is False:
+        warn(image_check.message)
     shift = None
     if args.start_check:
-        shift = start_check(args, methods, calibrator, source, indices, image_size, outcomes[-1], settings,
-                            select_frames, warn)  # fmt: skip
+        shift = start_check(args, method.rounds, method.calibrator, source, indices, image_size, outcomes[-1],
+                            settings, select_frames, warn)  # fmt: skip
     rows: list[dict[str, Any]] = []
     for r, o in enumerate(outcomes, start=1):
         rows += round_rows(r, o.estimates, o.weights, o.result, o.used, truth, o.refused)
     rounds = [round_summary(r, o, first_starts, truth) for r, o in enumerate(outcomes, start=1)]
 
     checkpoint_name = str(args.ckpt) if args.ckpt else "none (--method mi)"
-    summary = build_summary(
-        args.command, checkpoint_name, args.data, kind, camera, image_size, len(indices), rows, rounds, truth, first_starts
-    )
-    summary["image_check"] = None if image_check is None else image_check.as_dict()
-    T_initial = summary["initial"]["T"]
-    evidence = quality_evidence(method, outcomes, T_initial, image_check, args.image_check_frames > 0, shift)
+    summary = build_summary(args.command, checkpoint_name, args.data, kind, camera, image_size, method.rounds,
+                            len(indices), rows, rounds, truth, first_starts)  # fmt: skip
+    summary.image_check = None if image_check is None else image_check.as_dict()
+    evidence = quality_evidence(method.name, outcomes, summary.initial.T, image_check, args.image_check_frames > 0,
+                                shift)  # fmt: skip
     quality = assess_quality(evidence, settings)
-    summary["quality"] = quality.as_dict()
-    summary["quality_evidence"] = quality.evidence_dict() | {"settings": dataclasses.asdict(settings)}
+    summary.quality = quality.as_dict()
+    summary.quality_evidence = quality.evidence_dict() | {"settings": dataclasses.asdict(settings)}
     if quality.verdict == "failed":
         warn("the calibration FAILED its quality check: " + "; ".join(r.message for r in quality.reasons
              if r.verdict == "failed") + "; the result is not written as a calibration")  # fmt: skip
     paths = write_outputs(out, summary, rows)
-    last = [row for row in rows if row["round"] == len(methods)]
-    network = NetworkViews(calibrator, image_size, args.min_points, args.max_points) if calibrator else None
+    last = [row for row in rows if row["round"] == len(method.rounds)]
     drawings = report_drawings(source, pick_overlays(last, args.overlays), first_starts, outcomes[-1].mean, truth,
-                               network, args.progress)  # fmt: skip
+                               method.network_views(args, image_size), args.progress)  # fmt: skip
     agreements = frame_edge_agreements(source, last, first_starts, outcomes[-1].mean, progress=args.progress)
-    paths.append(write_report(out, summary, rows, drawings, methods, agreements))
-    direct = outcomes[-1].direct
-    if direct is not None:  # the direct fit's per-axis confidence: extrinsic.yaml, report, terminal
-        append_to_outputs(out, direct.result)
-        summary["direct_lines"] = confidence_lines(direct.result)
-    summary["paths"] = paths
+    paths.append(write_report(out, summary, rows, drawings, method.rounds, agreements))
+    method.finish(out, outcomes[-1], summary)
+    summary.paths = paths
     return summary, rows

@@ -26,7 +26,7 @@ import html
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -38,6 +38,9 @@ from dxq_lightning.calibration.report_charts import edge_agreement_chart, error_
 from dxq_lightning.calibration.uncertainty_view import uncertainty_figure
 from dxq_lightning.calibration.verdict_banner import BANNER_STYLE, verdict_banner
 from dxq_lightning.calibration.zoom_crops import ZOOM, crops_figure
+
+if TYPE_CHECKING:
+    from dxq_lightning.calibration.summary import CalibrationSummary
 
 FIGURES = "figures"
 METHOD_NAMES = {"dxq": "DXQ-Net (the learned model)", "mi": "direct mutual information + edges (no model)"}
@@ -90,17 +93,16 @@ def _methods_text(methods: Sequence[str]) -> str:
     return ", then ".join(dict.fromkeys(names)) if names else ""
 
 
-def _result_section(summary: dict[str, Any]) -> list[str]:
+def _result_section(summary: CalibrationSummary) -> list[str]:
     """The result, the correction, the image-swap check, the errors (with a truth) and the rounds."""
     parts: list[str] = []
-    rounds = summary["rounds"]
+    rounds = summary.rounds
     parts.append("<h2>Result</h2>")
     body = []
-    for name in ("initial", "final"):
-        e = summary[name]
-        body.append([name, *e["translation_m"], *e["rotation_quaternion_wxyz"]])
+    for name, e in (("initial", summary.initial), ("final", summary.final)):
+        body.append([name, *e.translation_m, *e.rotation_quaternion_wxyz])
     parts.append(_table(["extrinsic", "x (m)", "y (m)", "z (m)", "qw", "qx", "qy", "qz"], body))
-    c = summary["correction"]
+    c = summary.correction
     parts.append(
         "<p>Correction <code>inv(initial) @ final</code> (small angles, well conditioned whatever the "
         "rig's orientation; the 4x4 matrix in <code>extrinsic.yaml</code> is the source of truth):</p>"
@@ -111,7 +113,7 @@ def _result_section(summary: dict[str, Any]) -> list[str]:
             [["correction", *c["translation_m"], *c["rotation_rpy_deg"], c["angle_deg"]]],
         )
     )
-    check = summary.get("image_check")
+    check = summary.image_check
     if check is not None:
         verdict = {True: "passed", False: "FAILED", None: "not testable"}[check["passed"]]
         css = "warn" if check["passed"] is False else "note"
@@ -119,15 +121,16 @@ def _result_section(summary: dict[str, Any]) -> list[str]:
             f"<p class='{css}'><b>Image-swap check {verdict}</b> ({check['frames']} frames): "
             f"{html.escape(check['message'])}.</p>"
         )
-    if summary.get("has_truth"):
+    if summary.has_truth:
         keys = ["E_t", "E_x", "E_y", "E_z", "E_r", "E_roll", "E_pitch", "E_yaw"]
-        body = [[name, *[summary[f"{name}_errors"][k] for k in keys]] for name in ("initial", "final")]
+        errors = (("initial", summary.initial_errors), ("final", summary.final_errors))
+        body = [[name, *[e[k] for k in keys]] for name, e in errors]
         parts.append("<p>Errors against the ground truth (cm / degrees, the paper's metrics):</p>")
         parts.append(_table(["", *keys], body))
     body = [
-        [r["round"], r["frames_used"], r["inliers"], f"{r['threshold_cm']:.3g}",
-         *r["correction_from_initial"]["translation_m"], *r["correction_from_initial"]["rotation_rpy_deg"],
-         *([r["errors"]["E_t"], r["errors"]["E_r"]] if summary.get("has_truth") else [])]
+        [r.round, r.frames_used, r.inliers, f"{r.threshold_cm:.3g}",
+         *r.correction_from_initial["translation_m"], *r.correction_from_initial["rotation_rpy_deg"],
+         *([r.errors["E_t"], r.errors["E_r"]] if summary.has_truth else [])]
         for r in rounds
     ]  # fmt: skip
     header = [
@@ -144,7 +147,7 @@ def _result_section(summary: dict[str, Any]) -> list[str]:
     ]
     parts.append("<h3>Rounds</h3>")
     parts.append("<p class='note'>Each round's aggregate as a correction of the initial extrinsic.</p>")
-    parts.append(_table(header + (["E_t (cm)", "E_r (deg)"] if summary.get("has_truth") else []), body))
+    parts.append(_table(header + (["E_t (cm)", "E_r (deg)"] if summary.has_truth else []), body))
     return parts
 
 
@@ -189,7 +192,7 @@ MODEL_NOTE = (
 
 
 def _per_frame_section(
-    figures: Path, summary: dict[str, Any], last: list[dict[str, Any]], method: str, agreements
+    figures: Path, summary: CalibrationSummary, last: list[dict[str, Any]], method: str, agreements
 ) -> list[str]:
     """Per-frame charts and text for the last round's method (a direct round has no sigma)."""
     parts = ["<h2>Per-frame quality</h2>"]
@@ -207,21 +210,21 @@ def _per_frame_section(
             "per-axis resolution are in the section below): there is no per-frame pose, uncertainty or weight "
             "to chart, every frame takes part with the same weight and none is rejected.</p>"
         )
-        if summary.get("has_truth"):
+        if summary.has_truth:
             parts.append(
                 "<p class='note'>No error-vs-quality plot: with one joint correction every frame has the "
                 "same error (the errors are in the table above).</p>"
             )
         return parts
-    quality_chart(last, figures / "quality.png", summary["rounds"][-1]["threshold_cm"])
+    quality_chart(last, figures / "quality.png", summary.rounds[-1].threshold_cm)
     parts.append(_img("quality.png", "per-frame quality"))
     parts.append(
         "<p class='note'>sigma: the network's predicted pixel error of the points it kept; RMS: how "
         "well those points fit one rigid motion; weight ~ kept points / (sigma^2 + RMS^2). Frames far "
         "from the aggregate (beyond median + 3 MAD) are rejected.</p>"
     )
-    if summary.get("has_truth"):
-        error_vs_quality_plot(last, figures / "error_vs_quality.png", summary["final_errors"])
+    if summary.has_truth:
+        error_vs_quality_plot(last, figures / "error_vs_quality.png", summary.final_errors)
         parts.append("<h2>Error vs quality</h2>")
         parts.append(_img("error_vs_quality.png", "error vs quality"))
     return parts
@@ -253,7 +256,7 @@ def _frames_table(last: list[dict[str, Any]], method: str, has_truth: bool, agre
 
 def write_report(
     out_dir: str | Path,
-    summary: dict[str, Any],
+    summary: CalibrationSummary,
     rows: Sequence[dict[str, Any]],
     drawings: Sequence[FrameDrawing],
     methods: Sequence[str] | None = None,
@@ -263,16 +266,13 @@ def write_report(
 
     Args:
         out_dir: the output folder.
-        summary: what ``dxq calibrate`` computed: ``command``, ``checkpoint``, ``data``,
-            ``image_size``, ``initial`` / ``final`` (``{"T", "translation_m",
-            "rotation_quaternion_wxyz", "rotation_vector_deg"}``), ``correction`` (from
-            :func:`~dxq_lightning.calibration.extrinsic_io.correction_fields`), ``rounds`` (list of
-            per-round dicts with ``correction_from_initial``), ``has_truth``, with ground truth
-            ``initial_errors`` / ``final_errors`` (``E_t`` cm, ``E_r`` deg ...), and optionally
-            ``quality`` (:mod:`~dxq_lightning.calibration.verdict_banner`).
+        summary: what ``dxq calibrate`` computed
+            (:class:`~dxq_lightning.calibration.summary.CalibrationSummary`); its ``quality``, when
+            set, is the banner at the top (:mod:`~dxq_lightning.calibration.verdict_banner`).
         rows: the ``frames.csv`` rows (every round).
         drawings: the frames to draw (:func:`~dxq_lightning.calibration.report_frames.report_drawings`).
-        methods: what each round ran (``"dxq"`` or ``"mi"``); default: the model in every round.
+        methods: what each round ran (``"dxq"`` or ``"mi"``); default: ``summary.methods``, else the
+            model in every round.
         agreements: per-frame edge agreement
             (:func:`~dxq_lightning.calibration.report_frames.frame_edge_agreements`).
 
@@ -282,24 +282,24 @@ def write_report(
     out = Path(out_dir)
     figures = out / FIGURES
     figures.mkdir(parents=True, exist_ok=True)
-    rounds = summary["rounds"]
-    methods = list(methods) if methods else ["dxq"] * len(rounds)
+    rounds = summary.rounds
+    methods = list(methods or summary.methods) or ["dxq"] * len(rounds)
     method = methods[-1]
     last = _rows_of_round(rows, len(rounds))
     parts = [
         "<!DOCTYPE html><html><head><meta charset='utf-8'><title>dxq calibrate report</title>"
         f"<style>{STYLE}</style></head><body>",
         "<h1>LiDAR-camera calibration report</h1>",
-        verdict_banner(summary.get("quality")),
-        f"<p class='note'><code>{html.escape(summary['command'])}</code></p>",
+        verdict_banner(summary.quality),
+        f"<p class='note'><code>{html.escape(summary.command)}</code></p>",
     ]
     frames = (
-        f"{summary['frames_used']} used of {summary['frames_total']} "
-        f"({summary['frames_skipped']} skipped, {summary['frames_rejected']} rejected as outliers)"
+        f"{summary.frames_used} used of {summary.frames_total} "
+        f"({summary.frames_skipped} skipped, {summary.frames_rejected} rejected as outliers)"
     )
     size_name = "network image size (H x W)" if "dxq" in methods else "image size (H x W)"
-    info = [["method", _methods_text(methods)], ["checkpoint", summary["checkpoint"]], ["data", summary["data"]],
-            [size_name, f"{summary['image_size'][0]} x {summary['image_size'][1]}"], ["frames", frames],
+    info = [["method", _methods_text(methods)], ["checkpoint", summary.checkpoint], ["data", summary.data],
+            [size_name, f"{summary.image_size[0]} x {summary.image_size[1]}"], ["frames", frames],
             ["rounds", len(rounds)]]  # fmt: skip
     parts.append(_table(["", "value"], info))
     parts += _result_section(summary)
@@ -310,7 +310,7 @@ def write_report(
             parts += _frame_section(figures, k, drawing)
     parts += _per_frame_section(figures, summary, last, method, agreements)
     parts.append(f"<h2>Frames (round {len(rounds)})</h2>")
-    parts += _frames_table(last, method, bool(summary.get("has_truth")), agreements)
+    parts += _frames_table(last, method, summary.has_truth, agreements)
     parts.append("</body></html>")
     path = out / "report.html"
     path.write_text("\n".join(p for p in parts if p))
