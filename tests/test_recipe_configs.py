@@ -234,3 +234,32 @@ def test_the_runner_prints_the_commands_it_would_run_and_resumes(tmp_path, capsy
     assert "# stage 9 (random_rigs): done" in out and "# stage 10 (scene_types)\n" in out
     assert recipe_main(["--recipe", str(path), "--stage", "nope"]) == 2
     assert "no stage named 'nope'" in capsys.readouterr().err
+
+
+STACKS = [
+    ["configs/synthetic_cpu.yaml"],
+    ["configs/kitti_odometry.yaml"],
+    *[["configs/kitti_odometry.yaml", f"configs/{name}.yaml"] for name in (
+        "kitti_odometry_base", "kitti_odometry_diff", "kitti360_finetune", "exp1_right_camera", "exp2_kitti_object",
+        "exp3_kitti360",
+    )],
+    ["configs/synthetic_cpu.yaml", "configs/recipe/kitti360_finetune.yaml"],
+    ["configs/synthetic_cpu.yaml", "configs/recipe/stage4_resolution192.yaml", "configs/tried/resolution320.yaml"],
+]  # fmt: skip
+
+
+def test_every_config_parses_into_the_nested_model_settings(capsys):
+    """Every YAML under configs/ (stacked as its header says) parses, and its model keys are the groups'."""
+    import pytest
+    import yaml
+
+    listed = {config for stack in STACKS for config in stack}
+    listed |= {config for stage in load_recipe().stages for config in stage.configs}
+    assert listed == {str(p) for p in Path("configs").rglob("*.yaml") if p.name != "recipe.yaml"}
+    groups = {"network", "pose_layer", "inference", "loss", "optim", "panel_every_n_steps", "init_from"}
+    for stack in STACKS:
+        argv = ["fit"] + [arg for config in stack for arg in ("--config", config)] + ["--print_config"]
+        with pytest.raises(SystemExit) as exit_info:
+            main(argv)
+        assert exit_info.value.code == 0, stack
+        assert set(yaml.safe_load(capsys.readouterr().out)["model"]) == groups, stack
