@@ -4,10 +4,11 @@
 joint histogram of LiDAR intensity and grey level over all frames, from ``histogram``, plus the
 depth-edge contrast of ``edges`` or the gradient orientation of ``gradients``) -> ``refine``
 (coarse-to-fine Powell search in two branches, their stages in ``schedule``; ``overlap`` keeps the
-points compared fixed) -> ``curvature``
+points compared fixed; ``arbiter`` picks a branch's result) -> ``curvature``
 (per-axis confidence at the optimum). ``calibrate_round`` makes it a round of ``dxq calibrate``.
 """
 
+from dxq_lightning.calibration.direct.arbiter import Arbitration
 from dxq_lightning.calibration.direct.curvature import AxisConfidence, axis_confidence
 from dxq_lightning.calibration.direct.histogram import (
     mutual_information,
@@ -32,6 +33,7 @@ from dxq_lightning.calibration.direct.views import (
 
 __all__ = [
     "DEFAULT_SCHEDULE",
+    "Arbitration",
     "AxisConfidence",
     "Branch",
     "DirectInputError",

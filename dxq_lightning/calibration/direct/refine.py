@@ -24,7 +24,8 @@ around its end when that left the grid (:attr:`~dxq_lightning.calibration.direct
 With the translation
 held several centimetres off, the rotation absorbs the offset (a wrong height looks like a roll where the
 near structure lies to one side) and ends in a minimum of its own. Each branch runs to its end, and the
-full-resolution sum of information and gradient orientation (:data:`ARBITER`) picks the better result.
+full-resolution sum of information and gradient orientation (:data:`ARBITER`) picks the better result
+among those that stayed within the start range (:mod:`~dxq_lightning.calibration.direct.arbiter`).
 
 Powell starts from the few best grid cells that are not neighbours (:data:`GRID_STARTS`). Poses degrees
 apart (grid cells, the ends of those starts, the branches) are compared on one fixed set of points, those
@@ -41,6 +42,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import minimize
 
+from dxq_lightning.calibration.direct.arbiter import START_RANGE, Arbitration, choose
 from dxq_lightning.calibration.direct.curvature import AxisConfidence, axis_confidence
 from dxq_lightning.calibration.direct.objective import JointObjective, correction_matrix
 from dxq_lightning.calibration.direct.overlap import box_corners, in_view_throughout
@@ -81,6 +83,8 @@ class DirectResult:
         evaluations: objective evaluations in all.
         branch: the branch of the schedule whose result won (``"edges"`` or ``"gradients"``).
         warnings: what the result cannot be trusted for (unobservable axes ...).
+        branches: every branch's final correction ``(6,)`` (m, deg), by name.
+        arbitration: the arbiter's scores, which results stayed within the start range, and why one won.
     """
 
     T: np.ndarray
@@ -96,6 +100,8 @@ class DirectResult:
     evaluations: int
     warnings: list[str] = field(default_factory=list)
     branch: str = ""
+    branches: dict[str, np.ndarray] = field(default_factory=dict)
+    arbitration: Arbitration | None = None
 
     def transforms(self, T_starts: Sequence[np.ndarray]) -> list[np.ndarray]:
         """Every frame's refined extrinsic ``T_start_i @ D``."""
@@ -168,8 +174,14 @@ def refine_views(
     max_translation_m: float = 0.3,
     hold_viewing_axis: bool = True,
     progress: Callable[[int, int, str], None] | None = None,
+    start_range: tuple[float, float] | None = START_RANGE,
+    arbiter: Stage = ARBITER,
 ) -> DirectResult:
     """:func:`refine_extrinsic` on frames already prepared with :func:`prepare_view`.
+
+    ``start_range`` (m, deg per axis; None: no check): branch results that moved beyond it are set aside
+    while another stays inside (:func:`~dxq_lightning.calibration.direct.arbiter.choose`); ``arbiter``
+    scores the branches' results.
 
     ``progress(done, total, step)``, when given, is called when a stage of the search starts
     (``done`` unchanged, ``step`` says what runs) and when it ends (``done`` one more); a long run
@@ -226,14 +238,15 @@ def refine_views(
 
     # every branch runs to its end; the arbiter scores the complete results (a finish may move far)
     found = [run(branch.finish, run(branch.search, np.zeros(6))) for branch in schedule]
-    arbiter = _objective(views, ARBITER, bins, measure, np.stack(found))
-    scores = [arbiter(p) for p in found]
-    best = int(np.argmin(scores))
-    logger.info("branches %s scored %s: %s wins", [b.name for b in schedule], np.round(scores, 5),
-                schedule[best].name)  # fmt: skip
+    judge = _objective(views, arbiter, bins, measure, np.stack(found))
+    names = [b.name for b in schedule]
+    arbitration = choose(found, [judge(p) for p in found], names, start_range)
+    best = arbitration.winner
+    logger.info("branches %s scored %s (within the start range: %s): %s wins, %s", names,
+                np.round(arbitration.scores, 5), arbitration.in_range, names[best], arbitration.reason)  # fmt: skip
     tick(f"{schedule[best].name} branch chosen")
     p = found[best]
-    evaluations = evaluations[0] + arbiter.evaluations
+    evaluations = evaluations[0] + judge.evaluations
     final = _objective(views, (schedule[best].search + schedule[best].finish)[-1], bins, measure)
     tick("per-axis confidence", advance=0)
     confidence = axis_confidence(final, p, moves)
@@ -246,6 +259,8 @@ def refine_views(
             "a shift along the line of sight barely moves distant points in the image, so neither term "
             "can fix it; measure it (tape, CAD), or pass hold_viewing_axis=False",
         )
+    if arbitration.warning:
+        confidence.warnings.insert(0, arbitration.warning)
     D = correction_matrix(p)
     return DirectResult(
         T=views[0].T_start @ D,
@@ -261,6 +276,8 @@ def refine_views(
         evaluations=evaluations,
         warnings=list(confidence.warnings),
         branch=schedule[best].name,
+        branches={n: np.concatenate([q[:3], np.rad2deg(q[3:])]) for n, q in zip(names, found)},
+        arbitration=arbitration,
     )
 
 
@@ -272,6 +289,7 @@ def refine_extrinsic(
     bins: int = 32,
     schedule: Sequence[Branch] = DEFAULT_SCHEDULE,
     hold_viewing_axis: bool = True,
+    start_range: tuple[float, float] | None = START_RANGE,
 ) -> DirectResult:
     """Refine a LiDAR-camera extrinsic by maximising the agreement of LiDAR intensity and grey level.
 
@@ -287,6 +305,8 @@ def refine_extrinsic(
             the better result by :data:`ARBITER` wins.
         hold_viewing_axis: with ``estimate="all"``, keep the start's translation along the LiDAR
             axis that points where the camera looks (it is barely observable; see the warning).
+        start_range: ``(m, deg)`` per axis, the farthest the start may be off: a branch whose result moved
+            beyond it is set aside while another stays inside (None: the score alone decides).
 
     Raises:
         DirectInputError: a frame has no points in view, a constant image or constant intensities.
@@ -296,4 +316,6 @@ def refine_extrinsic(
         raise ValueError(f"T_start: {len(starts)} extrinsics for {len(frames)} frames")
     levels = 1 + max(s.level for b in schedule for s in (*b.search, *b.finish, ARBITER))
     views = [prepare_view(f, T, levels) for f, T in zip(frames, starts)]
-    return refine_views(views, estimate, measure, bins, schedule, hold_viewing_axis=hold_viewing_axis)
+    return refine_views(
+        views, estimate, measure, bins, schedule, hold_viewing_axis=hold_viewing_axis, start_range=start_range
+    )
