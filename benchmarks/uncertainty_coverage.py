@@ -16,6 +16,8 @@ camera centre by N(0, 1.5 cm) per frame; KITTI object frames come from different
 y, z in cm; roll, pitch, yaw in deg) a case is covered when its error is within its half-width; the goals are
 >= 90 % covered per axis and at most 2 % of the ``ok`` cases with ``E_r > 1 deg`` or ``E_t > 5 cm``.
 Writes ``cases.csv``, ``summary.md`` and ``reliability.png`` (half-width against error) into ``--out``.
+``cases.csv`` gets a row as each case ends; a run again into the same ``--out`` keeps its rows and runs only
+the cases it lacks (the same seed, case, data, frames, method and start), so an interrupted run continues.
 
     python benchmarks/uncertainty_coverage.py --cases 100 --seed 2 --out benchmarks/results/uncertainty_coverage
         [--data-root DATA] [--ckpt checkpoints/dxq_small_synthetic.ckpt] [--rounds 1] [--threads 1]
@@ -133,7 +135,7 @@ def run_case(case: dict, args, ckpt: Path, work: Path) -> dict:
     if case["method"] != "mi":
         options["image_size"] = size
     t0 = time.perf_counter()
-    row = {k: case[k] for k in ("case", "data", "rig", "frames", "method")} | {
+    row = {"seed": args.seed} | {k: case[k] for k in ("case", "data", "rig", "frames", "method")} | {
         "rig_rotation_deg": case.get("rig_rotation_deg", ""), "perturb": " ".join(f"{v:g}" for v in case["perturb"]),
     }  # fmt: skip
     try:
@@ -237,6 +239,14 @@ def read_rows(path: Path) -> list[dict]:
     return rows
 
 
+def case_key(row: dict) -> tuple:
+    """What identifies a case in ``cases.csv`` (a drawn case or a row read back): seed, case, data, frames,
+    method and the start's perturbation."""
+    perturb = row["perturb"] if isinstance(row["perturb"], str) else " ".join(f"{v:g}" for v in row["perturb"])
+    return (str(int(float(row["seed"]))), str(int(float(row["case"]))), str(row["data"]),
+            str(int(float(row["frames"]))), str(row["method"]), perturb)  # fmt: skip
+
+
 def report(rows: list[dict], out: Path, command: str) -> dict:
     """``summary.md`` and ``reliability.png`` in ``out``; the figures."""
     figures, lines = summarise(rows)
@@ -262,7 +272,12 @@ def main(argv=None) -> dict:
     torch.set_num_threads(args.threads)
     real_available = (Path(args.data_root) / "SOURCES.md").is_file()
     cases = draw_cases(args, real_available)
-    rows: list[dict] = []
+    previous = read_rows(args.out / "cases.csv") if (args.out / "cases.csv").is_file() else []
+    rows = list(previous)  # an earlier run's rows are kept (and rewritten with the new ones)
+    done = {case_key(r) for r in rows if r.get("seed", "") != ""}
+    cases = [c for c in cases if case_key({"seed": args.seed, **c}) not in done]
+    if len(cases) < args.cases:
+        print(f"{args.cases - len(cases)} of the {args.cases} cases are already in {args.out / 'cases.csv'}")
     with tempfile.TemporaryDirectory(prefix="uncertainty_coverage-") as tmp:
         work = Path(tmp)
         ckpt = work / f"model_{args.rounds}_rounds.ckpt"

@@ -42,3 +42,7 @@ def test_tiny_coverage_run_scores_real_calibrations(tmp_path, monkeypatch):
         assert figures["coverage"][a] == pytest.approx(np.mean([int(r[f"covered_{a}"]) for r in rows]))
     assert (tmp_path / "cov" / "reliability.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (tmp_path / "cov" / "summary.md").read_text().startswith("`python benchmarks/uncertainty_coverage.py --tiny`")
+    # a run again into the same folder runs none of the finished cases and keeps their rows
+    monkeypatch.setattr(coverage, "run_case", lambda *a: pytest.fail("a finished case ran again"))
+    again = coverage.main(["--tiny", "--out", str(tmp_path / "cov")])
+    assert again["cases"] == 3 and again["coverage"] == pytest.approx(figures["coverage"])
