@@ -16,7 +16,7 @@ import torch
 import yaml
 from scipy.spatial.transform import Rotation
 
-from dxq_lightning.calibration.cli import calibrate_main
+from dxq_lightning.cli.calibrate import calibrate_main
 from dxq_lightning.calibration import kitti_tr_line, read_extrinsic, translation_and_rpy, write_extrinsic_yaml
 from dxq_lightning.cli import main as dxq_main
 from dxq_lightning.data.errors import DataError
@@ -448,6 +448,7 @@ def test_flip_averaging_runs_the_network_on_the_mirrored_inputs_too(checkpoint, 
 def test_flip_averaging_needs_on_or_off_and_a_model(checkpoint, tmp_path, capsys):
     rig = write_rig(tmp_path / "rig", n=1)
     assert calibrate_main(base_argv(checkpoint, rig, tmp_path / "o1", "--flip-averaging", "yes")) == 2
-    assert "argument --flip-averaging: expected on or off, got 'yes'" in capsys.readouterr().err  # argparse usage
+    err = capsys.readouterr().err
+    assert "--flip-averaging" in err and "on|off" in err and "'yes'" in err  # the parser's one line
     argv = ["--method", "mi", "--data", str(rig), "--out", str(tmp_path / "o2"), "--flip-averaging", "on"]
     assert "--flip-averaging" in run_bad(argv, capsys)

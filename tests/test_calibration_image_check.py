@@ -6,7 +6,7 @@ import torch
 from test_calibration_cli import save_checkpoint, write_rig
 from test_experiments_image_swap_control import synthetic_samples
 
-from dxq_lightning.calibration.cli import calibrate_main
+from dxq_lightning.cli.calibrate import calibrate_main
 from dxq_lightning.calibration.image_check import (
     MIN_ROTATION_DEG,
     compare_estimates,

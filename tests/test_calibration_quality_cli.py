@@ -7,7 +7,7 @@ import yaml
 from test_calibration_cli import NO_CHECKS, T_TRUE, checkpoint, read_rows, write_rig  # noqa: F401 -- a fixture
 
 from dxq_lightning.calibration import read_extrinsic, write_extrinsic_yaml
-from dxq_lightning.calibration.cli import EXIT_FAILED, calibrate_main
+from dxq_lightning.cli.calibrate import EXIT_FAILED, calibrate_main
 from dxq_lightning.calibration.quality import AXIS_KEYS, assess_quality
 from dxq_lightning.data.errors import DataError
 from test_calibration_quality import clean

@@ -9,7 +9,8 @@ import warnings
 import pytest
 from cli_helpers import synthetic_data, tiny_config, write_config
 
-from dxq_lightning.cli import LITLOGGER_TIP, _quiet_lightning, main
+from dxq_lightning.cli import main
+from dxq_lightning.cli.quiet import LITLOGGER_TIP, quiet_lightning
 
 NOISE = (
     "LightningCLI's args parameter",
@@ -55,7 +56,7 @@ def test_only_the_exact_messages_from_their_own_sources_are_dropped():
     for logger in (other, tip_logger):
         logger.addHandler(records)
     try:
-        with _quiet_lightning():
+        with quiet_lightning():
             with pytest.warns(FutureWarning, match="LeafSpec"):  # the same text from elsewhere shows
                 warnings.warn("`isinstance(treespec, LeafSpec)` is deprecated", FutureWarning)
             tip_logger.info(LITLOGGER_TIP + " ...")

@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from dxq_lightning.cli import configure_threads, default_torch_threads, main
+from dxq_lightning.cli import main
+from dxq_lightning.cli.threads import configure_threads, default_torch_threads
 
 
 @pytest.mark.parametrize(
@@ -41,7 +42,7 @@ def test_a_bad_thread_count_is_one_line(monkeypatch, capsys):
 def test_busy_cores_reads_the_share_of_non_idle_time(monkeypatch):
     import io
 
-    import dxq_lightning.cli as cli
+    import dxq_lightning.cli.threads as cli
 
     samples = iter(["cpu  100 0 100 800 0 0 0 0 0 0\n", "cpu  150 10 140 880 20 0 0 0 0 0\n"])
     monkeypatch.setattr(cli, "open", lambda path: io.StringIO(next(samples)), raising=False)
@@ -54,7 +55,7 @@ def test_busy_cores_reads_the_share_of_non_idle_time(monkeypatch):
 def test_busy_cores_on_this_machine_is_a_share_of_its_cores():
     import os
 
-    from dxq_lightning.cli import busy_cores
+    from dxq_lightning.cli.threads import busy_cores
 
     value = busy_cores(0.05)
     if value is None:  # no /proc/stat on this platform

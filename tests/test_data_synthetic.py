@@ -14,7 +14,7 @@ from dxq_lightning.baselines.alignment import edge_alignment_score, project_lida
 from dxq_lightning.data.kitti import KittiObject
 from dxq_lightning.data.synthetic import SyntheticScenes, generate_sample, write_kitti_object
 from dxq_lightning.data.synthetic import materials as mat
-from dxq_lightning.data.synthetic.cli import make_synthetic_main
+from dxq_lightning.cli.make_synthetic import make_synthetic_main
 from dxq_lightning.data.synthetic.lidar import AZIMUTH_STEPS, BEAM_AZIMUTH_OFFSETS, BEAM_ELEVATIONS, MAX_RANGE
 from dxq_lightning.data.synthetic.raycast import (
     OrthoGrid,
@@ -383,8 +383,7 @@ def test_make_synthetic_command(tmp_path, capsys):
     assert (out / "training/velodyne/000001.bin").read_bytes() == first
     expected = SyntheticScenes(2, seed=3, image_size=(48, 160), scan="fov")[1].points.tobytes()
     assert first == expected
-    with pytest.raises(SystemExit):
-        make_synthetic_main(["--frames", "2"])  # --out is required
+    assert make_synthetic_main(["--frames", "2"]) == 2  # --out is required
 
 
 def test_rig_rotation_spread_scales_only_the_true_camera_rotation():

@@ -13,7 +13,7 @@ import pytest
 import torch
 import yaml
 
-from dxq_lightning.calibration.cli import calibrate_main
+from dxq_lightning.cli.calibrate import calibrate_main
 from dxq_lightning.calibration.visualize import BAR_HEIGHT
 from dxq_lightning.calibration.direct import refine_extrinsic
 from dxq_lightning.data.kitti import KittiObject

@@ -18,7 +18,7 @@ from test_calibration_cli import T_TRUE, checkpoint, write_rig  # noqa: F401 -- 
 
 import dxq_lightning.calibration.output_folder as output_folder_module
 import dxq_lightning.calibration.pipeline as calibrate_module
-from dxq_lightning.calibration.cli import calibrate_main
+from dxq_lightning.cli.calibrate import calibrate_main
 from dxq_lightning.calibration import read_extrinsic, translation_and_rpy
 from dxq_lightning.calibration.extrinsic_io import correction_fields, rotation_fields
 from dxq_lightning.geometry import perturbation_from_parameters

@@ -18,9 +18,10 @@ import torch
 import yaml
 from cli_helpers import synthetic_data, tiny_config, write_config
 
-from dxq_lightning.calibration.cli import calibrate_main
+from dxq_lightning.cli.calibrate import calibrate_main
 from dxq_lightning.model.checkpoint import read_checkpoint
-from dxq_lightning.cli import WEIGHT_OPTIONS, main, merge_checkpoint_hparams
+from dxq_lightning.cli import main
+from dxq_lightning.cli.checkpoint_options import WEIGHT_OPTIONS, merge_checkpoint_hparams
 
 
 class WritesMarker:

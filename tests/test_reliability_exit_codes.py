@@ -8,7 +8,7 @@ import warnings
 from cli_helpers import TINY_SIZE, synthetic_data, tiny_config, write_config
 
 from dxq_lightning.cli import main
-from dxq_lightning.cli_warnings import one_line_warnings
+from dxq_lightning.cli.warning_lines import one_line_warnings
 from dxq_lightning.data.synthetic import SyntheticScenes, write_kitti_object
 
 

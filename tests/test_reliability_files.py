@@ -259,7 +259,7 @@ def test_fuzzed_yaml_text(text):
      ["--threads", "1000000000"], ["--image-size", "100000", "100000"]],
 )  # fmt: skip
 def test_count_options_are_bounded(tmp_path, capsys, option):
-    from dxq_lightning.calibration.cli import calibrate_main
+    from dxq_lightning.cli.calibrate import calibrate_main
 
     start = time.perf_counter()
     code = calibrate_main(

@@ -13,7 +13,7 @@ from cli_helpers import BENCHMARKS
 from test_calibration_cli import checkpoint, write_rig  # noqa: F401 -- checkpoint is a fixture
 
 import dxq_lightning.calibration.pipeline as calibrate_module
-from dxq_lightning.calibration.cli import calibrate_main
+from dxq_lightning.cli.calibrate import calibrate_main
 from dxq_lightning.calibration.memory import estimate_peak_bytes, fit_to_memory
 from dxq_lightning.calibration import load_model
 

@@ -21,11 +21,11 @@ import pytest
 import torch
 
 import dxq_lightning.safe_files as safe_files
-from dxq_lightning.calibration.cli import calibrate_main
+from dxq_lightning.cli.calibrate import calibrate_main
 from dxq_lightning.calibration.errors import CalibrateError
 from dxq_lightning.calibration.output_folder import OutputFolder
 from dxq_lightning.cli import main
-from dxq_lightning.data.synthetic.cli import make_synthetic_main
+from dxq_lightning.cli.make_synthetic import make_synthetic_main
 
 
 def _last_line(capsys) -> str:
@@ -229,6 +229,5 @@ def test_make_synthetic_sigterm_removes_its_staging_folder(tmp_path):
 
 def test_make_synthetic_bounds_its_counts(tmp_path, capsys):
     for option in (["--frames", "1000000000"], ["--image-size", "100000", "100000"], ["--workers", "100000"]):
-        with pytest.raises(SystemExit) as exit_:
-            make_synthetic_main(["--out", str(tmp_path / "x"), *option])
-        assert exit_.value.code == 2 and option[0] in capsys.readouterr().err
+        assert make_synthetic_main(["--out", str(tmp_path / "x"), *option]) == 2
+        assert option[0][2:].replace("-", "_") in capsys.readouterr().err

@@ -19,7 +19,7 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from dxq_lightning.calibration.cli import calibrate_main
+from dxq_lightning.cli.calibrate import calibrate_main
 from dxq_lightning.cli import main
 from dxq_lightning.data.errors import DataError
 from dxq_lightning.model.checkpoint import read_checkpoint

@@ -12,7 +12,8 @@ import pytest
 import torch
 from cli_helpers import synthetic_data, tiny_config, write_config
 
-from dxq_lightning.cli import main, run_lightning_cli
+from dxq_lightning.cli import main
+from dxq_lightning.cli.lightning_cli import run_lightning_cli
 
 
 class Preempt(L.Callback):

@@ -20,7 +20,7 @@ __all__ = ["one_line_warnings"]
 def one_line_warnings(prog: str) -> Iterator[None]:
     """While inside, this package's warnings print as ``{prog}: warning: {message}``."""
     original = warnings.showwarning
-    package_dir = str(Path(__file__).parent)
+    package_dir = str(Path(__file__).parents[1])  # dxq_lightning/, not only cli/
 
     def show(message, category, filename, lineno, file=None, line=None) -> None:
         if str(filename).startswith(package_dir):

@@ -16,7 +16,7 @@ import torch
 from dxq_lightning.data.errors import DataError
 from dxq_lightning.model.checkpoint import read_checkpoint, run_data_config
 from dxq_lightning.model.config import SECTIONS, nested_hparams
-from dxq_lightning.safe_files import atomic_write, sigterm_as_interrupt
+from dxq_lightning.safe_files import atomic_write
 from dxq_lightning.safe_yaml import load_yaml_text
 from dxq_lightning.training.resume import collect_rng_states, load_network_weights, restore_rng_states
 
@@ -26,7 +26,6 @@ __all__ = [
     "RELEASE_DATA_KEYS",
     "RELEASE_KEYS",
     "collect_rng_states",
-    "export_main",
     "export_release_checkpoint",
     "load_network_weights",
     "parse_set_options",
@@ -117,38 +116,3 @@ def parse_set_options(items: list[str]) -> dict[str, Any]:
         except DataError as err:
             raise ValueError(str(err)) from None
     return updates
-
-
-def export_main(argv: list[str] | None = None) -> int:
-    """``dxq export-checkpoint SRC DST [--set NAME=VALUE ...]``: see :func:`export_release_checkpoint`."""
-    import argparse
-    import sys
-
-    parser = argparse.ArgumentParser(
-        prog="dxq export-checkpoint",
-        description="Write the weights and hyper-parameters of a training checkpoint (no optimizer state): "
-        "small, loadable with torch.load(weights_only=True), for dxq test / calibrate and --model.init_from.",
-    )
-    parser.add_argument("source", type=Path, help="a checkpoint written by dxq fit")
-    parser.add_argument("target", type=Path, help="the file to write")
-    parser.add_argument(
-        "--set", action="append", default=[], metavar="NAME=VALUE",
-        help="set an (inference) hyper-parameter in the copy, e.g. --set gate_per_axis=true (YAML value)",
-    )  # fmt: skip
-    args = parser.parse_args(argv)
-    try:
-        updates = parse_set_options(args.set)
-        if args.target.exists() and not args.target.is_file():
-            raise ValueError(f"{args.target}: the target is a folder or a device, not a file")
-        with sigterm_as_interrupt():
-            released = export_release_checkpoint(args.source, args.target, updates)
-    except (ValueError, OSError) as err:
-        message = f"{err.filename}: {err.strerror}" if isinstance(err, OSError) and err.filename else str(err)
-        sys.stderr.write(f"dxq export-checkpoint: error: {message}; {args.target} left as it was\n")
-        return 2
-    except KeyboardInterrupt as err:
-        sys.stderr.write(f"dxq export-checkpoint: interrupted; {args.target} left as it was\n")
-        return getattr(err, "exit_code", 130)
-    size_mb = args.target.stat().st_size / 1e6
-    sys.stdout.write(f"wrote {args.target} ({size_mb:.1f} MB, step {released.get('global_step', '?')})\n")
-    return 0
