@@ -4,7 +4,7 @@ The Python twin of ``dxq calibrate``::
 
     from dxq_lightning import calibrate
     run = calibrate("data/kitti_raw", "calib_out", "checkpoints/dxq_small_anyrig.ckpt", frames=20)
-    run.extrinsic, run.quality["verdict"], run.quality["uncertainty_95"]
+    run.extrinsic, run.verdict, run.uncertainty_95  # (4, 4); ok / uncertain / failed; 95 % half-widths
 
 Exported (each imported on first use, so ``import dxq_lightning`` stays light):
 :func:`calibrate` (same options and defaults as ``dxq calibrate``) and its result

@@ -179,7 +179,7 @@ def test_bad_configs_fail_fast_naming_the_key(tmp_path, override, message):
     assert not (tmp_path / "run").exists()  # nothing started
 
 
-def _shrunk_main_job(subcommand, tmp_path, *extra):
+def _shrunk_synthetic_cpu(subcommand, tmp_path, *extra):
     """``configs/synthetic_cpu.yaml`` made tiny: 64 x 208 scenes, two of each evaluation block."""
     tiny = "[64, 208]"
     return [
@@ -199,10 +199,10 @@ def _shrunk_main_job(subcommand, tmp_path, *extra):
     ]  # fmt: skip
 
 
-def test_the_main_job_config_runs_shrunk(tmp_path, capsys):
+def test_the_synthetic_cpu_config_runs_shrunk(tmp_path, capsys):
     """configs/synthetic_cpu.yaml as shipped, only made tiny: every key it sets is valid, the
     training scenes are cached, the pose prior is on, and fit ends with the test table."""
-    argv = _shrunk_main_job(
+    argv = _shrunk_synthetic_cpu(
         "fit",
         tmp_path,
         "--trainer.max_epochs", "1",
@@ -224,7 +224,7 @@ def test_the_main_job_config_runs_shrunk(tmp_path, capsys):
 def test_evaluation_does_not_write_the_training_cache(tmp_path, capsys, subcommand, read, other):
     """Only `fit` reads the training scenes: `dxq validate` / `dxq test` must not spend minutes
     rendering them into `data.train.root` (nor race another run writing the same cache)."""
-    argv = _shrunk_main_job(
+    argv = _shrunk_synthetic_cpu(
         subcommand,
         tmp_path,
         "--data.train.root", str(tmp_path / "train_cache"),

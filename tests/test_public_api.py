@@ -63,8 +63,8 @@ def test_calibrate_one_real_frame_like_the_command_line(data_root, tmp_path, cap
         torch.set_num_threads(threads)
     assert isinstance(run, CalibrationRun) and run.extrinsic.shape == (4, 4)
     # one frame is too little evidence for "ok": the verdict says so, the half-widths are the start range
-    assert run.quality["verdict"] == "uncertain"
-    assert run.quality["uncertainty_95"] == {"x_cm": 15.0, "y_cm": 15.0, "z_cm": 15.0,
+    assert run.verdict == "uncertain" and run.quality["verdict"] == run.verdict
+    assert run.uncertainty_95 == {"x_cm": 15.0, "y_cm": 15.0, "z_cm": 15.0,
                                              "roll_deg": 7.5, "pitch_deg": 7.5, "yaw_deg": 7.5}  # fmt: skip
     doc = yaml.safe_load((tmp_path / "api" / "extrinsic.yaml").read_text())
     np.testing.assert_allclose(run.extrinsic, np.array(doc["T_cam_lidar"]), atol=1e-12)
@@ -76,7 +76,7 @@ def test_calibrate_one_real_frame_like_the_command_line(data_root, tmp_path, cap
     capsys.readouterr()
     cli = yaml.safe_load((tmp_path / "cli" / "extrinsic.yaml").read_text())
     np.testing.assert_allclose(np.array(cli["T_cam_lidar"]), run.extrinsic, atol=1e-12)
-    assert cli["quality"]["verdict"] == run.quality["verdict"]
+    assert cli["quality"]["verdict"] == run.verdict
 
 
 def test_calibrate_raises_clear_errors(tmp_path):
