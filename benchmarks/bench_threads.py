@@ -17,7 +17,7 @@ machine that already runs another job, measure without ``--load``: the load is a
     python benchmarks/bench_threads.py [--threads 1 2 0] [--steps 8] [--rounds 1] [--load]
 
 ``--threads 0`` sets nothing, so ``dxq`` picks its default (the idle cores, see
-``dxq_lightning.cli.default_torch_threads``).
+``dxq_lightning.cli.threads.default_torch_threads``).
 """
 
 from __future__ import annotations
