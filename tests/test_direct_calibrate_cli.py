@@ -48,6 +48,9 @@ def test_mi_without_a_checkpoint_recovers_the_rotation(synthetic_root, tmp_path,
     np.testing.assert_allclose(doc["translation_m"], doc["initial"]["translation_m"], atol=1e-12)  # kept
     direct = doc["direct_refinement"]
     assert direct["estimate"] == "rotation" and direct["frames"] == 3
+    branches = direct["branches"]  # both branches' results recorded; a 1.5-degree start stays in range
+    assert branches["edges"]["within_start_range"] and branches["gradients"]["within_start_range"]
+    assert branches["chosen_because"] == "the best score"
     axes = direct["confidence"]["axes"]
     assert axes["tx"]["resolution"] is None and axes["yaw"]["resolution"] > 0
     rows = rows_of(out)

@@ -210,7 +210,21 @@ def direct_summary(result: DirectResult) -> dict[str, Any]:
         "evaluations": result.evaluations,
         "correction_lidar_frame": dict(zip(PARAMETER_NAMES, map(float, result.parameters))),
         "confidence": result.confidence.as_dict(),
+        "branches": branch_summary(result),
     }
+
+
+def branch_summary(result: DirectResult) -> dict[str, Any]:
+    """Every branch's result, the arbiter's score of it and whether it stayed within the start range."""
+    a = result.arbitration
+    summary: dict[str, Any] = {}
+    for k, (name, q) in enumerate(result.branches.items()):
+        summary[name] = {"correction_lidar_frame": dict(zip(PARAMETER_NAMES, map(float, q)))}
+        if a is not None:
+            summary[name] |= {"arbiter_score": a.scores[k], "within_start_range": a.in_range[k]}
+    if a is not None:
+        summary["chosen_because"] = a.reason
+    return summary
 
 
 def _resolution(r: float, unit: str) -> str:
