@@ -29,9 +29,11 @@ LIGHTNING_COMMANDS = {
 }
 TOOLS = {
     "calibrate": ("dxq_lightning.cli.calibrate", "calibrate_main", "calibrate a rig from a trained model (or mi)"),
-    "make-synthetic": ("dxq_lightning.cli.make_synthetic", "make_synthetic_main", "write procedural scenes in the KITTI object layout"),
+    "make-synthetic": (
+        "dxq_lightning.cli.make_synthetic", "make_synthetic_main", "write procedural scenes in the KITTI object layout"
+    ),
     "export-checkpoint": ("dxq_lightning.cli.export", "export_main", "weights + hyper-parameters only (a release)"),
-}
+}  # fmt: skip
 COMMANDS = {**LIGHTNING_COMMANDS, **{name: summary for name, (_, _, summary) in TOOLS.items()}}
 """Every ``dxq`` subcommand and what it does, as ``dxq --help`` lists them."""
 

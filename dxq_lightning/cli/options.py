@@ -1,4 +1,4 @@
-"""The parser of a ``dxq`` tool: jsonargparse like ``dxq fit``, ``--config`` / ``--print_config``, old spellings kept.
+"""The parser of a ``dxq`` tool: jsonargparse as ``dxq fit``, ``--config``, ``--print_config``, old spellings kept.
 
 Options are spelled as in the Lightning commands (``--ckpt_path``, ``--image_size``); the
 hyphenated spellings of earlier releases (``--image-size``, ``--ckpt``) still work as deprecated
@@ -47,10 +47,12 @@ class ToolParser(ArgumentParser):
         super().__init__(prog=prog, description=description, exit_on_error=False)
         self.example = example
         self.renamed: list[tuple[str, str]] = []
-        self.add_argument("--config", action=ActionConfigFile, help="read options from a YAML file (--print_config writes one)")
+        self.add_argument(
+            "--config", action=ActionConfigFile, help="read options from a YAML file (--print_config writes one)"
+        )
 
     def option(self, name: str, *old: str, group: Any = None, hyphen: bool = True, **kwargs: Any) -> None:
-        """Add ``--name``; ``old`` and (``hyphen``, a name with ``_``) its hyphenated form are deprecated aliases."""
+        """Add ``--name``; ``old`` and (``hyphen``, a name with ``_``) its hyphenated form are deprecated."""
         aliases = [f"--{a}" for a in old]
         if hyphen and "_" in name:
             aliases.append(f"--{name.replace('_', '-')}")
@@ -65,7 +67,7 @@ class ToolParser(ArgumentParser):
         return super().format_help()
 
     def parse_or_exit_code(self, argv: Sequence[str]) -> Namespace | int:
-        """The parsed options, or the exit code: 0 after ``--help`` / ``--print_config``, 2 after one error line."""
+        """The parsed options, or the exit code: 0 after ``--help`` or ``--print_config``, 2 after an error line."""
         argv = list(argv)
         try:
             check_config_files(argv)
@@ -73,7 +75,8 @@ class ToolParser(ArgumentParser):
         except SystemExit as exit_:  # --help or --print_config, already printed
             return int(exit_.code or 0)
         except ArgumentError as err:
-            sys.stderr.write(f"{self.prog}: error: {one_line_error(str(err))} ({self.prog} --help lists the options)\n")
+            message = one_line_error(str(err))
+            sys.stderr.write(f"{self.prog}: error: {message} ({self.prog} --help lists the options)\n")
         except DataError as err:
             sys.stderr.write(f"{self.prog}: error: {err}\n")
         return 2
