@@ -5,7 +5,9 @@ mean on SE(3)) -> ``extrinsic_io`` (read the start, write the result), ``outputs
 (``frames.csv``, the summary, the output folder) and ``report`` (HTML with overlays,
 uncertainty maps and quality charts); ``image_check`` asks whether the correction depends on
 the camera image at all; ``memory`` sizes the batches. :func:`calibrate` (``pipeline``) wires
-them and ``dxq calibrate`` (``cli``) is its command line.
+them, asking what differs between the methods of a ``methods.CalibrationMethod``, and returns
+a :class:`CalibrationRun` with its :class:`CalibrationSummary` (``summary``); ``dxq calibrate``
+(:mod:`dxq_lightning.cli.calibrate`) is its command line.
 """
 
 from dxq_lightning.calibration.aggregate import (
@@ -36,11 +38,13 @@ from dxq_lightning.calibration.errors import CalibrateError
 from dxq_lightning.calibration.image_check import ImageCheck, image_swap_check
 from dxq_lightning.calibration.pipeline import CalibrateOptions, CalibrationRun, calibrate
 from dxq_lightning.calibration.report import write_report
+from dxq_lightning.calibration.summary import CalibrationSummary
 
 __all__ = [
     "CalibrateError",
     "CalibrateOptions",
     "CalibrationRun",
+    "CalibrationSummary",
     "FrameEstimate",
     "ImageCheck",
     "RobustMean",
