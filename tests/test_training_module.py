@@ -257,3 +257,29 @@ def test_training_step_loss_is_the_hand_built_sum_of_its_terms(batch, pose_loss,
     assert torch.equal(loss, expected)
     loss.backward()  # the step's loss trains the network
     assert all(p.grad is not None for p in m.net.update_block.parameters())
+
+
+def test_the_probes_log_a_training_panel_every_n_steps(tmp_path):
+    """The callback the module adds (DiagnosticProbes) draws the panel at steps 0, N, 2N ... into TensorBoard."""
+    import lightning as L
+    from lightning.pytorch.loggers import TensorBoardLogger
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from dxq_lightning.data.datamodule import DXQDataModule
+    from dxq_lightning.data.sources import SourceConfig
+
+    torch.manual_seed(0)
+    src = SourceConfig(kind="synthetic", num_frames=2, seed=1, render_size=[64, 208])
+    dm = DXQDataModule(train=src, image_size=(64, 208), batch_size=1, num_workers=0, max_points=2000)
+    m = DXQNetModule(network=SMALL, panel_every_n_steps=2)
+    logger = TensorBoardLogger(str(tmp_path))
+    trainer = L.Trainer(
+        accelerator="cpu", max_steps=3, logger=logger, enable_checkpointing=False, enable_progress_bar=False,
+        enable_model_summary=False, limit_val_batches=0, default_root_dir=str(tmp_path),
+    )  # fmt: skip
+    trainer.fit(m, datamodule=dm)
+    logger.experiment.flush()
+    events = EventAccumulator(logger.log_dir, size_guidance={"images": 0}).Reload()
+    panels = events.Images("calibration_panel")
+    assert [p.step for p in panels] == [0, 2]
+    assert panels[0].height >= 4 * 64 and panels[0].width == 208  # four rows of the input image

@@ -69,7 +69,8 @@ class DXQNetModule(L.LightningModule):
     - ``base`` (CFNet): ``loss.pose_loss=False, inference.uncertainty="none",
       inference.pose_solver="epnp_ransac"``;
     - ``+ differentiable loss``: ``loss.pose_loss=True, inference.uncertainty="none"``;
-    - ``+ quality aware`` (full DXQ-Net, the default): ``loss.pose_loss=True, inference.uncertainty="laplace"``.
+    - ``+ quality aware`` (full DXQ-Net, the default): ``loss.pose_loss=True,
+      inference.uncertainty="laplace"``.
 
     Args:
         network: the flow network (:class:`~dxq_lightning.model.config.NetworkConfig`).
@@ -79,7 +80,8 @@ class DXQNetModule(L.LightningModule):
             (:class:`~dxq_lightning.model.CalibratorSettings`: solver, gate, weighting, refinement
             rounds, flip averaging); its ``uncertainty`` is also the training loss's.
         loss: the training loss (:class:`~dxq_lightning.training.settings.LossConfig`).
-        optim: AdamW + OneCycle and the encoder warm-up (:class:`~dxq_lightning.training.settings.OptimConfig`).
+        optim: AdamW + OneCycle and the encoder warm-up
+            (:class:`~dxq_lightning.training.settings.OptimConfig`).
         panel_every_n_steps: log an image panel every N training steps (0 disables).
         init_from: checkpoint whose network weights initialise the network before ``fit``
             (fine-tuning with a fresh optimizer and schedule).
@@ -99,7 +101,7 @@ class DXQNetModule(L.LightningModule):
         init_from: str | None = None,
     ) -> None:
         super().__init__()
-        given = {"network": network, "pose_layer": pose_layer, "inference": inference, "loss": loss, "optim": optim}
+        given = dict(network=network, pose_layer=pose_layer, inference=inference, loss=loss, optim=optim)
         configs = {name: _as_config(CONFIG_TYPES[name], value, name) for name, value in given.items()}
         self.save_hyperparameters()
         for name, config in configs.items():  # plain values: the checkpoint loads with weights_only=True
@@ -108,7 +110,8 @@ class DXQNetModule(L.LightningModule):
         self.optim_config: OptimConfig = configs["optim"]
         # The inference pipeline's parts are registered here, so the checkpoint keys stay
         # ``net.*`` / ``pose_layer.*``; the calibrator that runs them is held, not registered.
-        calibrator = DXQCalibrator(configs["network"].build(), configs["pose_layer"].build(), configs["inference"])
+        net, pose = configs["network"].build(), configs["pose_layer"].build()
+        calibrator = DXQCalibrator(net, pose, configs["inference"])
         self.net = calibrator.net
         self.pose_layer = calibrator.pose_layer
         object.__setattr__(self, "_calibrator", calibrator)
@@ -215,7 +218,8 @@ class DXQNetModule(L.LightningModule):
             T_pred, T_gt = T_pred.double(), batch["T_gt"].double()  # the geodesic loss in float64
         trained_sigmas = None if self.calibrator.settings.uncertainty == "none" else sigmas
         loss, parts = self.criterion(flows, trained_sigmas, t.flow, t.mask, T_pred, T_gt, features)
-        logs = {f"train_{k}": parts[k] for k in ("flow_loss", "feature_loss", "geodesic_loss", "loss") if k in parts}
+        names = ("flow_loss", "feature_loss", "geodesic_loss", "loss")
+        logs = {f"train_{k}": parts[k] for k in names if k in parts}
         logs["train_epe"] = parts["flow_epe"]
         self.log_dict(logs, prog_bar=True, batch_size=batch["image"].shape[0])
         return {"loss": loss, "flow": flows[-1].detach(), "sigma": sigmas[-1].detach()}
@@ -274,7 +278,7 @@ class DXQNetModule(L.LightningModule):
 
     def on_test_epoch_end(self):
         metrics = self.stage_metrics["test"]
-        per_frame = {"initial": metrics["initial"].per_frame(), "calibrated": metrics["calibrated"].per_frame()}
+        per_frame = {name: metrics[name].per_frame() for name in ("initial", "calibrated")}
         uncertainty_samples = metrics["uncertainty"].samples()
         index = metrics["index"].compute().long().view(-1)
         diagnostics = metrics["diagnostics"].compute().view(-1, 3)
@@ -304,7 +308,7 @@ class DXQNetModule(L.LightningModule):
         return [ids[i] for i in index.tolist()] if ids is not None else None
 
     def _log_stage(self, stage: str) -> dict[str, Any]:
-        """Log the stage's statistics, reset its metrics, return ``{"calibrated", "initial", "uncertainty"}``."""
+        """Log the stage's statistics and reset its metrics; ``{"calibrated", "initial", "uncertainty"}``."""
         metrics = self.stage_metrics[stage]
         results = {name: metrics[name].compute() for name in ("calibrated", "initial", "uncertainty")}
         logs = {f"{stage}_{k}": v for k, v in results["calibrated"].items()}

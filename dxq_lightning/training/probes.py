@@ -75,7 +75,7 @@ class DiagnosticProbes(L.Callback):
             logs = {k: v for k, v in logs.items() if k.endswith(HEADLINE_SUFFIXES)}
         pl_module.log_dict({k: v.float() for k, v in logs.items()}, sync_dist=False)  # already gathered
 
-    def on_validation_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0) -> None:
+    def on_validation_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0):
         self._update(pl_module, outputs, batch, "val")
 
     def on_validation_epoch_end(self, trainer, pl_module) -> None:
@@ -98,8 +98,10 @@ class DiagnosticProbes(L.Callback):
         if not trainer.is_global_zero or not hasattr(experiment, "add_image"):
             return  # CSV logger: scalars only
         with torch.no_grad():
-            T_pred, _, sigma_pts, visible = pl_module.solve_pose(batch, outputs["flow"], outputs["sigma"], mode="gated")
-            uv_pred, _, _ = project_points(batch["points"][:1].float(), T_pred[:1].float(), batch["K"][:1].float())
+            flow, sigma = outputs["flow"], outputs["sigma"]
+            T_pred, _, sigma_pts, visible = pl_module.solve_pose(batch, flow, sigma, mode="gated")
+            first = [batch["points"][:1].float(), T_pred[:1].float(), batch["K"][:1].float()]
+            uv_pred, _, _ = project_points(*first)
         panel = calibration_panel(batch, 0, uv_pred[0], sigma_pts[0].mean(-1), visible[0])
         experiment.add_image("calibration_panel", panel, step, dataformats="HWC")
 
