@@ -16,6 +16,7 @@ import yaml
 from scipy.spatial.transform import Rotation
 from test_calibration_cli import T_TRUE, checkpoint, write_rig  # noqa: F401 -- checkpoint is a fixture
 
+import dxq_lightning.calibration.methods as methods_module
 import dxq_lightning.calibration.output_folder as output_folder_module
 import dxq_lightning.calibration.pipeline as calibrate_module
 from dxq_lightning.cli.calibrate import calibrate_main
@@ -69,7 +70,7 @@ def test_an_unwritable_out_fails_before_any_work(checkpoint, rig, tmp_path, caps
     blocker = tmp_path / "a_file"
     blocker.write_text("")
     loaded = []
-    monkeypatch.setattr(calibrate_module, "load_model", lambda *a: loaded.append(a))
+    monkeypatch.setattr(methods_module, "load_model", lambda *a: loaded.append(a))
     assert calibrate_main(_argv(checkpoint, rig, blocker / "out")) == 2
     line = _one_line(capsys.readouterr().err)
     assert str(blocker / "out") in line and "cannot write there" in line
