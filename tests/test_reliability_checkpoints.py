@@ -161,8 +161,8 @@ def test_merge_rules():
     assert same == {**explicit, "inference": {"pose_solver": "gauss_newton"}}
     assert merge_checkpoint_hparams(trained, {}, "m.ckpt") == trained
     for key in WEIGHT_OPTIONS:
-        with pytest.raises(ValueError, match=f"model.{key}"):
         section, field = key.split(".")
+        with pytest.raises(ValueError, match=f"model.{key}"):
             merge_checkpoint_hparams({section: {field: 1}}, {section: {field: 2}}, "m.ckpt")
 
 
