@@ -188,7 +188,8 @@ def summarise(results: list[dict]) -> list[str]:
         lines.append(f"| {label} | {np.median(v):.2f} | {np.percentile(v, 90):.2f} | {v.max():.2f} |")
     E_r, seconds, cpu = column("E_r"), column("seconds"), column("cpu_seconds")
     lines.append(f"\nwithin {GOAL_DEG} deg: {np.mean(E_r <= GOAL_DEG):.0%} of starts, within 1 deg: "
-                 f"{np.mean(E_r <= 1.0):.0%}; E_t below its start: {np.mean(column('E_t') < column('start_E_t')):.0%}; "
+                 f"{np.mean(E_r <= 1.0):.0%}; E_t 1 mm or more below its start: "
+                 f"{np.mean(column('E_t') <= column('start_E_t') - 0.1):.0%}; "
                  f"{np.mean(seconds):.0f} s per calibration ({seconds.min():.0f}-{seconds.max():.0f}; CPU "
                  f"{np.mean(cpu):.0f} s: on a busy machine the wall time says little)")  # fmt: skip
     branches = sorted({k[: -len("_E_r")] for r in results for k in r if k.endswith("_E_r") and k != "start_E_r"})
