@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from dxq_lightning.cli import main
+from dxq_lightning.model.config import nested_hparams
 from dxq_lightning.training.checkpoints import load_network_weights
 from dxq_lightning.training.module import DXQNetModule
 
@@ -22,7 +23,9 @@ def test_every_committed_checkpoint_is_small_and_loads_safely(path):
     checkpoint = torch.load(path, map_location="cpu", weights_only=True)
     assert "optimizer_states" not in checkpoint
     # what `--model.init_from` does with it: the weights fit the network its hyper-parameters describe
-    module = DXQNetModule.from_hparams(dict(size=checkpoint["hyper_parameters"]["size"]))
+    # (flat files from before the settings were nested, and nested ones, both)
+    hparams = nested_hparams(checkpoint["hyper_parameters"])
+    module = DXQNetModule.from_hparams(dict(network=dict(size=hparams["network"]["size"])))
     load_network_weights(module, path)
     assert len(checkpoint["datamodule_hyper_parameters"]["image_size"]) == 2  # `dxq calibrate` reads it
 
@@ -31,6 +34,15 @@ def test_shipped_checkpoint_holds_its_inference_settings():
     checkpoint = torch.load(CHECKPOINT, map_location="cpu", weights_only=True)
     assert checkpoint["hyper_parameters"]["size"] == "small"
     assert checkpoint["hyper_parameters"]["refinement_rounds"] == 4  # chosen on the validation scenes
+
+
+def test_the_random_rig_model_holds_its_inference_settings_and_pixel_budget():
+    checkpoint = torch.load(CHECKPOINT.parent / "dxq_small_anyrig.ckpt", map_location="cpu", weights_only=True)
+    hparams = nested_hparams(checkpoint["hyper_parameters"])
+    assert hparams["network"]["size"] == "small"
+    assert hparams["inference"]["refinement_rounds"] == 4
+    assert hparams["pose_layer"]["prior_strength"] == 1.0  # chosen on tuning rigs (docs/training_log.md)
+    assert checkpoint["datamodule_hyper_parameters"]["pixel_budget"] == 256 * 832  # each image at its aspect
 
 
 def test_shipped_checkpoint_corrects_held_out_scenes(tmp_path, capsys):

@@ -41,7 +41,6 @@ stages:
       - configs/recipe/stage7_resolution256.yaml
       - configs/recipe/stage8_pose_weight.yaml
       - configs/recipe/stage9_random_rigs.yaml
-    weights: checkpoints/dxq_small_anyrig.ckpt
     export_set: *inference
   - name: scene_types
     configs:
@@ -51,6 +50,18 @@ stages:
       - configs/recipe/stage9_random_rigs.yaml
       - configs/recipe/stage10_scene_types.yaml
     export_set: *inference
+  - name: more_types
+    configs:
+      - configs/recipe/stage4_resolution192.yaml
+      - configs/recipe/stage7_resolution256.yaml
+      - configs/recipe/stage8_pose_weight.yaml
+      - configs/recipe/stage9_random_rigs.yaml
+      - configs/recipe/stage11_more_types.yaml
+    weights: checkpoints/dxq_small_anyrig.ckpt
+    export_set:  # the prior chosen for randomized rigs (docs/training_log.md)
+      - inference.inference_weighting=weighted
+      - pose_layer.prior_strength=1.0
+      - inference.refinement_rounds=4
 extras:  # run only when named (--stage NAME): not part of the chain
   - name: kitti360_finetune
     configs: [configs/recipe/kitti360_finetune.yaml]
