@@ -23,7 +23,10 @@ from dxq_lightning.training.checkpoints import export_release_checkpoint
 from dxq_lightning.training.module import DXQNetModule
 from dxq_lightning.training.settings import LossConfig, OptimConfig
 
-SHIPPED = sorted((Path(__file__).resolve().parents[1] / "checkpoints").glob("*.ckpt"))
+CHECKPOINTS = Path(__file__).resolve().parents[1] / "checkpoints"
+# written before the settings were nested (flat) and after (nested); both must load
+SHIPPED_FLAT = [CHECKPOINTS / "dxq_small_synthetic.ckpt"]
+SHIPPED_NESTED = [CHECKPOINTS / "dxq_small_anyrig.ckpt"]
 GROUPS = {
     "network": NetworkConfig,
     "pose_layer": PoseLayerConfig,
@@ -50,7 +53,7 @@ def test_the_converter_covers_every_setting_once():
     assert set(targets) == fields
 
 
-@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
+@pytest.mark.parametrize("path", SHIPPED_FLAT, ids=lambda p: p.name)
 def test_a_shipped_flat_checkpoint_converts_value_by_value_and_loads(path):
     raw = torch.load(path, map_location="cpu", weights_only=True)
     flat = raw["hyper_parameters"]
@@ -70,6 +73,20 @@ def test_a_shipped_flat_checkpoint_converts_value_by_value_and_loads(path):
     assert module.criterion.geodesic_weight == flat["pose_weight"]
     # what the readers see: the nested layout
     assert read_checkpoint(path)["hyper_parameters"] == nested
+
+
+@pytest.mark.parametrize("path", SHIPPED_NESTED, ids=lambda p: p.name)
+def test_a_shipped_nested_checkpoint_reads_unchanged_and_loads(path):
+    raw = torch.load(path, map_location="cpu", weights_only=True)
+    hparams = raw["hyper_parameters"]
+    assert set(GROUPS) <= set(hparams)  # written in the nested layout
+    assert nested_hparams(hparams) == hparams  # the converter leaves it as it is
+    module = DXQNetModule.from_hparams(hparams)
+    module.load_state_dict(raw["state_dict"], strict=True)
+    assert module.calibrator.settings == CalibratorSettings(**hparams["inference"])
+    assert module.pose_layer.prior_strength == hparams["pose_layer"]["prior_strength"]
+    assert module.net.iterations == hparams["network"]["iterations"]
+    assert read_checkpoint(path)["hyper_parameters"] == hparams
 
 
 def test_a_flat_training_checkpoint_tests_calibrates_and_fine_tunes_like_the_nested_one(
