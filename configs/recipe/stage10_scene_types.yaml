@@ -18,6 +18,7 @@ data:
       seed: 1400
       scan: fov
       rig: random
+      render_size: [256, 832]   # not used by random rigs (each draws its own size); part of the cache's key
       pixel_budget: 212992
       rig_rotation_deg: 3.0
       scene_types: [street, highway, parking, offroad]

@@ -26,6 +26,7 @@ data:
       seed: 1200
       scan: fov
       rig: random
+      render_size: [256, 832]   # not used by random rigs (each draws its own size); part of the cache's key
       pixel_budget: 212992
       rig_rotation_deg: 3.0
       root: runs/recipe/data/train_random_rigs
@@ -44,6 +45,7 @@ data:
     seed: 1300
     scan: fov
     rig: random
+    render_size: [256, 832]   # not used by random rigs (each draws its own size); part of the cache's key
     pixel_budget: 212992
     rig_rotation_deg: 3.0
     root: runs/recipe/data/val_random_rigs
