@@ -1,4 +1,4 @@
-"""``benchmarks/uncertainty_coverage.py --tiny``: three real ``calibrate()`` runs on synthetic rigs, scored.
+"""``experiments/uncertainty_coverage.py --tiny``: three real ``calibrate()`` runs on synthetic rigs, scored.
 
 The shipped model (one refinement round) and the direct method on 1-3 frames at 64 x 208. Checked
 against the script's own rows: coverage is ``error <= half-width`` per axis, the summary's figures are
@@ -10,18 +10,18 @@ import math
 
 import numpy as np
 import pytest
-from cli_helpers import BENCHMARKS, load_benchmark
+from cli_helpers import EXPERIMENTS, load_experiment
 
 from dxq_lightning.calibration.quality import QualitySettings
 
 AXES = ("x_cm", "y_cm", "z_cm", "roll_deg", "pitch_deg", "yaw_deg")
 
 
-@pytest.mark.skipif(not (BENCHMARKS.parent / "checkpoints" / "dxq_small_synthetic.ckpt").is_file(),
+@pytest.mark.skipif(not (EXPERIMENTS.parent / "checkpoints" / "dxq_small_synthetic.ckpt").is_file(),
                     reason="the shipped checkpoint is not in this checkout")  # fmt: skip
 def test_tiny_coverage_run_scores_real_calibrations(tmp_path, monkeypatch):
     monkeypatch.setenv("DXQ_DATA_ROOT", str(tmp_path / "no_real_frames"))  # synthetic cases only
-    coverage = load_benchmark("uncertainty_coverage")
+    coverage = load_experiment("uncertainty_coverage")
     figures = coverage.main(["--tiny", "--out", str(tmp_path / "cov")])
     with (tmp_path / "cov" / "cases.csv").open(newline="") as f:
         rows = list(csv.DictReader(f))
@@ -41,7 +41,7 @@ def test_tiny_coverage_run_scores_real_calibrations(tmp_path, monkeypatch):
     for a in AXES:
         assert figures["coverage"][a] == pytest.approx(np.mean([int(r[f"covered_{a}"]) for r in rows]))
     assert (tmp_path / "cov" / "reliability.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert (tmp_path / "cov" / "summary.md").read_text().startswith("`python benchmarks/uncertainty_coverage.py --tiny`")
+    assert (tmp_path / "cov" / "summary.md").read_text().startswith("`python experiments/uncertainty_coverage.py --tiny`")
     # a run again into the same folder runs none of the finished cases and keeps their rows
     monkeypatch.setattr(coverage, "run_case", lambda *a: pytest.fail("a finished case ran again"))
     again = coverage.main(["--tiny", "--out", str(tmp_path / "cov")])

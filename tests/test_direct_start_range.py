@@ -1,4 +1,4 @@
-"""``benchmarks/direct_start_range.py``: one row per finished start, a run again skips them, the summary
+"""``experiments/direct_start_range.py``: one row per finished start, a run again skips them, the summary
 is computed from the file.
 
 The calibration itself is replaced by a stand-in that undoes half of the start's error (so every row's
@@ -11,7 +11,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import torch
-from cli_helpers import BENCHMARKS, load_benchmark
+from cli_helpers import EXPERIMENTS, load_experiment
 
 from dxq_lightning.calibration.direct import arbiter
 from dxq_lightning.data.synthetic import SyntheticScenes, write_kitti_object
@@ -20,8 +20,8 @@ from dxq_lightning.geometry import se3_exp, se3_log
 
 @pytest.fixture()
 def benchmark(monkeypatch):
-    monkeypatch.syspath_prepend(str(BENCHMARKS))  # it imports peer_table
-    module = load_benchmark("direct_start_range")
+    monkeypatch.syspath_prepend(str(EXPERIMENTS))  # it imports peer_table
+    module = load_experiment("direct_start_range")
     yield module
     sys.modules.pop("peer_table", None)
 

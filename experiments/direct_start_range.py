@@ -8,7 +8,7 @@ again with the same file skips the starts it already holds: an interrupted bench
 stopped. The summary (median, 90th percentile and worst of E_r and E_t, the start's too, the fraction
 within 0.5 degree) is computed from the rows in the file.
 
-    python benchmarks/direct_start_range.py --data-root DATA --csv OUT.csv [--datasets kitti_object kitti360
+    python experiments/direct_start_range.py --data-root DATA --csv OUT.csv [--datasets kitti_object kitti360
         kitti_raw] [--starts 30] [--seed 11] [--frames 0] [--threads 1] [--summary-only]
 
 ``--frames N`` uses N frames spread evenly over the data set (0: all). Errors are the paper's, in the

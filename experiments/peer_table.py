@@ -5,7 +5,7 @@ Same real frames, same perturbations for every row. Each data set is calibrated 
 (+-10 cm, +-5 degrees, the paper's range), every frame starts from ``T_gt @ inv(dT)``, and
 the errors of the one result are averaged over the frames and then over the seeds.
 
-    python benchmarks/peer_table.py --data-root DATA [--ckpt MODEL.ckpt] [--seeds 0 1 2]
+    python experiments/peer_table.py --data-root DATA [--ckpt MODEL.ckpt] [--seeds 0 1 2]
 
 Rows ``dxq``, ``dxq+mi`` and ``base`` need ``--ckpt`` (``base``: the same network with the
 CFNet-style EPnP-RANSAC solver instead of the gated pose layer). Prints one markdown table

@@ -19,9 +19,9 @@ Writes ``cases.csv``, ``summary.md`` and ``reliability.png`` (half-width against
 ``cases.csv`` gets a row as each case ends; a run again into the same ``--out`` keeps its rows and runs only
 the cases it lacks (the same seed, case, data, frames, method and start), so an interrupted run continues.
 
-    python benchmarks/uncertainty_coverage.py --cases 100 --seed 2 --out benchmarks/results/uncertainty_coverage
+    python experiments/uncertainty_coverage.py --cases 100 --seed 2 --out experiments/results/uncertainty_coverage
         [--data-root DATA] [--ckpt checkpoints/dxq_small_synthetic.ckpt] [--rounds 1] [--threads 1]
-    python benchmarks/uncertainty_coverage.py --tiny --out coverage_tiny     # 3 small synthetic cases, seconds
+    python experiments/uncertainty_coverage.py --tiny --out coverage_tiny     # 3 small synthetic cases, seconds
 
 Develop the rules on one ``--seed`` and report another: the cases of different seeds do not overlap.
 """
@@ -54,7 +54,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--cases", type=int, default=100, help="number of cases (default: 100)")
     p.add_argument("--seed", type=int, default=2, help="seed of the cases (develop on one, report another)")
-    p.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "uncertainty_coverage")
+    p.add_argument("--out", type=Path, default=REPO / "experiments" / "results" / "uncertainty_coverage")
     p.add_argument("--data-root", default=os.environ.get("DXQ_DATA_ROOT", str(REPO.parent / "shared" / "data")),
                    help="folder holding kitti_raw/, kitti360/, kitti_object/ (default: $DXQ_DATA_ROOT, else "
                    "../shared/data); without it, synthetic cases only")  # fmt: skip
@@ -261,7 +261,7 @@ def main(argv=None) -> dict:
     args = parse_args(argv)
     if args.from_csv is not None:
         rows = read_rows(args.from_csv)
-        return report(rows, args.out, f"python benchmarks/uncertainty_coverage.py --seed {args.seed}, "
+        return report(rows, args.out, f"python experiments/uncertainty_coverage.py --seed {args.seed}, "
                       f"the first {len(rows)} cases (from {args.from_csv.name})")  # fmt: skip
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
         os.environ.setdefault(var, str(args.threads))
@@ -290,7 +290,7 @@ def main(argv=None) -> dict:
                   f"{row['verdict']:9s} E_t {row.get('E_t', float('nan')):6.2f} cm, E_r {row.get('E_r', float('nan')):5.2f} deg, "
                   f"covered {covered}/6, {row['seconds']:.0f} s  {row['reasons']}", flush=True)  # fmt: skip
             write_csv(args.out / "cases.csv", rows)
-    command = "python benchmarks/uncertainty_coverage.py " + (
+    command = "python experiments/uncertainty_coverage.py " + (
         "--tiny" if args.tiny else f"--cases {args.cases} --seed {args.seed} --rounds {args.rounds} "
         f"--methods {' '.join(args.methods)} --real-share {args.real_share}"
     )  # fmt: skip
