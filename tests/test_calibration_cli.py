@@ -322,7 +322,7 @@ def test_image_size_the_model_cannot_take(checkpoint, tmp_path, capsys):
     argv = base_argv(checkpoint, rig, tmp_path / "out")
     argv[argv.index("--image-size") + 1 : argv.index("--image-size") + 3] = ["100", "300"]
     line = run_bad(argv, capsys)
-    assert "--image-size 100 300" in line and "multiples of 8" in line
+    assert "--image_size 100 300" in line and "multiples of 8" in line
     argv[argv.index("--image-size") + 1 : argv.index("--image-size") + 3] = ["32", "256"]
     assert "at least 64" in run_bad(argv, capsys)
 
@@ -451,4 +451,4 @@ def test_flip_averaging_needs_on_or_off_and_a_model(checkpoint, tmp_path, capsys
     err = capsys.readouterr().err
     assert "--flip-averaging" in err and "on|off" in err and "'yes'" in err  # the parser's one line
     argv = ["--method", "mi", "--data", str(rig), "--out", str(tmp_path / "o2"), "--flip-averaging", "on"]
-    assert "--flip-averaging" in run_bad(argv, capsys)
+    assert "--flip_averaging" in run_bad(argv, capsys)

@@ -31,9 +31,9 @@ def test_each_method_says_its_rounds_its_model_and_what_it_adds(checkpoint, tmp_
     model = calibration_method(options(tmp_path, ckpt=str(checkpoint), iterations=2), CPU)
     both = calibration_method(options(tmp_path, ckpt=str(checkpoint), method="dxq+mi"), CPU)
     direct = calibration_method(options(tmp_path, method="mi"), CPU)
-    assert isinstance(model, ModelMethod) and model.rounds == ["dxq", "dxq"] and model.name == "dxq"
-    assert isinstance(both, ModelThenDirect) and both.rounds == ["dxq", "mi"] and both.name == "dxq+mi"
-    assert isinstance(direct, DirectMethod) and direct.rounds == ["mi"] and direct.calibrator is None
+    assert isinstance(model, ModelMethod) and [r.name for r in model.rounds] == ["dxq", "dxq"] and model.name == "dxq"
+    assert isinstance(both, ModelThenDirect) and [r.name for r in both.rounds] == ["dxq", "mi"] and both.name == "dxq+mi"
+    assert isinstance(direct, DirectMethod) and [r.name for r in direct.rounds] == ["mi"] and direct.calibrator is None
     assert all(isinstance(m, CalibrationMethod) for m in (model, both, direct))
     assert model.calibrator is not None and both.calibrator is both.model.calibrator
     # the model's uncertainty views and image check come with the model, not with the direct fit
@@ -41,14 +41,14 @@ def test_each_method_says_its_rounds_its_model_and_what_it_adds(checkpoint, tmp_
     assert direct.network_views(options(tmp_path), (64, 208)) is None
     assert direct.image_check(options(tmp_path), [], None, (64, 208), None, None) is None
     # the default: the model with a checkpoint, else the direct fit
-    assert calibration_method(options(tmp_path, ckpt=str(checkpoint)), CPU).rounds == ["dxq"]
+    assert [r.name for r in calibration_method(options(tmp_path, ckpt=str(checkpoint)), CPU).rounds] == ["dxq"]
     assert isinstance(calibration_method(options(tmp_path), CPU), DirectMethod)
 
 
 def test_a_method_that_cannot_run_names_the_option(checkpoint, tmp_path):
     with pytest.raises(CalibrateError, match="--method dxq: needs --ckpt"):
         calibration_method(options(tmp_path, method="dxq"), CPU)
-    with pytest.raises(CalibrateError, match="--flip-averaging: applies to the model"):
+    with pytest.raises(CalibrateError, match="--flip_averaging: applies to the model"):
         calibration_method(options(tmp_path, method="mi", flip_averaging=True), CPU)
     with pytest.raises(CalibrateError, match="missing.ckpt"):
         calibration_method(options(tmp_path, ckpt=str(tmp_path / "missing.ckpt")), CPU)

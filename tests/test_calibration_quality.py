@@ -176,8 +176,8 @@ def test_the_probe_is_half_the_bound_with_mixed_signs():
 @pytest.mark.parametrize(
     "max_correction, accuracy, match",
     [
-        ((0.0, 7.5), (5, 1), "--max-correction"),
-        ((float("nan"), 7.5), (5, 1), "--max-correction"),
+        ((0.0, 7.5), (5, 1), "--max_correction"),
+        ((float("nan"), 7.5), (5, 1), "--max_correction"),
         ((15, 7.5), (5, 1), "metres, not centimetres"),
         ((0.15, 7.5), (-5, 1), "--accuracy"),
     ],

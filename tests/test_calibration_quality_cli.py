@@ -27,7 +27,7 @@ def test_a_start_range_too_small_for_the_correction_fails_the_run_with_exit_code
     assert "quality: FAILED" in printed.out and "Tr: " not in printed.out and "FAILED its quality check" in printed.err
     rows = read_rows(out / "frames.csv")
     assert [r["status"] for r in rows] == ["failed"] * 3
-    assert all("exceeds --max-correction 0.001 m / 0.01 deg; frame refused" in r["message"] for r in rows)
+    assert all("exceeds --max_correction 0.001 m / 0.01 deg; frame refused" in r["message"] for r in rows)
     doc = yaml.safe_load((out / "extrinsic.yaml").read_text())
     codes = [r["code"] for r in doc["quality"]["reasons"]]
     assert doc["quality"]["verdict"] == "failed" and {"correction_beyond_bound", "most_frames_unusable"} <= set(codes)
@@ -50,7 +50,7 @@ def test_bad_max_correction_is_one_line_naming_the_option(checkpoint, tmp_path, 
     assert calibrate_main(argv(checkpoint, rig, tmp_path / "out", "--max-correction", *values)) == 2
     err = capsys.readouterr().err
     lines = [line for line in err.splitlines() if line.startswith("dxq calibrate: error: ")]
-    assert len(lines) == 1 and "--max-correction" in lines[0] and words in lines[0] and "Traceback" not in err
+    assert len(lines) == 1 and "--max_correction" in lines[0] and words in lines[0] and "Traceback" not in err
     assert not (tmp_path / "out").exists()
 
 

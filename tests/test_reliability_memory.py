@@ -54,12 +54,12 @@ def test_fit_to_memory_lowers_the_batch_then_switches_correlation(checkpoint):
     assert fit_to_memory(module, size, 4, None, 1.01 * at[4, "all_pairs"] / gib, warnings.append) == 4
     assert module.net.corr == "all_pairs" and warnings == []
     assert fit_to_memory(module, size, 4, None, 1.01 * at[2, "all_pairs"] / gib, warnings.append) == 2
-    assert module.net.corr == "all_pairs" and "--batch-size 2" in warnings.pop()
+    assert module.net.corr == "all_pairs" and "--batch_size 2" in warnings.pop()
     limit = (at[1, "on_demand"] + at[1, "all_pairs"]) / 2 / gib  # only on_demand fits
     assert at[1, "on_demand"] < at[1, "all_pairs"]
     assert fit_to_memory(module, size, 4, None, limit, warnings.append) == 1
     assert module.net.corr == "on_demand" and "corr on_demand" in warnings.pop()
-    with pytest.raises(calibrate_module.CalibrateError, match="--image-size 256 832"):
+    with pytest.raises(calibrate_module.CalibrateError, match="--image_size 256 832"):
         fit_to_memory(module, size, 4, None, 0.5 * at[1, "on_demand"] / gib)
 
 
@@ -77,7 +77,7 @@ def test_an_absurd_image_size_is_one_line_before_any_frame_runs(checkpoint, tmp_
     monkeypatch.setattr(rounds_module, "estimate_frames", lambda *a, **k: ran.append(1))
     code = calibrate_main(_argv(checkpoint, rig, tmp_path / "out", "--image-size", "8000", "8000", "--memory-limit-gb", "16"))
     lines = [line for line in capsys.readouterr().err.strip().splitlines() if line.startswith("dxq")]
-    assert code == 2 and len(lines) == 1 and "--image-size 8000 8000" in lines[0] and "GiB" in lines[0]
+    assert code == 2 and len(lines) == 1 and "--image_size 8000 8000" in lines[0] and "GiB" in lines[0]
     assert ran == [] and not (tmp_path / "out").exists()
 
 
@@ -88,6 +88,6 @@ def test_the_on_demand_fallback_gives_the_same_extrinsic(checkpoint, tmp_path, c
     common = ("--image-size", "64", "256", "--batch-size", "3")
     assert calibrate_main(_argv(checkpoint, rig, tmp_path / "a", *common)) == 0
     assert calibrate_main(_argv(checkpoint, rig, tmp_path / "b", *common, "--memory-limit-gb", repr(limit))) == 0
-    assert "using --batch-size 1 and corr on_demand" in capsys.readouterr().err
+    assert "using --batch_size 1 and corr on_demand" in capsys.readouterr().err
     a, b = (np.array(yaml.safe_load((tmp_path / d / "extrinsic.yaml").read_text())["T_cam_lidar"]) for d in "ab")
     np.testing.assert_allclose(a, b, atol=1e-5)  # same numbers, less memory

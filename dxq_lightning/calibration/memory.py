@@ -173,16 +173,16 @@ def fit_to_memory(
                     calibrator.net.corr = mode
                     need = estimate_peak_bytes(image_size, batch_size, corr, levels) / 2**30
                     warn(
-                        f"{image_size[0]}x{image_size[1]} at --batch-size {batch_size} "
+                        f"{image_size[0]}x{image_size[1]} at --batch_size {batch_size} "
                         f"with corr {corr} needs about {need:.1f} GiB, {budget / 2**30:.1f} GiB available: "
-                        f"using --batch-size {batch} and corr {mode}"
+                        f"using --batch_size {batch} and corr {mode}"
                     )
                 return batch
     need = estimate_peak_bytes(image_size, 1, "on_demand", levels) / 2**30
     raise CalibrateError(
-        f"--image-size {image_size[0]} {image_size[1]}: one frame needs about {need:.1f} GiB even with the "
-        f"on-demand correlation, {budget / 2**30:.1f} GiB available; pass a smaller --image-size "
-        "(or --memory-limit-gb)"
+        f"--image_size {image_size[0]} {image_size[1]}: one frame needs about {need:.1f} GiB even with the "
+        f"on-demand correlation, {budget / 2**30:.1f} GiB available; pass a smaller --image_size "
+        "(or --memory_limit_gb)"
     )
 
 

@@ -29,7 +29,13 @@ from dxq_lightning.calibration.estimate import StartFn, load_model, training_ima
 from dxq_lightning.calibration.image_check import ImageCheck
 from dxq_lightning.calibration.memory import fit_to_memory
 from dxq_lightning.calibration.report_frames import NetworkViews
-from dxq_lightning.calibration.rounds import RoundOutcome, run_image_check
+from dxq_lightning.calibration.rounds import (
+    CalibrationRound,
+    DirectFitRound,
+    ModelRound,
+    RoundOutcome,
+    run_image_check,
+)
 from dxq_lightning.data.errors import DataError
 from dxq_lightning.data.sizing import network_image_size as aspect_image_size
 
@@ -57,12 +63,13 @@ class CalibrationMethod(Protocol):
 
     Attributes:
         name: ``--method`` (``dxq``, ``mi`` or ``dxq+mi``).
-        rounds: what each round runs (``"dxq"`` or ``"mi"``), in order.
+        rounds: the rounds it runs, in order (:class:`~dxq_lightning.calibration.rounds.ModelRound`,
+            :class:`~dxq_lightning.calibration.rounds.DirectFitRound`).
         calibrator: the model, or None for a method without one.
     """
 
     name: str
-    rounds: list[str]
+    rounds: list[CalibrationRound]
     calibrator: DXQCalibrator | None
 
     def image_size(self, args: CalibrateOptions, source: Sequence, indices: Sequence[int]) -> tuple[int, int]:
@@ -90,11 +97,11 @@ class CalibrationMethod(Protocol):
 
 
 def network_image_size(args: CalibrateOptions, calibrator, checkpoint, source, indices) -> tuple[int, int]:
-    """``--image-size``; else the camera's own aspect at the training pixel budget (a model trained on
+    """``--image_size``; else the camera's own aspect at the training pixel budget (a model trained on
     whole images of many cameras); else the training size; else the first frame's size rounded down to 8."""
     if args.image_size is not None:
         H, W = args.image_size
-        origin = f"--image-size {H} {W}"
+        origin = f"--image_size {H} {W}"
     else:
         budget = training_pixel_budget(checkpoint, args.ckpt)
         size = None if budget is not None else training_image_size(checkpoint, args.ckpt)
@@ -123,7 +130,7 @@ def network_image_size(args: CalibrateOptions, calibrator, checkpoint, source, i
     if H % 8 or W % 8 or H < smallest or W < smallest:
         raise CalibrateError(
             f"{origin}: the model needs both sides to be multiples of 8 and at least {smallest}; "
-            "pass e.g. --image-size 256 832"
+            "pass e.g. --image_size 256 832"
         )
     return int(H), int(W)
 
@@ -137,7 +144,7 @@ class ModelMethod:
         self.calibrator = calibrator
         self.checkpoint = checkpoint
         self.device = device
-        self.rounds = ["dxq"] * iterations
+        self.rounds: list[CalibrationRound] = [ModelRound(calibrator)] * iterations
 
     def image_size(self, args: CalibrateOptions, source: Sequence, indices: Sequence[int]) -> tuple[int, int]:
         return network_image_size(args, self.calibrator, self.checkpoint, source, indices)
@@ -166,7 +173,7 @@ class DirectMethod:
     calibrator = None
 
     def __init__(self) -> None:
-        self.rounds = ["mi"]
+        self.rounds: list[CalibrationRound] = [DirectFitRound()]
 
     def image_size(self, args: CalibrateOptions, source: Sequence, indices: Sequence[int]) -> tuple[int, int]:
         return frame_image_size(source, indices)
@@ -223,14 +230,14 @@ def calibration_method(args: CalibrateOptions, device: torch.device) -> Calibrat
     """The method ``--method`` (default: ``dxq`` with ``--ckpt``, else ``mi``), its model loaded on ``device``.
 
     Raises:
-        CalibrateError: a method that needs ``--ckpt`` without one, ``--flip-averaging`` without a
+        CalibrateError: a method that needs ``--ckpt`` without one, ``--flip_averaging`` without a
             model, or a checkpoint that cannot be read (the message names it).
     """
     try:
         name = resolve_method(args.method, args.ckpt)
         if name == "mi":
             if args.flip_averaging is not None:
-                raise CalibrateError("--flip-averaging: applies to the model, and --method mi uses none")
+                raise CalibrateError("--flip_averaging: applies to the model, and --method mi uses none")
             return DirectMethod()
         overrides = {} if args.flip_averaging is None else {"flip_averaging": args.flip_averaging}
         calibrator, checkpoint = load_model(args.ckpt, device, **overrides)

@@ -80,7 +80,7 @@ def round_rows(
     truth: dict[int, np.ndarray],
     refused: dict[int, str] | None = None,
 ) -> list[dict[str, Any]]:
-    """The ``frames.csv`` rows of one round; ``refused``: ``{position: why}`` of the estimates beyond ``--max-correction``."""
+    """The ``frames.csv`` rows of one round; ``refused``: ``{position: why}`` of the estimates beyond ``--max_correction``."""
     position = {k: j for j, k in enumerate(used)}
     refused = refused or {}
     total = float(weights.sum()) or 1.0
@@ -222,7 +222,7 @@ def summary_lines(summary: CalibrationSummary) -> list[str]:
     lines = [
         f"dxq calibrate: {summary.frames_used} of {summary.frames_total} frames used "
         f"({summary.frames_rejected} rejected, {summary.frames_skipped} skipped"
-        + (f", {summary.frames_refused} of them refused beyond --max-correction" if summary.frames_refused else "")
+        + (f", {summary.frames_refused} of them refused beyond --max_correction" if summary.frames_refused else "")
         + f"), {len(summary.rounds)} round(s)",
         f"  initial {pose(summary.initial)}",
         f"  final   {pose(summary.final)}",

@@ -166,7 +166,7 @@ def calibrate(
         raise TypeError(f"calibrate() got unknown options {unknown}")
     args = CalibrateOptions(data=str(data), out=str(out), ckpt=None if ckpt is None else str(ckpt), **options)
     _check_counts(args)
-    inputs = {"--data": args.data, "--ckpt": args.ckpt, "--initial": args.initial, "--ground-truth": args.ground_truth}
+    inputs = {"--data": args.data, "--ckpt": args.ckpt, "--initial": args.initial, "--ground_truth": args.ground_truth}
     output = OutputFolder(args.out, args.overwrite, inputs)
     try:
         summary, rows = _calibrate_into(output.staging, args, warn or logger.warning)
@@ -197,13 +197,13 @@ def _check_counts(args: CalibrateOptions) -> None:
         if value is not None and value > maximum:
             raise CalibrateError(f"--{name.replace('_', '-')} {value}: must be <= {maximum:,}")
     if args.image_size is not None and not all(8 <= int(v) <= 16384 for v in args.image_size):
-        raise CalibrateError(f"--image-size {' '.join(map(str, args.image_size))}: each side must be from 8 to 16384")
+        raise CalibrateError(f"--image_size {' '.join(map(str, args.image_size))}: each side must be from 8 to 16384")
     if args.perturb is not None and not all(math.isfinite(v) for v in args.perturb):
         shown = " ".join(f"{v:g}" for v in args.perturb)
         raise CalibrateError(f"--perturb {shown}: every value must be a finite number (metres, degrees)")
     limit = args.memory_limit_gb
     if limit is not None and not (math.isfinite(limit) and limit > 0):
-        raise CalibrateError(f"--memory-limit-gb {args.memory_limit_gb}: must be a positive number")
+        raise CalibrateError(f"--memory_limit_gb {args.memory_limit_gb}: must be a positive number")
 
 
 def open_source(args: CalibrateOptions) -> tuple[Sequence, str, str]:
@@ -229,7 +229,7 @@ class StartPolicy:
     - ``--initial``: every frame starts there;
     - else the data's own calibration, moved by ``--perturb`` when given (``T @ inv(dT)``).
 
-    Ground truth: ``--ground-truth``; else the data's own calibration for KITTI data, and for
+    Ground truth: ``--ground_truth``; else the data's own calibration for KITTI data, and for
     a rig folder only with ``--perturb`` (then ``calib.yaml`` is the known answer).
     """
 
@@ -296,8 +296,7 @@ def _calibrate_into(
     method.fit_batches(args, image_size, warn)
     policy = StartPolicy.from_options(args, kind, camera)
 
-    outcomes, first_starts = run_rounds(args, method.rounds, method.calibrator, source, indices, policy.start,
-                                        image_size, settings)  # fmt: skip
+    outcomes, first_starts = run_rounds(args, method.rounds, source, indices, policy.start, image_size, settings)
     warned: set[str] = set()
     truth: dict[int, np.ndarray] = {}
     for est in (e for o in outcomes for e in o.estimates):
@@ -311,15 +310,16 @@ def _calibrate_into(
         warn(image_check.message)
     shift = None
     if args.start_check:
-        shift = start_check(args, method.rounds, method.calibrator, source, indices, image_size, outcomes[-1],
-                            settings, select_frames, warn)  # fmt: skip
+        shift = start_check(args, method.rounds, source, indices, image_size, outcomes[-1], settings,
+                            select_frames, warn)  # fmt: skip
     rows: list[dict[str, Any]] = []
     for r, o in enumerate(outcomes, start=1):
         rows += round_rows(r, o.estimates, o.weights, o.result, o.used, truth, o.refused)
     rounds = [round_summary(r, o, first_starts, truth) for r, o in enumerate(outcomes, start=1)]
 
     checkpoint_name = str(args.ckpt) if args.ckpt else "none (--method mi)"
-    summary = build_summary(args.command, checkpoint_name, args.data, kind, camera, image_size, method.rounds,
+    names = [calibration_round.name for calibration_round in method.rounds]
+    summary = build_summary(args.command, checkpoint_name, args.data, kind, camera, image_size, names,
                             len(indices), rows, rounds, truth, first_starts)  # fmt: skip
     summary.image_check = None if image_check is None else image_check.as_dict()
     evidence = quality_evidence(method.name, outcomes, summary.initial.T, image_check, args.image_check_frames > 0,
@@ -331,11 +331,11 @@ def _calibrate_into(
         warn("the calibration FAILED its quality check: " + "; ".join(r.message for r in quality.reasons
              if r.verdict == "failed") + "; the result is not written as a calibration")  # fmt: skip
     paths = write_outputs(out, summary, rows)
-    last = [row for row in rows if row["round"] == len(method.rounds)]
+    last = [row for row in rows if row["round"] == len(names)]
     drawings = report_drawings(source, pick_overlays(last, args.overlays), first_starts, outcomes[-1].mean, truth,
                                method.network_views(args, image_size), args.progress)  # fmt: skip
     agreements = frame_edge_agreements(source, last, first_starts, outcomes[-1].mean, progress=args.progress)
-    paths.append(write_report(out, summary, rows, drawings, method.rounds, agreements))
+    paths.append(write_report(out, summary, rows, drawings, names, agreements))
     method.finish(out, outcomes[-1], summary)
     summary.paths = paths
     return summary, rows

@@ -17,7 +17,7 @@ yaw in degrees, the axes of :func:`~dxq_lightning.geometry.calibration_error`):
   times 1.96, a floor only: it is local and cannot see a wrong basin.
 
 They add as independent errors: root sum of squares. The result is then widened to the declared
-start range (``--max-correction``) on every axis where the evidence is missing: one frame, fewer
+start range (``--max_correction``) on every axis where the evidence is missing: one frame, fewer
 than ``min_frames`` frames, a failed image-swap check. On an axis the direct method held or could not
 observe the result is the start moved by the correction there, unchecked: its half-width is the start
 range plus that correction. A translation left unestimated also biases the rotation fitted with it (it
@@ -45,7 +45,7 @@ AXIS_KEYS = ("x_cm", "y_cm", "z_cm", "roll_deg", "pitch_deg", "yaw_deg")
 """Keys of ``uncertainty_95`` in ``extrinsic.yaml``, the paper's error axes."""
 VERDICTS = ("ok", "uncertain", "failed")
 PROBE_FRACTION = 0.5
-"""The start check's second start is the result moved by this fraction of ``--max-correction``
+"""The start check's second start is the result moved by this fraction of ``--max_correction``
 on every axis (inside the training range of +-10 cm / +-5 deg for the default bound)."""
 PROBE_SIGNS = np.array([1.0, -1.0, 1.0, 1.0, -1.0, 1.0])
 """Signs of the probe's axes (x, y, z, roll, pitch, yaw): not all alike, so couplings show."""
@@ -58,7 +58,7 @@ fit absorbs."""
 
 @dataclass(frozen=True)
 class QualitySettings:
-    """What the user declares: the start range (``--max-correction``) and the accuracy needed.
+    """What the user declares: the start range (``--max_correction``) and the accuracy needed.
 
     Attributes:
         max_translation_m / max_rotation_deg: how far the start may be off, per axis.
@@ -266,7 +266,7 @@ def assess_quality(evidence: QualityEvidence, settings: QualitySettings | None =
     """The per-axis 95 % half-width and the verdict of one run.
 
     ``failed`` (exit code 3; the result is not written as a calibration) when
-      - ``correction_beyond_bound``: the result is further from the start than ``--max-correction``;
+      - ``correction_beyond_bound``: the result is further from the start than ``--max_correction``;
       - ``image_check_failed``: the model's correction does not depend on the camera image;
       - ``most_frames_unusable``: fewer than half the frames read gave a usable estimate;
       - ``frames_disagree``: the frames' robust spread exceeds the start range on an axis;
@@ -303,7 +303,7 @@ def assess_quality(evidence: QualityEvidence, settings: QualitySettings | None =
 
     if axes := beyond(evidence.correction, bound):
         reasons.append(Reason("correction_beyond_bound", f"the correction from the start ({_axes_text(evidence.correction, axes)}) "
-                              f"exceeds --max-correction {s.max_translation_m:g} m / {s.max_rotation_deg:g} deg", "failed"))  # fmt: skip
+                              f"exceeds --max_correction {s.max_translation_m:g} m / {s.max_rotation_deg:g} deg", "failed"))  # fmt: skip
     is_model = evidence.method != "mi"
     if is_model and evidence.image_check is False:
         widened[:] = True
@@ -365,16 +365,16 @@ def check_settings(max_correction, accuracy, min_frames: int) -> QualitySettings
         ValueError: naming the option, for a value that is not a positive finite number in range.
     """
     if len(max_correction) != 2 or not all(math.isfinite(v) and v > 0 for v in max_correction):
-        raise ValueError(f"--max-correction {' '.join(map(str, max_correction))}: expected two positive numbers, "
-                         "metres and degrees (e.g. --max-correction 0.15 7.5)")  # fmt: skip
+        raise ValueError(f"--max_correction {' '.join(map(str, max_correction))}: expected two positive numbers, "
+                         "metres and degrees (e.g. --max_correction 0.15 7.5)")  # fmt: skip
     if max_correction[0] > 5 or max_correction[1] > 90:
-        raise ValueError(f"--max-correction {max_correction[0]:g} {max_correction[1]:g}: at most 5 m and 90 deg "
-                         "(metres, not centimetres; e.g. --max-correction 0.15 7.5)")  # fmt: skip
+        raise ValueError(f"--max_correction {max_correction[0]:g} {max_correction[1]:g}: at most 5 m and 90 deg "
+                         "(metres, not centimetres; e.g. --max_correction 0.15 7.5)")  # fmt: skip
     if len(accuracy) != 2 or not all(math.isfinite(v) and v > 0 for v in accuracy):
         raise ValueError(f"--accuracy {' '.join(map(str, accuracy))}: expected two positive numbers, "
                          "centimetres and degrees (e.g. --accuracy 5 1)")  # fmt: skip
     if min_frames < 1:
-        raise ValueError(f"--min-frames {min_frames}: must be >= 1")
+        raise ValueError(f"--min_frames {min_frames}: must be >= 1")
     return QualitySettings(float(max_correction[0]), float(max_correction[1]), float(accuracy[0]), float(accuracy[1]), int(min_frames))
 
 

@@ -1,7 +1,9 @@
 """The rounds of one calibration and what they tell about its quality.
 
-:func:`run_rounds` runs a method's rounds (DXQ-Net, direct, or both) over a set of frames; a
-per-frame estimate further from its start than ``--max-correction`` is refused there (counted as
+:class:`CalibrationRound` is one round over a set of frames: :class:`ModelRound` (DXQ-Net on every
+frame, a robust mean of the per-frame estimates) or :class:`DirectFitRound` (the direct fit of all
+frames jointly). :func:`run_rounds` runs a method's rounds in order, each from the last one's result;
+a per-frame estimate further from its start than ``--max_correction`` is refused there (counted as
 failed, kept out of the aggregate). :func:`run_image_check` runs the image-swap check on round 1,
 :func:`start_check` runs the same rounds again from a second start, and :func:`quality_evidence` gathers what :func:`~dxq_lightning.calibration.quality.assess_quality`
 judges.
@@ -12,6 +14,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import torch
@@ -48,7 +51,7 @@ class RoundOutcome:
         used: positions in ``estimates`` that took part in the aggregate.
         result: the robust aggregate (for ``mi``, the joint fit).
         direct: the direct round, or None for a DXQ-Net round.
-        refused: ``{position: message}`` estimates whose correction exceeds ``--max-correction``.
+        refused: ``{position: message}`` estimates whose correction exceeds ``--max_correction``.
     """
 
     method: str
@@ -88,7 +91,7 @@ def refuse_implausible(
             shown = ", ".join(f"{a} {correction[i]:+.1f}" for i, a in enumerate(("x_cm", "y_cm", "z_cm", "roll_deg",
                               "pitch_deg", "yaw_deg")) if a in axes)  # fmt: skip
             refused[k] = (
-                f"{est.file}: correction {shown} exceeds --max-correction {settings.max_translation_m:g} m / "
+                f"{est.file}: correction {shown} exceeds --max_correction {settings.max_translation_m:g} m / "
                 f"{settings.max_rotation_deg:g} deg; frame refused"
             )
     return refused
@@ -123,43 +126,85 @@ def aggregate_round(estimates: list[FrameEstimate], data: str, refused: dict[int
     return weights, used, robust_se3_mean(transforms, torch.as_tensor(weights[used]))
 
 
+@runtime_checkable
+class CalibrationRound(Protocol):
+    """One round of a calibration over a set of frames (what :func:`run_rounds` asks of a round).
+
+    Attributes:
+        name: ``dxq`` or ``mi`` (the round's column in ``frames.csv`` and the report).
+    """
+
+    name: str
+
+    def run(
+        self, args, source, indices: Sequence[int], start: StartFn, image_size: tuple[int, int],
+        first_starts: dict[int, np.ndarray], settings: QualitySettings, label: str,
+    ) -> RoundOutcome:  # fmt: skip
+        """Calibrate the frames ``indices`` of ``source`` from ``start``.
+
+        ``first_starts`` are the frames' round-1 starts (empty in round 1), against which a per-frame
+        correction is bounded; ``label`` names the round in progress bars.
+        """
+        ...
+
+
+@dataclass(frozen=True)
+class ModelRound:
+    """DXQ-Net on every frame, refused corrections left out, the robust mean of the rest."""
+
+    calibrator: Any
+    name: str = "dxq"
+
+    def run(
+        self, args, source, indices: Sequence[int], start: StartFn, image_size: tuple[int, int],
+        first_starts: dict[int, np.ndarray], settings: QualitySettings, label: str,
+    ) -> RoundOutcome:  # fmt: skip
+        estimates = estimate_frames(
+            self.calibrator, source, indices, start, image_size, batch_size=args.batch_size,
+            min_points=args.min_points, max_points=args.max_points, progress=args.progress, description=label,
+        )  # fmt: skip
+        refused = refuse_implausible(estimates, first_starts, settings)
+        weights, used, result = aggregate_round(estimates, args.data, refused)
+        return RoundOutcome(self.name, estimates, weights, used, result, None, refused)
+
+
+@dataclass(frozen=True)
+class DirectFitRound:
+    """The direct fit: one correction for all frames jointly (``calibration.direct``), no model."""
+
+    name: str = "mi"
+
+    def run(
+        self, args, source, indices: Sequence[int], start: StartFn, image_size: tuple[int, int],
+        first_starts: dict[int, np.ndarray], settings: QualitySettings, label: str,
+    ) -> RoundOutcome:  # fmt: skip
+        direct = direct_round(source, indices, start, args.estimate, args.min_points, args.data, progress=args.progress)
+        return RoundOutcome(self.name, direct.estimates, direct.weights, direct.used, direct.mean, direct)
+
+
 def run_rounds(
-    args, methods: Sequence[str], calibrator, source, indices: Sequence[int], start: StartFn,
+    args, rounds: Sequence[CalibrationRound], source, indices: Sequence[int], start: StartFn,
     image_size: tuple[int, int], settings: QualitySettings, description: str = "round",
 ) -> tuple[list[RoundOutcome], dict[int, np.ndarray]]:  # fmt: skip
-    """Every round of ``methods`` over ``indices``; rounds after the first start from the aggregate.
+    """Every round over ``indices``, in order; rounds after the first start from the aggregate.
 
     Returns:
         ``(one RoundOutcome per round, {frame index: its round-1 start})``.
     """
     outcomes: list[RoundOutcome] = []
     first_starts: dict[int, np.ndarray] = {}
-    for r, method in enumerate(methods, start=1):
-        if method == "mi":
-            direct = direct_round(source, indices, start, args.estimate, args.min_points, args.data, progress=args.progress)
-            estimates = direct.estimates
-        else:
-            direct = None
-            estimates = estimate_frames(
-                calibrator, source, indices, start, image_size, batch_size=args.batch_size,
-                min_points=args.min_points, max_points=args.max_points, progress=args.progress,
-                description=f"{description} {r}/{len(methods)}",
-            )  # fmt: skip
+    for r, calibration_round in enumerate(rounds, start=1):
+        label = f"{description} {r}/{len(rounds)}"
+        outcome = calibration_round.run(args, source, indices, start, image_size, first_starts, settings, label)
         if r == 1:
-            first_starts = {e.index: e.T_start for e in estimates if e.T_start is not None}
-        if direct is not None:
-            outcome = RoundOutcome(method, estimates, direct.weights, direct.used, direct.mean, direct)
-        else:
-            refused = refuse_implausible(estimates, first_starts, settings)
-            weights, used, result = aggregate_round(estimates, args.data, refused)
-            outcome = RoundOutcome(method, estimates, weights, used, result, None, refused)
+            first_starts = {e.index: e.T_start for e in outcome.estimates if e.T_start is not None}
         outcomes.append(outcome)
         start = lambda index, frame, T=outcome.mean: T  # every frame restarts from the aggregate
     return outcomes, first_starts
 
 
 def start_check(
-    args, methods: Sequence[str], calibrator, source, indices: Sequence[int], image_size: tuple[int, int],
+    args, rounds: Sequence[CalibrationRound], source, indices: Sequence[int], image_size: tuple[int, int],
     final: RoundOutcome, settings: QualitySettings, select: Callable[[int, int], list[int]],
     warn: Callable[[str], None],
 ) -> np.ndarray | None:  # fmt: skip
@@ -176,7 +221,7 @@ def start_check(
     fallback = final.mean
     try:
         check, _ = run_rounds(
-            args, methods, calibrator, source, subset,
+            args, rounds, source, subset,
             lambda index, frame: finals.get(index, fallback) @ probe_inv, image_size, settings, "start check",
         )  # fmt: skip
     except (CalibrateError, DataError) as err:
@@ -194,7 +239,7 @@ def run_image_check(
     args, calibrator, source, start: StartFn, image_size: tuple[int, int], estimates: list[FrameEstimate],
     select: Callable[[int, int], list[int]],
 ) -> ImageCheck | None:  # fmt: skip
-    """The image-swap check (``calibration.image_check``) on up to ``--image-check-frames`` frames of round 1."""
+    """The image-swap check (``calibration.image_check``) on up to ``--image_check_frames`` frames of round 1."""
     if args.image_check_frames <= 0:
         return None
     done = [e for e in estimates if e.T_pred is not None]
@@ -247,6 +292,9 @@ def quality_evidence(
 
 __all__ = [
     "START_CHECK_FRAMES",
+    "CalibrationRound",
+    "DirectFitRound",
+    "ModelRound",
     "RoundOutcome",
     "aggregate_round",
     "quality_evidence",

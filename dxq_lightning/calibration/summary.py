@@ -66,7 +66,7 @@ class RoundSummary(ReadByKey):
         round: 1, 2, ...
         frames_used: frames whose estimates entered the aggregate.
         inliers: of those, the frames the aggregate kept (refused ones not counted).
-        refused: estimates beyond ``--max-correction``.
+        refused: estimates beyond ``--max_correction``.
         threshold_cm: the aggregate's rejection threshold (``inf`` for a direct round).
         pose: the round's aggregate.
         correction_from_initial: :func:`~dxq_lightning.calibration.extrinsic_io.correction_fields`
@@ -118,7 +118,7 @@ class CalibrationSummary(ReadByKey):
         methods: what each round ran (``"dxq"`` or ``"mi"``).
         frames_total: frames selected; frames_used: inliers of the last round;
         frames_skipped: unusable or failed in the last round; frames_rejected: outliers of the last
-            round; frames_refused: last-round estimates beyond ``--max-correction``.
+            round; frames_refused: last-round estimates beyond ``--max_correction``.
         rounds: one :class:`RoundSummary` per round.
         initial, final: the start of the first frame and the result.
         correction: ``inv(initial) @ final`` (:func:`~dxq_lightning.calibration.extrinsic_io.correction_fields`).

@@ -17,14 +17,15 @@ def build_parser() -> ToolParser:
         "dxq export-checkpoint",
         "Write the weights and hyper-parameters of a training checkpoint (no optimizer state): small, "
         "loadable with torch.load(weights_only=True), for dxq test / calibrate and --model.init_from.",
-        "dxq export-checkpoint runs/.../last.ckpt model.ckpt --set refinement_rounds=1",
+        "dxq export-checkpoint runs/.../last.ckpt model.ckpt --set inference.refinement_rounds=1",
     )
     # SUPPRESS: a positional left out must not blank the value a --config file gave
     p.add_argument("source", type=str, nargs="?", default=SUPPRESS, help="a checkpoint written by dxq fit")
     p.add_argument("target", type=str, nargs="?", default=SUPPRESS, help="the file to write")
     p.add_argument(
         "--set", action="append", default=[], metavar="NAME=VALUE",
-        help="set an (inference) hyper-parameter in the copy, e.g. --set gate_per_axis=true (YAML value)",
+        help="set an (inference) hyper-parameter in the copy, e.g. --set inference.gate_per_axis=true or "
+        "--set pose_layer.prior_strength=1 (YAML value; the flat names of earlier releases also work)",
     )  # fmt: skip
     return p
 

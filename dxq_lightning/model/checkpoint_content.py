@@ -183,7 +183,7 @@ def _check_rng_states(states: Any, path: Path) -> None:
 
 def _check_data_sizes(data: Mapping[str, Any], path: Path) -> None:
     """The training data sizes ``dxq calibrate`` runs the model at: a stored ``image_size`` of
-    ``[10**6, 10**6]`` would otherwise surface as a memory error about ``--image-size``."""
+    ``[10**6, 10**6]`` would otherwise surface as a memory error about ``--image_size``."""
     key = "datamodule_hyper_parameters"
     size = data.get("image_size")
     if size is not None and not (

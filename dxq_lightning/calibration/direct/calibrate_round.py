@@ -45,13 +45,6 @@ def resolve_method(method: str | None, ckpt: str | None) -> str:
     return chosen
 
 
-def round_methods(method: str, iterations: int) -> list[str]:
-    """What each round runs: ``mi`` is one direct round; ``dxq+mi`` adds one after the DXQ-Net rounds."""
-    if method == "mi":
-        return ["mi"]
-    return ["dxq"] * iterations + (["mi"] if method == "dxq+mi" else [])
-
-
 def frame_image_size(source: Sequence[Frame], indices: Sequence[int]) -> tuple[int, int]:
     """``(H, W)`` of the first readable frame (the direct method works at full resolution)."""
     size = getattr(source, "image_size", None)
