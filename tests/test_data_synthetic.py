@@ -1,6 +1,8 @@
-"""Procedural street scenes: ray casting against closed forms and a brute-force caster,
-determinism, ground truth by construction, KITTI-like realism bounds, the disk round trip
-through the KITTI object reader, and the ``dxq make-synthetic`` command."""
+"""Procedural street scenes, the frames: determinism and the frame source interface, ground truth
+by construction, KITTI-like realism bounds, the rig rotation spread and depth camera images.
+
+Ray casting: ``test_data_synthetic_raycast.py``; writing scenes to disk (the KITTI object layout,
+the scene cache, ``dxq make-synthetic``): ``test_data_synthetic_disk.py``."""
 
 from __future__ import annotations
 
@@ -11,169 +13,12 @@ import numpy as np
 import pytest
 
 from dxq_lightning.baselines.alignment import edge_alignment_score, project_lidar, rotated_extrinsics
-from dxq_lightning.data.kitti import KittiObject
-from dxq_lightning.data.synthetic import SyntheticScenes, generate_sample, write_kitti_object
+from dxq_lightning.data.synthetic import SyntheticScenes, generate_sample
 from dxq_lightning.data.synthetic import materials as mat
-from dxq_lightning.cli.make_synthetic import make_synthetic_main
-from dxq_lightning.data.synthetic.lidar import AZIMUTH_STEPS, BEAM_AZIMUTH_OFFSETS, BEAM_ELEVATIONS, MAX_RANGE
-from dxq_lightning.data.synthetic.raycast import (
-    OrthoGrid,
-    PinholeGrid,
-    SphericalGrid,
-    cast,
-    cast_brute_force,
-    sphere_hole,
-    surface,
-)
+from dxq_lightning.data.synthetic.lidar import MAX_RANGE
 from dxq_lightning.data.synthetic.rig import AXES_CAM_FROM_LIDAR, CAMERA_CENTER_IN_LIDAR, KITTI_FOCAL
-from dxq_lightning.data.synthetic.scene import Lighting, Road, Scene
 
 SMALL = (64, 208)
-
-
-def _scene(boxes=(), cylinders=(), spheres=()) -> Scene:
-    boxes = np.array(boxes, float).reshape(-1, 7)
-    cylinders = np.array(cylinders, float).reshape(-1, 5)
-    spheres = np.array(spheres, float).reshape(-1, 6)
-    P = 1 + len(boxes) + len(cylinders) + len(spheres)
-    road = Road(
-        -5,
-        5,
-        np.zeros((0, 5)),
-        np.zeros(0, bool),
-        np.zeros((0, 3)),
-        np.zeros(2, int),
-        np.full(3, 0.1),
-        0.2,
-        3.5,
-        -3.5,
-    )
-    light = Lighting(np.array([0, 0, 1.0]), np.ones(3), np.ones(3), np.ones(3), np.ones(3), 0.0, 1000.0)
-    return Scene(
-        boxes,
-        cylinders,
-        spheres,
-        np.zeros(P, int),
-        np.full((P, 3), 0.5),
-        np.full(P, 0.3),
-        np.zeros((P, 8)),
-        road,
-        light,
-        np.eye(4),
-        0,
-    )
-
-
-def _unit(*v):
-    v = np.array(v, float)
-    return v / np.linalg.norm(v)
-
-
-# ---------------------------------------------------------------- ray casting
-
-
-def test_intersections_match_closed_forms():
-    half_pi = math.pi / 2
-    scene = _scene(
-        boxes=[[10, 0, 1, 1, 2, 1, 0.0], [0, -10, 1, 1, 2, 1, half_pi]],
-        cylinders=[[0, 5, 0, 3, 0.5]],
-        spheres=[[0, 0, 10, 2, 0, 1]],
-    )
-    origins = np.array([[0, 0, 1], [0, 0, 1], [0, 0, 1], [0, 5, 10], [0, 0, 0.5], [0, 0, 1.73]], float).T
-    dirs = np.stack(
-        [_unit(1, 0, 0), _unit(0, -1, 0), _unit(0, 1, 0), _unit(0, 0, -1), _unit(0, 0, 1), _unit(1, 0.3, -1)],
-        axis=1,
-    )
-    hits = cast_brute_force(scene, origins, dirs)
-    # box front face at x = 9; the yawed box's half size 2 now lies along x, so its +y face is at
-    # y = -9; the cylinder side at y = 4.5; its top cap from above; the sphere from below; the ground
-    expected_t = [9.0, 9.0, 4.5, 7.0, 7.5, 1.73 / math.sin(math.atan2(1, math.hypot(1, 0.3)))]
-    np.testing.assert_allclose(hits.t, expected_t, rtol=1e-6)
-    np.testing.assert_array_equal(hits.prim, [1, 2, 3, 3, 4, 0])
-
-    class _Rays:  # a grid-like holder for surface()
-        pass
-
-    rays = _Rays()
-    rays.dirs, rays.origin = dirs.astype(np.float32), origins.astype(np.float32)
-    rays.origins_of = lambda idx: rays.origin[:, idx]
-    surf = surface(scene, rays, hits)
-    np.testing.assert_allclose(
-        surf.normal, [[-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1], [0, 0, 1]], atol=1e-6
-    )
-    np.testing.assert_array_equal(surf.face, [0, 1, 0, 5, 5, 5])  # the yawed box: local +x is world +y
-
-
-def test_porous_sphere_lets_rays_through_its_holes():
-    centre, r = np.array([0.0, 0.0, 0.0]), 3.0
-    scene = _scene(spheres=[[*centre, r, 0.45, 2.0]])
-    rng = np.random.default_rng(0)
-    n = 2000
-    origins = rng.normal(size=(3, n))
-    origins = origins / np.linalg.norm(origins, axis=0) * 10.0
-    target = rng.uniform(-1.5, 1.5, size=(3, n))  # aim inside the sphere: every ray crosses it
-    dirs = target - origins
-    dirs /= np.linalg.norm(dirs, axis=0)
-    hits = cast_brute_force(scene, origins, dirs, ground=False)
-    # reference: both crossing points of every line with the sphere, in float64
-    b = np.sum(origins * dirs, axis=0)
-    root = np.sqrt(b * b - (np.sum(origins**2, axis=0) - r * r))
-    t_in, t_out = -b - root, -b + root
-    params = np.repeat(scene.spheres.T.astype(np.float32), n, axis=1)
-    hole_in = sphere_hole((origins + dirs * t_in).astype(np.float32), params, scene.texture_seed)
-    hole_out = sphere_hole((origins + dirs * t_out).astype(np.float32), params, scene.texture_seed)
-    expected = np.where(~hole_in, t_in, np.where(~hole_out, t_out, np.inf))
-    agree = np.isclose(hits.t, expected, rtol=1e-5) | (np.isinf(hits.t) & np.isinf(expected))
-    assert agree.mean() > 0.995  # float32 vs float64 at hole borders
-    assert 0.1 < hole_in.mean() < 0.6 and np.isinf(hits.t).any()
-
-
-@pytest.fixture(scope="module")
-def small_sample():
-    return generate_sample(3, 5, SMALL, "full")
-
-
-def test_culled_casting_equals_brute_force_on_every_grid(small_sample):
-    scene = small_sample.scene
-    T = scene.T_world_lidar
-    R_world_cam = T[:3, :3] @ AXES_CAM_FROM_LIDAR.T
-    grids = [
-        PinholeGrid(small_sample.frame.K, R_world_cam, T[:3, 3], SMALL),
-        SphericalGrid(
-            BEAM_ELEVATIONS,
-            BEAM_AZIMUTH_OFFSETS,
-            2 * math.pi / AZIMUTH_STEPS,
-            AZIMUTH_STEPS,
-            0,
-            AZIMUTH_STEPS,
-            T,
-        ),
-        SphericalGrid(
-            BEAM_ELEVATIONS[10:40],
-            BEAM_AZIMUTH_OFFSETS[10:40],
-            2 * math.pi / AZIMUTH_STEPS,
-            AZIMUTH_STEPS,
-            AZIMUTH_STEPS - 200,
-            500,
-            T,
-        ),  # a wrapping partial turn
-        OrthoGrid(
-            _unit(0.3, 0.2, 1.0),
-            _unit(0.3, 0.2, 1.0) * 300 - [60, 40, 0],
-            _unit(1, 0, -0.3),
-            np.cross(_unit(0.3, 0.2, 1.0), _unit(1, 0, -0.3)),
-            0.5,
-            (160, 240),
-        ),
-    ]
-    rng = np.random.default_rng(1)
-    for grid in grids:
-        fast = cast(scene, grid)
-        rays = rng.choice(grid.num_rays, size=min(4000, grid.num_rays), replace=False)
-        ref = cast_brute_force(scene, grid.origins_of(rays), grid.dirs[:, rays])
-        np.testing.assert_array_equal(fast.t[rays], ref.t)
-        assert np.mean(fast.prim[rays] == ref.prim) > 0.999  # exact ties may pick another primitive
-        assert np.isfinite(ref.t).mean() > 0.3  # the test is not vacuous
 
 
 # ---------------------------------------------------------------- frame source and determinism
@@ -337,53 +182,7 @@ def test_full_kitti_size_frames_are_in_kittis_range():
         assert 0.005 < (edges > 0).mean() < 0.2
 
 
-# ---------------------------------------------------------------- disk round trip and command
-
-
-def test_written_set_reads_back_through_kitti_object(tmp_path):
-    scenes = SyntheticScenes(2, seed=11, image_size=SMALL, scan="fov")
-    write_kitti_object(scenes, tmp_path / "set")
-    reader = KittiObject(tmp_path / "set", split="training")
-    assert len(reader) == 2
-    for i in range(2):
-        original, read = scenes[i], reader[i]
-        np.testing.assert_array_equal(read.image, original.image)
-        np.testing.assert_array_equal(read.points, original.points)
-        np.testing.assert_array_equal(read.K, original.K)
-        np.testing.assert_array_equal(read.T_cam_lidar, original.T_cam_lidar)
-    keys = [
-        line.split(":")[0]
-        for line in (tmp_path / "set/training/calib/000000.txt").read_text().split("\n")
-        if line
-    ]
-    assert keys == ["P0", "P1", "P2", "P3", "R0_rect", "Tr_velo_to_cam", "Tr_imu_to_velo"]
-    with pytest.raises(ValueError, match="not empty"):
-        write_kitti_object(scenes, tmp_path / "set")
-
-
-def test_make_synthetic_command(tmp_path, capsys):
-    out = tmp_path / "cli"
-    args = ["--out", str(out), "--frames", "2", "--seed", "3", "--image-size", "48", "160", "--fov-scan"]
-    assert make_synthetic_main(args) == 0
-    files = sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file())
-    assert files == [
-        "synthetic.json",
-        "training/calib/000000.txt",
-        "training/calib/000001.txt",
-        "training/image_2/000000.png",
-        "training/image_2/000001.png",
-        "training/velodyne/000000.bin",
-        "training/velodyne/000001.bin",
-    ]
-    first = (out / "training/velodyne/000001.bin").read_bytes()
-    assert make_synthetic_main(args) == 2
-    assert "not empty" in capsys.readouterr().err
-    # two worker processes write the same bytes
-    assert make_synthetic_main(args + ["--overwrite", "--workers", "2"]) == 0
-    assert (out / "training/velodyne/000001.bin").read_bytes() == first
-    expected = SyntheticScenes(2, seed=3, image_size=(48, 160), scan="fov")[1].points.tobytes()
-    assert first == expected
-    assert make_synthetic_main(["--frames", "2"]) == 2  # --out is required
+# ---------------------------------------------------------------- rig rotation spread and depth images
 
 
 def test_rig_rotation_spread_scales_only_the_true_camera_rotation():
@@ -457,81 +256,3 @@ def test_depth_camera_image_encodes_the_camera_depth_and_changes_nothing_else(tm
     with pytest.raises(ValueError, match=r"data\.train\.camera_image"):
         check_source_config(SourceConfig(kind="synthetic", camera_image="clay"), "data.train")
 
-
-def test_a_synthetic_cache_written_by_two_processes_holds_the_same_files(tmp_path):
-    from dxq_lightning.data.sources import SourceConfig, build_source
-
-    def cache(name, workers):
-        cfg = SourceConfig(
-            kind="synthetic", root=str(tmp_path / name), num_frames=3, seed=8, render_size=[48, 160], workers=workers
-        )
-        build_source(cfg)
-        split = tmp_path / name / "training"
-        return {p.relative_to(split).as_posix(): p.read_bytes() for p in sorted(split.rglob("*")) if p.is_file()}
-
-    one, two = cache("one", 1), cache("two", 2)
-    assert len(one) == 9 and one == two
-    # the cache is a complete, reusable set: its marker is the same and a second build writes nothing
-    assert (tmp_path / "one/COMPLETE").read_text() == (tmp_path / "two/COMPLETE").read_text()
-    stamp = (tmp_path / "two/training/velodyne/000002.bin").stat().st_mtime_ns
-    build_source(SourceConfig(kind="synthetic", root=str(tmp_path / "two"), num_frames=3, seed=8, render_size=[48, 160]))
-    assert (tmp_path / "two/training/velodyne/000002.bin").stat().st_mtime_ns == stamp
-
-
-def test_a_run_waits_for_the_scene_cache_another_run_is_writing(tmp_path):
-    """Two runs on one cache folder: the second waits for the first one's lock, then reuses the
-    complete cache instead of deleting the scenes under the writer (the race of two ``dxq fit``)."""
-    import threading
-
-    from filelock import FileLock
-
-    from dxq_lightning.data.sources import SourceConfig, build_source, cache_lock_path
-
-    root = tmp_path / "cache"
-    cfg = SourceConfig(kind="synthetic", root=str(root), num_frames=2, seed=8, render_size=[48, 160])
-    assert cache_lock_path(root) == tmp_path / "cache.lock"
-    lock = FileLock(cache_lock_path(root))
-    result = {}
-    with lock:  # another run is writing
-        reader = threading.Thread(target=lambda: result.setdefault("frames", build_source(cfg)))
-        reader.start()
-        reader.join(timeout=3.0)
-        assert reader.is_alive() and not root.exists()  # it waits and writes nothing meanwhile
-    reader.join(timeout=120.0)
-    assert not reader.is_alive() and len(result["frames"]) == 2 and (root / "COMPLETE").is_file()
-    # once written, a run reads it without waiting for the lock (a complete cache may be read-only)
-    stamp = (root / "training/velodyne/000001.bin").stat().st_mtime_ns
-    with lock:
-        reader = threading.Thread(target=lambda: result.update(again=build_source(cfg)))
-        reader.start()
-        reader.join(timeout=60.0)
-        assert not reader.is_alive() and len(result["again"]) == 2
-    assert (root / "training/velodyne/000001.bin").stat().st_mtime_ns == stamp
-
-
-def test_a_scene_cache_that_cannot_be_written_is_one_clear_error(tmp_path):
-    from dxq_lightning.data.errors import DataError
-    from dxq_lightning.data.sources import SourceConfig, build_source
-
-    (tmp_path / "a_file").write_text("not a folder")
-    cfg = SourceConfig(kind="synthetic", root=str(tmp_path / "a_file" / "cache"), num_frames=1, seed=8)
-    with pytest.raises(DataError, match=r"a_file.cache: cannot write the synthetic scene cache there"):
-        build_source(cfg)
-
-
-def test_writer_workers_need_a_sequence_and_a_positive_count(tmp_path):
-    scenes = SyntheticScenes(2, seed=1, image_size=SMALL, scan="fov")
-    with pytest.raises(ValueError, match="workers must be >= 1"):
-        write_kitti_object(scenes, tmp_path / "a", workers=0)
-    with pytest.raises(ValueError, match="needs a sequence"):
-        write_kitti_object(iter([scenes[0]]), tmp_path / "b", workers=2)
-
-
-def test_make_synthetic_writes_depth_images_on_request(tmp_path):
-    out = tmp_path / "depth"
-    args = ["--out", str(out), "--frames", "1", "--seed", "3", "--image-size", "48", "160", "--fov-scan"]
-    assert make_synthetic_main(args + ["--camera-image", "depth"]) == 0
-    image = cv2.imread(str(out / "training/image_2/000000.png"))
-    expected = SyntheticScenes(1, seed=3, image_size=(48, 160), scan="fov", camera_image="depth")[0].image
-    np.testing.assert_array_equal(image[..., ::-1], expected)
-    assert "camera_image='depth'" in (out / "synthetic.json").read_text()
