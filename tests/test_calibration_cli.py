@@ -1,8 +1,12 @@
-"""``dxq calibrate`` end to end, its extrinsic files, and every bad-input path.
+"""``dxq calibrate`` end to end (KITTI raw with a known perturbation, a rig folder over two rounds,
+frame selection, a frame without points in view) and flip averaging.
 
 The checkpoint is an *untrained* ``DXQNetModule(size="small", iterations=2)`` saved in
 Lightning's checkpoint format: these tests check the plumbing (frames in, the robust
 aggregate, files out, clear errors), not calibration accuracy, which needs a trained model.
+The checkpoint fixture, the rig folder and the bad-input helpers here are shared with the other
+calibrate tests; the bad-input paths are in ``test_calibration_cli_errors.py``, the extrinsic files
+in ``test_calibration_extrinsic_files.py``.
 """
 
 import csv
@@ -17,10 +21,9 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 from dxq_lightning.cli.calibrate import calibrate_main
-from dxq_lightning.calibration import kitti_tr_line, read_extrinsic, translation_and_rpy, write_extrinsic_yaml
-from dxq_lightning.cli import main as dxq_main
+from dxq_lightning.calibration import read_extrinsic, translation_and_rpy, write_extrinsic_yaml
 from dxq_lightning.data.errors import DataError
-from dxq_lightning.data.kitti import KittiObject, KittiOdometry, KittiRaw
+from dxq_lightning.data.kitti import KittiRaw
 from dxq_lightning.geometry import perturbation_from_parameters
 from dxq_lightning.training.module import DXQNetModule
 
@@ -267,7 +270,7 @@ def test_a_frame_with_no_points_in_view_is_reported_and_skipped(checkpoint, tmp_
     assert "000002.bin" in next(r for r in rows if r["frame_id"] == "000002")["message"]
 
 
-# -- bad input: exit code 2, one line naming the file or option ---------------------------------
+# -- bad input: exit code 2, one line naming the file or option (test_calibration_cli_errors.py) ---
 def run_bad(argv, capsys, entry=calibrate_main):
     code = entry(argv)
     err = capsys.readouterr().err
@@ -283,139 +286,7 @@ def base_argv(checkpoint, data, out, *extra):
             "--min-points", "200", "--no-progress", "--threads", "1", *extra]  # fmt: skip
 
 
-def test_not_a_checkpoint(tmp_path, capsys):
-    rig = write_rig(tmp_path / "rig", n=1)
-    fake = tmp_path / "model.ckpt"
-    torch.save({"state_dict": {"encoder.weight": torch.zeros(1)}}, fake)
-    line = run_bad(["calibrate", *base_argv(fake, rig, tmp_path / "out")], capsys, entry=dxq_main)
-    assert str(fake) in line and "not a DXQ-Net checkpoint" in line
-    text = tmp_path / "notes.ckpt"
-    text.write_text("hello")
-    assert str(text) in run_bad(base_argv(text, rig, tmp_path / "out"), capsys)
-
-
-def test_mismatched_folder(checkpoint, tmp_path, capsys):
-    rig = write_rig(tmp_path / "rig", n=3)
-    (rig / "points" / "000001.bin").unlink()
-    line = run_bad(base_argv(checkpoint, rig, tmp_path / "out"), capsys)
-    assert str(rig) in line and "3 images and 2 point clouds" in line and "000001" in line
-
-
-def test_unknown_point_format(checkpoint, tmp_path, capsys):
-    rig = write_rig(tmp_path / "rig", n=2)
-    (rig / "points" / "000001.bin").rename(rig / "points" / "000001.las")
-    line = run_bad(base_argv(checkpoint, rig, tmp_path / "out"), capsys)
-    assert str(rig / "points" / "000001.las") in line and "unsupported point cloud format" in line
-
-
-def test_calib_yaml_missing_a_key(checkpoint, tmp_path, capsys):
-    rig = write_rig(tmp_path / "rig", n=2)
-    calib = yaml.safe_load((rig / "calib.yaml").read_text())
-    del calib["K"]
-    (rig / "calib.yaml").write_text(yaml.safe_dump(calib))
-    line = run_bad(base_argv(checkpoint, rig, tmp_path / "out"), capsys)
-    assert str(rig / "calib.yaml") in line and "missing key 'K'" in line
-
-
-def test_image_size_the_model_cannot_take(checkpoint, tmp_path, capsys):
-    rig = write_rig(tmp_path / "rig", n=2)
-    argv = base_argv(checkpoint, rig, tmp_path / "out")
-    argv[argv.index("--image-size") + 1 : argv.index("--image-size") + 3] = ["100", "300"]
-    line = run_bad(argv, capsys)
-    assert "--image_size 100 300" in line and "multiples of 8" in line
-    argv[argv.index("--image-size") + 1 : argv.index("--image-size") + 3] = ["32", "256"]
-    assert "at least 64" in run_bad(argv, capsys)
-
-
-def test_missing_initial_and_unknown_layout(checkpoint, tmp_path, capsys):
-    rig = write_rig(tmp_path / "rig", n=2)
-    missing = tmp_path / "nope.yaml"
-    assert str(missing) in run_bad(
-        base_argv(checkpoint, rig, tmp_path / "out", "--initial", str(missing)), capsys
-    )
-    empty = tmp_path / "empty"
-    empty.mkdir()
-    line = run_bad(base_argv(checkpoint, empty, tmp_path / "out"), capsys)
-    assert str(empty) in line and "--kind" in line
-
-
-def test_bad_counts_and_devices(checkpoint, tmp_path, capsys):
-    rig = write_rig(tmp_path / "rig", n=1)
-    assert "--iterations 0: must be >= 1" in run_bad(
-        base_argv(checkpoint, rig, tmp_path / "out", "--iterations", "0"), capsys
-    )
-    if not torch.cuda.is_available():
-        assert "--device cuda" in run_bad(
-            base_argv(checkpoint, rig, tmp_path / "out", "--device", "cuda"), capsys
-        )
-    assert calibrate_main(["--help"]) == 0
-    assert "--perturb" in capsys.readouterr().out
-
-
-def test_every_frame_unusable_is_an_error(checkpoint, tmp_path, capsys):
-    rig = write_rig(tmp_path / "rig", n=2, behind=(0, 1))
-    line = run_bad(base_argv(checkpoint, rig, tmp_path / "out"), capsys)
-    assert "no frame could be calibrated" in line and "000000.bin" in line
-
-
-# -- extrinsic files -------------------------------------------------------------------------
-def test_extrinsic_yaml_json_and_tr_round_trip(tmp_path):
-    T = perturbation_from_parameters(
-        torch.tensor([[0.1, -0.2, 0.3, 10.0, -20.0, 30.0]], dtype=torch.float64)
-    )[0].numpy()
-    t, rpy = translation_and_rpy(T)
-    np.testing.assert_allclose(t, [0.1, -0.2, 0.3], atol=1e-15)
-    np.testing.assert_allclose(rpy, [10.0, -20.0, 30.0], atol=1e-12)
-    write_extrinsic_yaml(tmp_path / "e.yaml", T, {"note": "x"})
-    np.testing.assert_array_equal(read_extrinsic(tmp_path / "e.yaml"), T)
-    (tmp_path / "flat.json").write_text(str(T.reshape(-1).tolist()))
-    np.testing.assert_allclose(read_extrinsic(tmp_path / "flat.json"), T, atol=1e-15)
-    (tmp_path / "rows.yml").write_text(yaml.safe_dump({"T_cam_lidar": T[:3].tolist()}))
-    np.testing.assert_allclose(read_extrinsic(tmp_path / "rows.yml"), T, atol=1e-15)
-    (tmp_path / "tr.txt").write_text(kitti_tr_line(T) + "\n")
-    np.testing.assert_allclose(read_extrinsic(tmp_path / "tr.txt"), T, atol=1e-12)
-
-
-@pytest.mark.real_data
-@pytest.mark.filterwarnings("ignore:.*unmatched stem")
-def test_kitti_calibration_files_match_the_readers(data_root):
-    """read_extrinsic with a camera gives exactly the T_cam_lidar of the project's KITTI readers."""
-    raw = data_root / "kitti_raw" / "2011_09_26"
-    T_raw = KittiRaw(data_root / "kitti_raw", "2011_09_26", "unknown", camera="image_02")[0].T_cam_lidar
-    np.testing.assert_allclose(
-        read_extrinsic(raw / "calib_velo_to_cam.txt", camera="image_02"), T_raw, atol=1e-6
-    )
-    obj = KittiObject(data_root / "kitti_object", "training")
-    stem = obj.frame_ids[1].split("/")[1]
-    T_obj = obj[1].T_cam_lidar
-    calib = data_root / "kitti_object" / "training" / "calib" / f"{stem}.txt"
-    np.testing.assert_allclose(read_extrinsic(calib, camera="image_2"), T_obj, atol=1e-6)
-    odo = data_root / "kitti_odometry_from_raw"
-    T_odo = KittiOdometry(odo, ["99"])[0].T_cam_lidar
-    np.testing.assert_allclose(
-        read_extrinsic(odo / "sequences" / "99" / "calib.txt", camera="image_2"), T_odo, atol=1e-6
-    )
-    # Without a camera: the reference camera 0 (no stereo offset), 6 cm from image_2 in x.
-    T0 = read_extrinsic(calib)
-    assert 0.04 < abs(T0[0, 3] - T_obj[0, 3]) < 0.08
-
-
-def test_bad_extrinsic_files_name_the_file(tmp_path):
-    cases = {
-        "scaled.yaml": yaml.safe_dump((np.diag([1.0, 1.0, 2.0, 1.0])).tolist()),
-        "short.json": "[1, 2, 3]",
-        "broken.yaml": "T_cam_lidar: [[1, 2\n",
-        "other.yaml": yaml.safe_dump({"K": [1, 2, 3]}),
-        "calib.txt": "P2: 1 2 3\n",
-        "prose.txt": "this is not a calibration file\n",
-    }
-    for name, text in cases.items():
-        (tmp_path / name).write_text(text)
-        with pytest.raises(DataError) as err:
-            read_extrinsic(tmp_path / name)
-        assert str(err.value).startswith(str(tmp_path / name)), name
-
-
+# -- flip averaging ---------------------------------------------------------------------------
 def test_flip_averaging_runs_the_network_on_the_mirrored_inputs_too(checkpoint, tmp_path, monkeypatch):
     from dxq_lightning.model import DXQNet
 
