@@ -244,6 +244,11 @@ STACKS = [
         "exp3_kitti360",
     )],
     ["configs/synthetic_cpu.yaml", "configs/recipe/kitti360_finetune.yaml"],
+    ["configs/synthetic_cpu.yaml", "configs/recipe/kitti360_finetune.yaml",
+     "configs/recipe/kitti360_finetune_anyrig.yaml"],
+    ["configs/synthetic_cpu.yaml", *[f"configs/recipe/{name}.yaml" for name in (
+        "stage4_resolution192", "stage7_resolution256", "stage8_pose_weight", "stage9_random_rigs",
+    )], "configs/tried/real_frames.yaml"],
     ["configs/synthetic_cpu.yaml", "configs/recipe/stage4_resolution192.yaml", "configs/tried/resolution320.yaml"],
 ]  # fmt: skip
 
@@ -254,7 +259,8 @@ def test_every_config_parses_into_the_nested_model_settings(capsys):
     import yaml
 
     listed = {config for stack in STACKS for config in stack}
-    listed |= {config for stage in load_recipe().stages for config in stage.configs}
+    recipe = load_recipe()
+    listed |= {config for stage in (*recipe.stages, *recipe.extras) for config in stage.configs}
     assert listed == {str(p) for p in Path("configs").rglob("*.yaml") if p.name != "recipe.yaml"}
     groups = {"network", "pose_layer", "inference", "loss", "optim", "panel_every_n_steps", "init_from"}
     for stack in STACKS:

@@ -62,18 +62,14 @@ stages:
       - inference.inference_weighting=weighted
       - pose_layer.prior_strength=1.0
       - inference.refinement_rounds=4
-  - name: real_frames
-    configs:
-      - configs/recipe/stage4_resolution192.yaml
-      - configs/recipe/stage7_resolution256.yaml
-      - configs/recipe/stage8_pose_weight.yaml
-      - configs/recipe/stage9_random_rigs.yaml
-      - configs/recipe/stage12_real_frames.yaml
-    export_set:
-      - inference.inference_weighting=weighted
-      - pose_layer.prior_strength=1.0
-      - inference.refinement_rounds=4
 extras:  # run only when named (--stage NAME): not part of the chain
   - name: kitti360_finetune
     configs: [configs/recipe/kitti360_finetune.yaml]
     init_from: checkpoints/dxq_small_synthetic.ckpt
+  - name: kitti360_finetune_anyrig
+    configs: [configs/recipe/kitti360_finetune.yaml, configs/recipe/kitti360_finetune_anyrig.yaml]
+    init_from: checkpoints/dxq_small_anyrig.ckpt
+    export_set:
+      - inference.inference_weighting=weighted
+      - pose_layer.prior_strength=1.0
+      - inference.refinement_rounds=4
