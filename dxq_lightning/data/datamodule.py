@@ -22,6 +22,9 @@ logger = logging.getLogger(__name__)
 STAGE_SPLIT = {"train": "train", "val": "test", "test": "test", "predict": "test"}
 """Validation, test and prediction all use fixed perturbations (``split="test"``)."""
 
+MAX_REMOUNT_DEG = 20.0
+"""The largest virtual camera turn ``data.remount_deg`` takes, per angle."""
+
 STAGE_BLOCKS = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("predict",)}
 """The data blocks each trainer entry point reads (and whose synthetic caches it writes)."""
 
@@ -62,6 +65,11 @@ class DXQDataModule(L.LightningDataModule):
         augment: photometric changes of the *training* images (exposure, colour, gamma, noise,
             blur; never geometry), e.g. ``--data.augment.p 0.8`` or a YAML block; ``None``: off.
             See :class:`~dxq_lightning.data.augment.PhotometricAugmentation`.
+        remount_deg: turn the camera of every *training* frame virtually by a random rotation within
+            this half-range (degrees, one value or ``[roll, pitch, yaw]``; at most
+            :data:`MAX_REMOUNT_DEG`; 0: off): the image warped by the rotation's homography, the
+            ground truth turned with it, so that real frames of one rig teach many mounts
+            (:mod:`~dxq_lightning.data.remount`).
         batch_size: samples per device and step.
         num_workers: DataLoader worker processes.
     """
@@ -85,6 +93,7 @@ class DXQDataModule(L.LightningDataModule):
         predict_perturbed: bool = True,
         max_points: int | None = None,
         augment: PhotometricAugmentation | None = None,
+        remount_deg: float | list[float] = 0.0,
         batch_size: int = 8,
         num_workers: int = 4,
     ) -> None:
@@ -119,6 +128,12 @@ class DXQDataModule(L.LightningDataModule):
         if not 0.0 <= residual_fraction <= 1.0:
             raise ValueError(f"data.residual_fraction: must be in [0, 1], got {residual_fraction}")
         self.residual_fraction = float(residual_fraction)
+        self.remount_deg = axis_ranges(remount_deg, "data.remount_deg")
+        if max(self.remount_deg) > MAX_REMOUNT_DEG:
+            raise ValueError(
+                f"data.remount_deg: at most {MAX_REMOUNT_DEG:g} degrees per angle (beyond it most of the "
+                f"turned image is black), got {remount_deg!r}"
+            )
         self.residual_max_translation = axis_ranges(
             self.max_translation if residual_max_translation is None else residual_max_translation,
             "data.residual_max_translation",
@@ -173,6 +188,7 @@ class DXQDataModule(L.LightningDataModule):
             perturbations_csv=self.test_perturbations_csv if name == "test" else None,
             max_points=self.max_points,
             residual_fraction=self.residual_fraction if name == "train" else 0.0,
+            remount_deg=self.remount_deg if name == "train" else 0.0,
             residual_max_translation=self.residual_max_translation,
             residual_max_rotation_deg=self.residual_max_rotation_deg,
         )

@@ -18,6 +18,7 @@ import torch
 
 from dxq_lightning.data.errors import DataError
 from dxq_lightning.data.frame import Frame
+from dxq_lightning.data.remount import random_camera_rotation, remount
 from dxq_lightning.data.sizing import check_pixel_budget, frame_image_size, network_image_size, resize_to_cover
 from dxq_lightning.geometry import (
     AxisRange,
@@ -113,6 +114,11 @@ class CalibrationDataset(torch.utils.data.Dataset):
         max_points: optional cap on points per sample (random subset; fixed per index in test).
         view_margin: points projecting this fraction outside the image are dropped.
         min_points: minimum number of points inside the image for a usable frame.
+        remount_deg: in the ``"train"`` split, turn every frame's camera virtually by a random
+            rotation, uniform per angle within this half-range (degrees: one value or ``[roll, pitch,
+            yaw]``; 0, the default: off): the image is warped by the rotation's exact homography and
+            ``T_gt`` turned with it (:mod:`~dxq_lightning.data.remount`), so that the frames of one rig
+            show many mounts.
     """
 
     def __init__(
@@ -131,6 +137,7 @@ class CalibrationDataset(torch.utils.data.Dataset):
         residual_max_translation: AxisRange | None = None,
         residual_max_rotation_deg: AxisRange | None = None,
         pixel_budget: int | None = None,
+        remount_deg: AxisRange = 0.0,
     ) -> None:
         if split not in ("train", "test"):
             raise ValueError(f"split must be 'train' or 'test', got {split!r}")
@@ -158,6 +165,7 @@ class CalibrationDataset(torch.utils.data.Dataset):
         )
         self.split = split
         self.seed = int(seed)
+        self.remount_deg = axis_ranges(remount_deg, "remount_deg")
         self.max_points = max_points
         self.view_margin = float(view_margin)
         self.min_points = int(min_points)
@@ -253,6 +261,8 @@ class CalibrationDataset(torch.utils.data.Dataset):
     def _make_sample(self, frame: Frame, index: int, size: tuple[int, int]) -> dict[str, Any] | None:
         image, K = resize_to_cover(frame.image, frame.K, size)
         T_gt = frame.T_cam_lidar
+        if self.split == "train" and any(self.remount_deg):
+            image, T_gt = remount(image, K, T_gt, random_camera_rotation(self.remount_deg))
         xyz = frame.points[:, :3].astype(np.float64)
         if points_in_image(xyz, T_gt, K, size) < self.min_points:
             return None
