@@ -37,6 +37,7 @@ from dxq_lightning.calibration.estimate import FrameEstimate
 from dxq_lightning.calibration.extrinsic_io import read_extrinsic
 from dxq_lightning.calibration.methods import calibration_method
 from dxq_lightning.calibration.outputs import OutputFolder, pick_overlays, round_rows, write_outputs
+from dxq_lightning.calibration.phase_times import PhaseTimes
 from dxq_lightning.calibration.quality import assess_quality, check_settings
 from dxq_lightning.calibration.report import write_report
 from dxq_lightning.calibration.report_frames import frame_edge_agreements, report_drawings
@@ -193,9 +194,9 @@ def _check_counts(args: CalibrateOptions) -> None:
     for name, (minimum, maximum) in COUNT_LIMITS.items():
         value = getattr(args, name)
         if value is not None and value < minimum:
-            raise CalibrateError(f"--{name.replace('_', '-')} {value}: must be >= {minimum}")
+            raise CalibrateError(f"--{name} {value}: must be >= {minimum}")
         if value is not None and value > maximum:
-            raise CalibrateError(f"--{name.replace('_', '-')} {value}: must be <= {maximum:,}")
+            raise CalibrateError(f"--{name} {value}: must be <= {maximum:,}")
     if args.image_size is not None and not all(8 <= int(v) <= 16384 for v in args.image_size):
         raise CalibrateError(f"--image_size {' '.join(map(str, args.image_size))}: each side must be from 8 to 16384")
     if args.perturb is not None and not all(math.isfinite(v) for v in args.perturb):
@@ -289,14 +290,17 @@ def _calibrate_into(
         settings = check_settings(args.max_correction, args.accuracy, args.min_frames)
     except ValueError as err:
         raise CalibrateError(str(err)) from None
-    method = calibration_method(args, device)
-    source, kind, camera = open_source(args)
-    indices = select_frames(len(source), args.frames)
-    image_size = method.image_size(args, source, indices)
-    method.fit_batches(args, image_size, warn)
-    policy = StartPolicy.from_options(args, kind, camera)
-
-    outcomes, first_starts = run_rounds(args, method.rounds, source, indices, policy.start, image_size, settings)
+    times = PhaseTimes()
+    with times.phase("model"):
+        method = calibration_method(args, device)
+    with times.phase("data"):
+        source, kind, camera = open_source(args)
+        indices = select_frames(len(source), args.frames)
+        image_size = method.image_size(args, source, indices)
+        method.fit_batches(args, image_size, warn)
+        policy = StartPolicy.from_options(args, kind, camera)
+    with times.phase("rounds"):
+        outcomes, first_starts = run_rounds(args, method.rounds, source, indices, policy.start, image_size, settings)
     warned: set[str] = set()
     truth: dict[int, np.ndarray] = {}
     for est in (e for o in outcomes for e in o.estimates):
@@ -305,13 +309,15 @@ def _calibrate_into(
             warn(est.skipped)
         if (T_truth := policy.truth(est)) is not None:
             truth[est.index] = T_truth
-    image_check = method.image_check(args, source, policy.start, image_size, outcomes[0], select_frames)
+    with times.phase("image check"):
+        image_check = method.image_check(args, source, policy.start, image_size, outcomes[0], select_frames)
     if image_check is not None and image_check.passed is False:
         warn(image_check.message)
     shift = None
     if args.start_check:
-        shift = start_check(args, method.rounds, source, indices, image_size, outcomes[-1], settings,
-                            select_frames, warn)  # fmt: skip
+        with times.phase("start check"):
+            shift = start_check(args, method.rounds, source, indices, image_size, outcomes[-1], settings,
+                                select_frames, warn)  # fmt: skip
     rows: list[dict[str, Any]] = []
     for r, o in enumerate(outcomes, start=1):
         rows += round_rows(r, o.estimates, o.weights, o.result, o.used, truth, o.refused)
@@ -330,12 +336,15 @@ def _calibrate_into(
     if quality.verdict == "failed":
         warn("the calibration FAILED its quality check: " + "; ".join(r.message for r in quality.reasons
              if r.verdict == "failed") + "; the result is not written as a calibration")  # fmt: skip
-    paths = write_outputs(out, summary, rows)
+    with times.phase("outputs"):
+        paths = write_outputs(out, summary, rows)
     last = [row for row in rows if row["round"] == len(names)]
-    drawings = report_drawings(source, pick_overlays(last, args.overlays), first_starts, outcomes[-1].mean, truth,
-                               method.network_views(args, image_size), args.progress)  # fmt: skip
-    agreements = frame_edge_agreements(source, last, first_starts, outcomes[-1].mean, progress=args.progress)
-    paths.append(write_report(out, summary, rows, drawings, names, agreements))
-    method.finish(out, outcomes[-1], summary)
+    with times.phase("report"):
+        drawings = report_drawings(source, pick_overlays(last, args.overlays), first_starts, outcomes[-1].mean,
+                                   truth, method.network_views(args, image_size), args.progress)  # fmt: skip
+        agreements = frame_edge_agreements(source, last, first_starts, outcomes[-1].mean, progress=args.progress)
+        paths.append(write_report(out, summary, rows, drawings, names, agreements))
+        method.finish(out, outcomes[-1], summary)
     summary.paths = paths
+    summary.phase_seconds = dict(times.seconds)
     return summary, rows

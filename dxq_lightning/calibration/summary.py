@@ -128,6 +128,8 @@ class CalibrationSummary(ReadByKey):
         quality_evidence: what the verdict was judged on (with its settings), or None.
         direct_lines: the direct fit's per-axis confidence lines (a direct last round only).
         paths: the files written.
+        phase_seconds: wall seconds per phase of the run (model, data, rounds, image check, start
+            check, outputs, report), in the order they ran.
     """
 
     command: str
@@ -154,6 +156,7 @@ class CalibrationSummary(ReadByKey):
     quality_evidence: dict[str, Any] | None = None
     direct_lines: list[str] = field(default_factory=list)
     paths: list[Path] = field(default_factory=list)
+    phase_seconds: dict[str, float] = field(default_factory=dict)
 
     @property
     def data(self) -> str:

@@ -94,6 +94,7 @@ def build_parser() -> ToolParser:
     )  # fmt: skip
     p.option("threads", type=Optional[int], help="CPU threads for torch (default: torch's choice)")
     p.option("progress", type=bool, default=True, help="show a progress bar (default: true)")
+    p.option("verbose", action="store_true", help="also print the wall time of each phase of the run")
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     p.renamed.append(("--no-progress", "--progress false"))
     p.option(
@@ -158,6 +159,7 @@ def calibrate_main(argv: Sequence[str] | None = None) -> int:
 
     from dxq_lightning.calibration.errors import CalibrateError
     from dxq_lightning.calibration.outputs import summary_lines
+    from dxq_lightning.calibration.phase_times import phase_line
     from dxq_lightning.data.errors import DataError
     from dxq_lightning.safe_files import sigterm_as_interrupt
 
@@ -181,4 +183,6 @@ def calibrate_main(argv: Sequence[str] | None = None) -> int:
     finally:
         torch.set_num_threads(threads)  # calibrate_main may be called from a longer-lived process
     print("\n".join(summary_lines(summary)))
+    if args.get("verbose") and summary.phase_seconds:
+        sys.stderr.write(f"dxq calibrate: time: {phase_line(summary.phase_seconds)}\n")
     return EXIT_FAILED if (summary.get("quality") or {}).get("verdict") == "failed" else 0
