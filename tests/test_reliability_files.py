@@ -255,8 +255,8 @@ def test_fuzzed_yaml_text(text):
 
 @pytest.mark.parametrize(
     "option",
-    [["--iterations", "1000000000"], ["--frames", "10000000000"], ["--batch-size", "100000"],
-     ["--threads", "1000000000"], ["--image-size", "100000", "100000"]],
+    [["--iterations", "1000000000"], ["--frames", "10000000000"], ["--batch_size", "100000"],
+     ["--threads", "1000000000"], ["--image_size", "100000", "100000"]],
 )  # fmt: skip
 def test_count_options_are_bounded(tmp_path, capsys, option):
     from dxq_lightning.cli.calibrate import calibrate_main
