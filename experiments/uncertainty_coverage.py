@@ -261,7 +261,8 @@ def main(argv=None) -> dict:
     args = parse_args(argv)
     if args.from_csv is not None:
         rows = read_rows(args.from_csv)
-        return report(rows, args.out, f"python experiments/uncertainty_coverage.py --seed {args.seed}, "
+        seeds = sorted({str(r["seed"]) for r in rows if r.get("seed") not in (None, "")}) or [str(args.seed)]
+        return report(rows, args.out, f"python experiments/uncertainty_coverage.py --seed {', '.join(seeds)}, "
                       f"the first {len(rows)} cases (from {args.from_csv.name})")  # fmt: skip
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
         os.environ.setdefault(var, str(args.threads))
