@@ -183,6 +183,6 @@ def calibrate_main(argv: Sequence[str] | None = None) -> int:
     finally:
         torch.set_num_threads(threads)  # calibrate_main may be called from a longer-lived process
     print("\n".join(summary_lines(summary)))
-    if args.get("verbose") and summary.phase_seconds:
+    if args.verbose and summary.phase_seconds:
         sys.stderr.write(f"dxq calibrate: time: {phase_line(summary.phase_seconds)}\n")
     return EXIT_FAILED if (summary.get("quality") or {}).get("verdict") == "failed" else 0

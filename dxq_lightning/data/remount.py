@@ -15,20 +15,20 @@ import cv2
 import numpy as np
 import torch
 
+from dxq_lightning.geometry import euler_to_matrix
+
 __all__ = ["camera_rotation", "random_camera_rotation", "remount"]
 
 
 def camera_rotation(roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.ndarray:
-    """``(3, 3)`` rotation of the camera frame (x right, y down, z forward): ``Rz(roll) Rx(pitch) Ry(yaw)``.
+    """``(3, 3)`` rotation of the camera frame (x right, y down, z forward).
 
-    Roll turns about the optical axis, pitch about the image's horizontal axis (positive: the view
-    moves down), yaw about its vertical axis.
+    Roll turns about the optical axis (z), pitch about the image's horizontal axis (x; positive: the
+    view moves down), yaw about its vertical axis (y): :func:`~dxq_lightning.geometry.euler_to_matrix`
+    of the angles about x, y, z, ``Rz(roll) @ Ry(yaw) @ Rx(pitch)``.
     """
-    r, p, y = np.radians([roll_deg, pitch_deg, yaw_deg])
-    Rz = np.array([[np.cos(r), -np.sin(r), 0.0], [np.sin(r), np.cos(r), 0.0], [0.0, 0.0, 1.0]])
-    Rx = np.array([[1.0, 0.0, 0.0], [0.0, np.cos(p), -np.sin(p)], [0.0, np.sin(p), np.cos(p)]])
-    Ry = np.array([[np.cos(y), 0.0, np.sin(y)], [0.0, 1.0, 0.0], [-np.sin(y), 0.0, np.cos(y)]])
-    return Rz @ Rx @ Ry
+    about_xyz = torch.deg2rad(torch.tensor([[pitch_deg, yaw_deg, roll_deg]], dtype=torch.float64))
+    return euler_to_matrix(about_xyz)[0].numpy()
 
 
 def random_camera_rotation(max_deg: Sequence[float], generator: torch.Generator | None = None) -> np.ndarray:
