@@ -266,7 +266,7 @@ def test_calibrate_runs_a_budget_model_at_the_rigs_own_aspect(tmp_path):
 
 
 def test_scene_types_have_their_defining_structure():
-    from dxq_lightning.data.synthetic.scene import KIND_BUILDING, KIND_CAR_BODY, KIND_METAL_BOX
+    from dxq_lightning.data.synthetic.scene import KIND_BUILDING, KIND_CAR_BODY, KIND_HEDGE, KIND_METAL_BOX
     from dxq_lightning.data.synthetic.scene_types import generate_typed_scene
 
     for seed in range(3):
@@ -281,6 +281,33 @@ def test_scene_types_have_their_defining_structure():
         offroad = generate_typed_scene(np.random.default_rng(seed), ["offroad"])
         assert not np.any(offroad.kind == KIND_BUILDING) and len(offroad.road.lines) == 0
         assert offroad.road.left - offroad.road.right < 5
+        suburb = generate_typed_scene(np.random.default_rng(seed), ["suburb"])
+        hedges = suburb.boxes[suburb.kind[1 : 1 + len(suburb.boxes)] == KIND_HEDGE]
+        assert np.any(hedges[:, 3] > 5)  # half-length over 5 m: a hedge row, not a front-garden hedge
+        assert np.all(np.abs(hedges[:, 1]) > suburb.road.left - 1e-9)  # beside the road, never on it
+
+
+def test_suburb_hedges_line_most_of_the_street_and_are_taller_than_front_garden_hedges():
+    from dxq_lightning.data.synthetic.scene import KIND_HEDGE, X_AHEAD, X_BEHIND
+    from dxq_lightning.data.synthetic.scene_types import generate_typed_scene
+    from dxq_lightning.data.synthetic.street import generate_scene
+
+    covered, heights, street_heights = [], [], []
+    for seed in range(12):
+        scene = generate_typed_scene(np.random.default_rng(seed), ["suburb"])
+        boxes = scene.boxes[scene.kind[1 : 1 + len(scene.boxes)] == KIND_HEDGE]
+        rows = boxes[boxes[:, 3] > 4.5]
+        for side in (-1, 1):
+            mine = rows[np.sign(rows[:, 1]) == side]
+            if len(mine):
+                covered.append(2 * mine[:, 3].sum() / (X_AHEAD - X_BEHIND))
+                heights += list(2 * mine[:, 5])
+        street = generate_scene(np.random.default_rng(seed))
+        sb = street.boxes[street.kind[1 : 1 + len(street.boxes)] == KIND_HEDGE]
+        street_heights += list(2 * sb[:, 5])
+    assert np.median(covered) > 0.6  # a side with a hedge row is hedge for most of its length
+    assert np.median(heights) > 2.0  # the street's front-garden hedges are at most 1.7 m tall
+    assert street_heights and max(street_heights) <= 1.7 + 1e-9
 
 
 def test_the_street_alone_is_the_historical_scene_and_types_are_drawn_uniformly():
@@ -290,21 +317,28 @@ def test_the_street_alone_is_the_historical_scene_and_types_are_drawn_uniformly(
     a = generate_typed_scene(np.random.default_rng(5), ["street"])
     b = generate_scene(np.random.default_rng(5))
     assert np.array_equal(a.boxes, b.boxes) and np.array_equal(a.T_world_lidar, b.T_world_lidar)
-    from dxq_lightning.data.synthetic.scene import KIND_METAL_BOX
+    from dxq_lightning.data.synthetic.scene import KIND_HEDGE, KIND_METAL_BOX
 
     def kind_of(scene) -> str:  # recognised from the geometry alone
-        boxes = scene.boxes[scene.kind[1 : 1 + len(scene.boxes)] == KIND_METAL_BOX]
-        if np.any(boxes[:, 3] > 100):
+        kinds = scene.kind[1 : 1 + len(scene.boxes)]
+        if np.any(scene.boxes[kinds == KIND_METAL_BOX][:, 3] > 100):
             return "highway"
+        if np.any(scene.boxes[kinds == KIND_HEDGE][:, 3] > 7.0):  # garden hedges are at most 13.6 m long
+            return "suburb"
         width = scene.road.left - scene.road.right
         if len(scene.road.lines) == 0 and width < 5:
             return "offroad"
         return "parking" if len(scene.road.lines) == 0 and width > 25 else "street"
 
     counts = {t: 0 for t in SCENE_TYPES}
-    for seed in range(48):
-        counts[kind_of(generate_typed_scene(np.random.default_rng(seed), SCENE_TYPES))] += 1
-    assert all(n >= 5 for n in counts.values()), counts
+    agree = 0
+    for seed in range(80):
+        drawn = SCENE_TYPES[int(np.random.default_rng(seed).integers(0, len(SCENE_TYPES)))]  # the first draw
+        built = kind_of(generate_typed_scene(np.random.default_rng(seed), SCENE_TYPES))
+        agree += built == drawn
+        counts[built] += 1
+    # a suburb whose sides both drew no hedge row (2 %) looks like a street
+    assert agree >= 78 and all(n >= 5 for n in counts.values()), (agree, counts)
     with pytest.raises(ValueError, match="scene_types"):
         check_scene_types(["moon"])
     from dxq_lightning.data.sources import SourceConfig, check_source_config

@@ -45,6 +45,12 @@ def test_soft_histogram_matches_a_per_sample_loop():
     assert smoothed.sum() == pytest.approx(w.sum())  # smoothing keeps the mass
 
 
+def test_soft_histogram_of_no_samples_is_an_empty_float_histogram():
+    # an extrinsic that puts every point out of view leaves no samples; the blur must not fail on it
+    empty = soft_joint_histogram(np.zeros(0), np.zeros(0), 8, smoothing=1.0)
+    assert empty.shape == (8, 8) and empty.dtype == np.float64 and not empty.any()
+
+
 def test_information_measures_closed_forms():
     k = 4
     identity = np.eye(k)  # B is a function of A, both uniform: I = log k, H(A, B) = log k

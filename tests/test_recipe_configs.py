@@ -249,6 +249,9 @@ STACKS = [
     ["configs/synthetic_cpu.yaml", *[f"configs/recipe/{name}.yaml" for name in (
         "stage4_resolution192", "stage7_resolution256", "stage8_pose_weight", "stage9_random_rigs",
     )], "configs/tried/real_frames.yaml", "configs/tried/real_frames_remount.yaml"],
+    ["configs/synthetic_cpu.yaml", *[f"configs/recipe/{name}.yaml" for name in (
+        "stage4_resolution192", "stage7_resolution256", "stage8_pose_weight", "stage9_random_rigs",
+    )], "configs/tried/suburb.yaml"],
     ["configs/synthetic_cpu.yaml", "configs/recipe/stage4_resolution192.yaml", "configs/tried/resolution320.yaml"],
 ]  # fmt: skip
 

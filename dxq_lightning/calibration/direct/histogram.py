@@ -44,6 +44,8 @@ def soft_joint_histogram(
         + np.bincount(base + bins, w * fa * (1 - fb), size)
         + np.bincount(base + bins + 1, w * fa * fb, size)
     ).reshape(bins, bins)
+    # np.bincount of no samples is an int64 array even with weights, which cv2 cannot blur
+    hist = hist.astype(np.float64, copy=False)
     if smoothing > 0:
         # constant border would leak mass out; reflect keeps the total
         hist = cv2.GaussianBlur(hist, (0, 0), smoothing, borderType=cv2.BORDER_REFLECT)

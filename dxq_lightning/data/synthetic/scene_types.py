@@ -1,4 +1,4 @@
-"""Scenes beyond the town street: highways, parking lots and off-road tracks.
+"""Scenes beyond the town street: highways, parking lots, off-road tracks and hedge-lined suburbs.
 
 A calibration network that has only seen streets lined with buildings can lean on their facades.
 :func:`generate_typed_scene` draws one of :data:`SCENE_TYPES` and builds it from the same composers
@@ -11,7 +11,9 @@ as the street (``street.py``), with the parts that make each type different:
 - ``parking``: a wide open lot, rows of parked cars on both sides of the aisle, lamp posts, low
   buildings behind;
 - ``offroad``: an unmarked dirt or gravel track through trees and bushes, no buildings or street
-  furniture.
+  furniture;
+- ``suburb``: a narrow residential street lined with tall hedges (and a few garden walls) along the
+  property lines, the houses set back behind them and partly hidden, trees in the gardens.
 
 Draws happen in a fixed order, so a scene depends only on its generator's seed.
 """
@@ -23,9 +25,9 @@ from collections.abc import Sequence
 import numpy as np
 
 from dxq_lightning.data.synthetic.compose_buildings import add_buildings
-from dxq_lightning.data.synthetic.compose_furniture import add_street_lamps, add_traffic_signs
-from dxq_lightning.data.synthetic.compose_traffic import add_moving_traffic, add_parked_cars
-from dxq_lightning.data.synthetic.compose_vegetation import add_bushes, add_trees
+from dxq_lightning.data.synthetic.compose_furniture import add_sidewalk, add_street_lamps, add_traffic_signs
+from dxq_lightning.data.synthetic.compose_traffic import add_moving_traffic, add_parked_cars, add_pedestrians
+from dxq_lightning.data.synthetic.compose_vegetation import add_bushes, add_hedge_rows, add_trees
 from dxq_lightning.data.synthetic.scene import (
     KIND_METAL_BOX,
     KIND_POLE,
@@ -39,7 +41,7 @@ from dxq_lightning.data.synthetic.scene import (
 )
 from dxq_lightning.data.synthetic.street import ego_pose, generate_scene, lane_lines, lighting
 
-SCENE_TYPES = ("street", "highway", "parking", "offroad")
+SCENE_TYPES = ("street", "highway", "parking", "offroad", "suburb")
 """Every scene type, in the order :func:`generate_typed_scene` draws them (uniformly)."""
 
 
@@ -60,7 +62,7 @@ def generate_typed_scene(rng: np.random.Generator, types: Sequence[str] = ("stre
     kind = types[0] if len(types) == 1 else str(types[int(rng.integers(0, len(types)))])
     if kind == "street":
         return generate_scene(rng)
-    return {"highway": _highway, "parking": _parking, "offroad": _offroad}[kind](rng)
+    return {"highway": _highway, "parking": _parking, "offroad": _offroad, "suburb": _suburb}[kind](rng)
 
 
 def _road(rng, n_lanes: int, lane_w: float, extra: tuple[float, float], marked: bool, asphalt, verge) -> tuple:
@@ -140,4 +142,27 @@ def _offroad(rng) -> Scene:
             street = Roadside("open", side, edge, edge + side * rng.uniform(0.5, 3.0), 0.0, 1.0, False)
             add_trees(b, rng, street)
             add_bushes(b, rng, street)
+    return b.build(road, lighting(rng), ego_pose(rng, y_ego), int(rng.integers(0, 2**31 - 1)))
+
+
+def _suburb(rng) -> Scene:
+    b = SceneBuilder()
+    lane_w = rng.uniform(2.7, 3.3)
+    parking = rng.random() < 0.5
+    asphalt = hsv(rng.uniform(0.55, 0.65), rng.uniform(0.0, 0.08), rng.uniform(0.28, 0.45))
+    extra = (rng.uniform(2.0, 2.4) if parking else 0.0, 0.0)
+    road, half, n_forward, ego_lane, y_ego = _road(rng, 2, lane_w, extra, rng.random() < 0.5, asphalt, [0, 0])
+    for side, edge in ((-1, road.right), (1, road.left)):
+        street = add_sidewalk(b, rng, "residential", side, edge)
+        gardens = add_hedge_rows(b, rng, street) if rng.random() < 0.85 else street.outer
+        behind = Roadside("residential", side, gardens, gardens + side * rng.uniform(0.5, 2.0), 0.0, 1.0, False)
+        add_buildings(b, rng, behind)
+        add_trees(b, rng, behind)
+        add_bushes(b, rng, street)
+        add_street_lamps(b, rng, street)
+        if street.has_sidewalk:
+            add_pedestrians(b, rng, street)
+    if parking:
+        add_parked_cars(b, rng, -half - extra[0] / 2)
+    add_moving_traffic(b, rng, 2, n_forward, lane_w, half, ego_lane)
     return b.build(road, lighting(rng), ego_pose(rng, y_ego), int(rng.integers(0, 2**31 - 1)))
