@@ -1,7 +1,8 @@
 """Control: does a trained model match the LiDAR to *this* camera image, or only apply a prior?
 
 Runs a checkpoint on a test set three times: with each frame's own image, with the image of another
-frame of the set (frame i gets frame i+1's image), and with a uniform grey image. The depth image, K
+frame of the set (sample i gets the image of sample i + n/2: a frame half the set away, never the same
+frame, though the real sets list every frame three times in a row), and with a uniform grey image. The depth image, K
 and the perturbations stay the same. A model that matches the scan to the image corrects the
 extrinsic only with the right image. If it does about as well with the wrong image, its corrections
 come from what every frame shares, not from this frame: for a model trained on a nearly fixed rig, that
@@ -106,6 +107,15 @@ def run_condition(
     return {**out, "flow_u": u, "flow_v": v}
 
 
+def another_frame_shift(num_samples: int) -> int:
+    """Sample ``i`` is shown the image of sample ``i + shift``: half the set away.
+
+    The real sets list every frame ``repeat`` times in a row (``<id>#<k>``), so the neighbour
+    (``shift`` 1) would mostly be the same frame's own image under another perturbation.
+    """
+    return num_samples // 2
+
+
 def initial_errors(samples: list[dict]) -> dict[str, float]:
     batch = collate_calibration(samples)
     e = calibration_error(batch["T_init"].double(), batch["T_gt"].double())
@@ -159,7 +169,7 @@ def main() -> None:
         dataset = dm.dataset("test")
         samples = [dataset[i] for i in range(len(dataset))]
         n = len(samples)
-        conditions = {"own image": 0, "image of another frame": 1, "uniform grey image": None}
+        conditions = {"own image": 0, "image of another frame": another_frame_shift(n), "uniform grey image": None}
         shown = sorted({tuple(s["image"].shape[-2:]) for s in samples})
         if len(shown) > 1:
             raise SystemExit(f"{name}: frames of several sizes {shown}; the swap needs one size per set")

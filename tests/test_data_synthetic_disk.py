@@ -61,6 +61,24 @@ def test_make_synthetic_command(tmp_path, capsys):
     assert make_synthetic_main(["--frames", "2"]) == 2  # --out is required
 
 
+def test_make_synthetic_writes_random_rigs_of_the_named_scene_types(tmp_path, capsys):
+    out = tmp_path / "rigs"
+    budget = 48 * 160
+    args = ["--out", str(out), "--frames", "2", "--seed", "4", "--scan", "fov", "--rig", "random",
+            "--pixel_budget", str(budget), "--scene_types", "suburb", "offroad"]  # fmt: skip
+    assert make_synthetic_main(args) == 0
+    reader = KittiObject(out, split="training")
+    expected = SyntheticScenes(2, seed=4, scan="fov", rig="random", pixel_budget=budget, scene_types=["suburb", "offroad"])
+    for i in range(2):  # each frame's own camera: its image size, K and extrinsic are the drawn rig's
+        np.testing.assert_array_equal(reader[i].image, expected[i].image)
+        np.testing.assert_array_equal(reader[i].K, expected[i].K)
+        np.testing.assert_array_equal(reader[i].T_cam_lidar, expected[i].T_cam_lidar)
+    assert make_synthetic_main(["--out", str(tmp_path / "x"), "--scene_types", "moon"]) == 2
+    assert "--scene_types" in capsys.readouterr().err
+    assert make_synthetic_main(["--out", str(tmp_path / "x"), "--rig", "random", "--pixel_budget", "10"]) == 2
+    assert "--pixel_budget" in capsys.readouterr().err
+
+
 def test_a_synthetic_cache_written_by_two_processes_holds_the_same_files(tmp_path):
     from dxq_lightning.data.sources import SourceConfig, build_source
 

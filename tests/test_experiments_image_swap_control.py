@@ -43,3 +43,19 @@ def test_control_conditions_use_the_modules_own_path():
     assert control.run_condition(calibrator, samples, 3, batch_size=3) == pytest.approx(own, rel=1e-5, abs=1e-6)
     swapped = control.run_condition(calibrator, samples, 1, batch_size=2)
     assert swapped["flow_u"] != pytest.approx(own["flow_u"], rel=1e-6)
+
+
+def test_another_frames_image_never_comes_from_the_same_frame_of_a_repeated_set():
+    from dxq_lightning.data.sources import RepeatFrames
+
+    class Source(list):
+        @property
+        def frame_ids(self):
+            return [f"f{i}" for i in range(len(self))]
+
+    control = load_experiment("image_swap_control")
+    for frames, times in ((7, 3), (2, 3), (14, 3), (5, 1)):
+        ids = RepeatFrames(Source(range(frames)), times).frame_ids  # "<id>#<k>", k repeats in a row
+        n = len(ids)
+        shift = control.another_frame_shift(n)
+        assert all(ids[i].split("#")[0] != ids[(i + shift) % n].split("#")[0] for i in range(n)), (frames, times)

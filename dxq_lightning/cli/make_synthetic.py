@@ -16,7 +16,9 @@ MAX_WORKERS = 256
 
 
 def build_parser() -> ToolParser:
+    from dxq_lightning.data.sizing import DEFAULT_PIXEL_BUDGET
     from dxq_lightning.data.synthetic.camera import CAMERA_IMAGES
+    from dxq_lightning.data.synthetic.scene_types import SCENE_TYPES
     from dxq_lightning.data.synthetic.rig import RIG_ROTATION_DEG
 
     p = ToolParser(
@@ -47,6 +49,16 @@ def build_parser() -> ToolParser:
         "camera_image", type=Literal[CAMERA_IMAGES], default="photo",
         help="photo or depth: the camera's own depth as a grey image, a diagnostic without the cross-modal gap",
     )  # fmt: skip
+    p.option(
+        "rig", type=Literal["kitti", "random"], default="kitti",
+        help="kitti: a KITTI-like camera, HDL-64E and mount; random: every frame draws its own camera, LiDAR "
+        "and mount (docs/synthetic.md) and its image has the camera's aspect at --pixel_budget pixels "
+        "(--image_size is then not used)",
+    )  # fmt: skip
+    p.option("pixel_budget", type=int, default=DEFAULT_PIXEL_BUDGET,
+             help="--rig random: pixels of every image (256 x 832's by default)")  # fmt: skip
+    p.option("scene_types", type=str, nargs="+", default=["street"], metavar="TYPE",
+             help=f"kinds of scene, drawn uniformly: {', '.join(SCENE_TYPES)} (a type listed twice is drawn twice as often)")  # fmt: skip
     p.option("split", type=str, default="training", help="split folder name")
     p.option("workers", type=int, default=1, help="generator processes")
     p.option("overwrite", action="store_true", help="write into a non-empty --out (its old frames of --split are removed)")
@@ -66,6 +78,15 @@ def _bad_option(args) -> str | None:
         return f"--workers must be from 1 to {MAX_WORKERS}, got {args.workers}"
     if not 0.0 <= args.rig_rotation_deg <= 10.0:
         return f"--rig_rotation_deg must be within [0, 10], got {args.rig_rotation_deg}"
+    from dxq_lightning.data.sizing import check_pixel_budget
+    from dxq_lightning.data.synthetic.scene_types import check_scene_types
+
+    for check in (lambda: check_pixel_budget(args.pixel_budget, "--pixel_budget"),
+                  lambda: check_scene_types(args.scene_types, "--scene_types")):  # fmt: skip
+        try:
+            check()
+        except ValueError as err:
+            return str(err)
     return None
 
 
@@ -94,6 +115,9 @@ def make_synthetic_main(argv: Sequence[str]) -> int:
         shadows=args.shadows,
         rig_rotation_deg=args.rig_rotation_deg,
         camera_image=args.camera_image,
+        rig=args.rig,
+        pixel_budget=args.pixel_budget,
+        scene_types=args.scene_types,
     )
     try:
         with sigterm_as_interrupt(), tqdm(total=args.frames, desc="make-synthetic", unit="frame") as bar:

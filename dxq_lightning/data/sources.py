@@ -64,7 +64,7 @@ class SourceConfig:
         pixel_budget: ``synthetic`` with ``rig: random``: pixels of every image, each at its
             camera's aspect (default 256 x 832 = 212,992).
         scene_types: ``synthetic`` kinds of scene drawn from uniformly: ``street`` (default),
-            ``highway``, ``parking``, ``offroad``.
+            ``highway``, ``parking``, ``offroad``, ``suburb``.
         start, stop, step: keep frames ``[start:stop:step]`` of the source (a Python slice).
         repeat: list every frame this many times (ids ``<id>#<k>``), so that a small test set
             is evaluated under several fixed perturbations.

@@ -137,7 +137,7 @@ class SyntheticScenes(Sequence):
             then replaced by the drawn camera's aspect at ``pixel_budget`` pixels.
         pixel_budget: ``rig="random"``: pixels of every image (multiples of 8 per side).
         scene_types: the kinds of scene drawn from, uniformly: ``street`` (default), ``highway``,
-            ``parking``, ``offroad`` (:mod:`~dxq_lightning.data.synthetic.scene_types`).
+            ``parking``, ``offroad``, ``suburb`` (:mod:`~dxq_lightning.data.synthetic.scene_types`).
     """
 
     def __init__(
