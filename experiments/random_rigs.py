@@ -91,15 +91,18 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, help="refinement rounds (default: the checkpoint's)")
     parser.add_argument("--batch-size", type=int, default=4)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--scene-types", nargs="+", default=["street"], metavar="TYPE",
+                        help="kinds of scene (default: the town street, as the tables in BENCHMARKS.md)")
     args = parser.parse_args()
     for path in args.ckpt:
         if not path.is_file():
             parser.error(f"--ckpt {path}: no such file")
     torch.set_num_threads(args.threads)
     scenes = SyntheticScenes(args.frames, seed=args.seed, scan="fov", rig="random", pixel_budget=args.pixel_budget,
-                             rig_rotation_deg=3.0)
+                             rig_rotation_deg=3.0, scene_types=args.scene_types)
     print(f"machine: {platform.machine()}, torch {torch.__version__}, threads {torch.get_num_threads()}, {date.today()}")
-    print(f"scenes: {args.frames} random rigs, seed {args.seed}, {args.pixel_budget} pixels; start uniform "
+    print(f"scenes: {args.frames} random rigs, seed {args.seed}, {args.pixel_budget} pixels, "
+          f"{' / '.join(args.scene_types)}; start uniform "
           "±10 cm / ±5 deg per axis (test seed 7)")
     keys = {i: family_keys(scenes, i) for i in range(args.frames)}
     for path in args.ckpt:
