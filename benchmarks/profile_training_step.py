@@ -14,7 +14,9 @@ phase by phase (``time.perf_counter``; on the CPU every torch call returns when 
 - **optimizer**: AdamW's step and ``zero_grad``.
 
 The first ``--skip`` steps (allocator and oneDNN warm-up) are dropped; the table gives each phase's
-median over the others and its share of the summed medians.
+median over the others and its share of the summed medians. The network and loss settings are the
+checkpoint's; inference-only settings of an exported file (``pose_layer.huber_delta``) are dropped, as
+every recipe stage trains without them.
 
     python benchmarks/profile_training_step.py --ckpt checkpoints/dxq_small_anyrig.ckpt [--steps 8] [--threads 2]
 """
@@ -93,6 +95,7 @@ def main() -> None:
     torch.manual_seed(0)
 
     hparams = read_checkpoint(args.ckpt)["hyper_parameters"]
+    hparams["pose_layer"] = dict(hparams["pose_layer"], huber_delta=None)  # set at export, never in training
     if args.iterations:
         hparams["network"] = dict(hparams["network"], iterations=args.iterations)
     module = DXQNetModule.from_hparams(hparams)

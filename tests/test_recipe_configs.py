@@ -131,7 +131,7 @@ def test_every_stage_renders_at_the_size_it_trains_and_evaluates(capsys):
 
 
 def test_the_random_rig_stages_see_every_image_whole_at_the_budget_they_render(capsys):
-    """Stages 9 to 11 (randomized rigs): every image is seen at its own aspect (data.pixel_budget), the
+    """Stages 9 to 12 (randomized rigs): every image is seen at its own aspect (data.pixel_budget), the
     random-rig scenes are rendered at that budget, and the KITTI-like scenes at a size the budget maps to
     itself, so that no scene is resampled."""
     from dxq_lightning.data.sizing import network_image_size
@@ -149,6 +149,8 @@ def test_the_random_rig_stages_see_every_image_whole_at_the_budget_they_render(c
                 assert network_image_size(*block["render_size"], budget) == tuple(block["render_size"])
         if stage.name in ("scene_types", "more_types"):
             assert {"highway", "parking", "offroad"} <= set(data["train"][0]["scene_types"])
+        if stage.name == "suburb":
+            assert data["train"][0]["scene_types"] == ["suburb"] and "offroad" in data["train"][1]["scene_types"]
 
 
 def test_the_recipe_is_contiguous_and_each_stage_starts_from_the_one_before():
@@ -162,7 +164,7 @@ def test_the_recipe_is_contiguous_and_each_stage_starts_from_the_one_before():
     shipped = {s.name: s.weights for s in recipe.stages if s.weights.parent == Path("checkpoints")}
     assert shipped == {
         "pose_weight": Path("checkpoints/dxq_small_synthetic.ckpt"),
-        "more_types": Path("checkpoints/dxq_small_anyrig.ckpt"),
+        "suburb": Path("checkpoints/dxq_small_anyrig.ckpt"),
     }
     # no stage config carries its own run folder or loggers: the runner derives them
     for config in Path("configs/recipe").glob("stage*.yaml"):
@@ -230,8 +232,8 @@ def test_the_runner_prints_the_commands_it_would_run_and_resumes(tmp_path, capsy
     fits = [line for line in out.splitlines() if line.startswith("dxq fit")]
     assert "# stage 1 (a): skipped" in out and len(fits) == 1 and "stage3_residual" in fits[0]
     assert recipe_main(["--recipe", "configs/recipe/recipe.yaml", "--dry-run"]) == 0
-    out = capsys.readouterr().out  # the shipped files are stage 8's and 11's weights: nothing left to run
-    assert "# stage 11 (more_types): done" in out and not [line for line in out.splitlines() if line.startswith("dxq ")]
+    out = capsys.readouterr().out  # the shipped files are stage 8's and 12's weights: nothing left to run
+    assert "# stage 12 (suburb): done" in out and not [line for line in out.splitlines() if line.startswith("dxq ")]
     assert recipe_main(["--recipe", str(path), "--stage", "nope"]) == 2
     assert "no stage named 'nope'" in capsys.readouterr().err
 

@@ -42,6 +42,7 @@ def test_the_random_rig_model_holds_its_inference_settings_and_pixel_budget():
     assert hparams["network"]["size"] == "small"
     assert hparams["inference"]["refinement_rounds"] == 4
     assert hparams["pose_layer"]["prior_strength"] == 1.0  # chosen on tuning rigs (docs/training_log.md)
+    assert hparams["pose_layer"]["huber_delta"] == 3  # likewise
     assert checkpoint["datamodule_hyper_parameters"]["pixel_budget"] == 256 * 832  # each image at its aspect
 
 

@@ -57,11 +57,23 @@ stages:
       - configs/recipe/stage8_pose_weight.yaml
       - configs/recipe/stage9_random_rigs.yaml
       - configs/recipe/stage11_more_types.yaml
-    weights: checkpoints/dxq_small_anyrig.ckpt
     export_set:  # the prior chosen for randomized rigs (docs/training_log.md)
       - inference.inference_weighting=weighted
       - pose_layer.prior_strength=1.0
       - inference.refinement_rounds=4
+  - name: suburb
+    configs:
+      - configs/recipe/stage4_resolution192.yaml
+      - configs/recipe/stage7_resolution256.yaml
+      - configs/recipe/stage8_pose_weight.yaml
+      - configs/recipe/stage9_random_rigs.yaml
+      - configs/recipe/stage12_suburb.yaml
+    weights: checkpoints/dxq_small_anyrig.ckpt
+    export_set:  # stage 11's, and a Huber kernel of 3 px in the pose layer (chosen on tuning rigs)
+      - inference.inference_weighting=weighted
+      - pose_layer.prior_strength=1.0
+      - inference.refinement_rounds=4
+      - pose_layer.huber_delta=3
 extras:  # run only when named (--stage NAME): not part of the chain
   - name: kitti360_finetune
     configs: [configs/recipe/kitti360_finetune.yaml]

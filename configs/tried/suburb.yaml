@@ -1,6 +1,7 @@
-# A trial of the CPU training recipe (docs/recipe.md): stage 11 continued on hedge-lined suburban
-# streets (scene type `suburb`) mixed with the scenes it was trained on, stacked like stage 11 (this
-# file in place of stage11_more_types.yaml), from stage 11's weights.
+# The trial run of stage 12 (configs/recipe/stage12_suburb.yaml, the same data and steps), by hand: stage
+# 11 continued on hedge-lined suburban streets (scene type `suburb`) mixed with the scenes it was trained
+# on, stacked like stage 11 (this file in place of stage11_more_types.yaml), from stage 11's weights. It
+# became the recipe's stage 12 (2026-12-24).
 #
 #   dxq fit --config configs/synthetic_cpu.yaml --config configs/recipe/stage4_resolution192.yaml \
 #       --config configs/recipe/stage7_resolution256.yaml --config configs/recipe/stage8_pose_weight.yaml \
