@@ -1,6 +1,7 @@
 # Stage 11 of the CPU training recipe (configs/recipe/recipe.yaml, docs/recipe.md): stage 10 on twice
 # as many new scenes of every type (4,096, seed 1500) for 704 steps, from stage 10's weights. Stacked
-# like stage 10, with this file last. Its export is checkpoints/dxq_small_anyrig.ckpt.
+# like stage 10, with this file last. Its export was checkpoints/dxq_small_anyrig.ckpt until 2026-12-24;
+# stage 12 (stage12_suburb.yaml) continues from it.
 #
 # Why: stage 10 moved the random-rig validation set only a little (E_t 13.6 -> 12.3 cm, E_r 0.71 ->
 # 0.73 deg over 448 steps); a longer stage on fresh scenes tests whether the translation is limited by
