@@ -100,3 +100,20 @@ def test_bad_frames_give_one_line_errors(scenes, change, message):
     assert text.startswith(message) and "\n" not in text
     with pytest.raises(DirectInputError, match=message.split(": ")[1]):
         refine_extrinsic([scenes[1], bad], scenes[1].T_cam_lidar)
+
+
+def test_powell_from_a_start_beyond_the_bound_searches_inside_it():
+    # a grid cell can lie further beyond the bound than the stage's trust region reaches
+    from dxq_lightning.calibration.direct.refine import _powell
+    from dxq_lightning.calibration.direct.schedule import Stage
+
+    target = np.array([0.0, 0.04, 0.0, 0.0, np.deg2rad(1.0), 0.0])
+    bounds = np.stack([-np.array([0.05] * 3 + [np.deg2rad(3.0)] * 3), np.array([0.05] * 3 + [np.deg2rad(3.0)] * 3)])
+    stage = Stage(0, point_step=1, step_m=0.01, step_deg=0.25, translation=True, radius=2.0)
+    start = np.array([0.0, 0.2, 0.0, 0.0, np.deg2rad(8.0), 0.0])  # 15 cm and 5 deg beyond the bound
+    free = np.ones(6, dtype=bool)
+    found = _powell(lambda p: float(np.sum(((p - target) / 0.01) ** 2)), start, free, stage, bounds)
+    assert np.all(found >= bounds[0] - 1e-12) and np.all(found <= bounds[1] + 1e-12)
+    # from the clipped start (5 cm, 3 deg) within the trust region of 2 steps: y reaches the optimum,
+    # the pitch the region's edge towards it (3 - 2 x 0.25 deg)
+    assert found[1] == pytest.approx(0.04, abs=1e-4) and np.rad2deg(found[4]) == pytest.approx(2.5, abs=1e-3)

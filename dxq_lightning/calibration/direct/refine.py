@@ -117,6 +117,9 @@ def _powell(
     end on a point worse than its start on a rough objective.
     """
     steps = np.array([stage.step_m] * 3 + [np.deg2rad(stage.step_deg)] * 3)[free]
+    # a grid cell may lie beyond the bound, further than the trust region reaches: its trust region would
+    # then be empty (SciPy refuses bounds whose upper end is below the lower); start at the nearest allowed point
+    p0 = np.clip(p0, bounds[0], bounds[1])
     p = p0.copy()
     best = [objective(p0), p0.copy()]
 
