@@ -16,7 +16,7 @@ from types import SimpleNamespace
 
 import pytest
 import torch
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from dxq_lightning.cli.calibrate import calibrate_main
@@ -231,6 +231,10 @@ KEYS = st.sampled_from(["callbacks", "loops", "hyper_parameters", "dxq_rng_state
     max_examples=60, deadline=None, database=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
 @given(st.dictionaries(KEYS, PLAIN, max_size=4), st.dictionaries(st.text(max_size=6), PLAIN, max_size=3))
+# examples the fuzzing found once: a tensor where a mapping goes (its truth value is an error)
+@example(entries={"dxq_rng_states": torch.zeros(0)}, hparams={})
+@example(entries={"hyper_parameters": torch.zeros(0)}, hparams={})
+@example(entries={"datamodule_hyper_parameters": torch.zeros(2)}, hparams={})
 def test_fuzzed_checkpoints_are_read_or_refused_with_one_error(tmp_path_factory, entries, hparams):
     """Whatever a weights-only checkpoint holds, reading it gives a checkpoint or a ValueError naming it."""
     checkpoint = {"state_dict": {"net.w": torch.ones(2)}, **entries}

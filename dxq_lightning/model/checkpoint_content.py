@@ -165,6 +165,8 @@ def _check_callbacks(callbacks: Any, path: Path) -> None:
 def _check_rng_states(states: Any, path: Path) -> None:
     """The layout :func:`~dxq_lightning.training.checkpoints.collect_rng_states` writes."""
     key = "dxq_rng_states"
+    if not isinstance(states, Mapping):
+        raise _refuse(path, key, "is not a mapping")
     try:
         version, internal, gauss = states["python"]
         assert isinstance(version, int) and (gauss is None or isinstance(gauss, float))
@@ -177,7 +179,7 @@ def _check_rng_states(states: Any, path: Path) -> None:
             for t in value if isinstance(value, (list, tuple)) else [value]:
                 assert isinstance(t, torch.Tensor) and t.dtype == torch.uint8 and t.dim() == 1
         assert set(states) <= {"python", "numpy", "torch", "torch_cuda"}
-    except (AssertionError, KeyError, TypeError, ValueError):
+    except (AssertionError, KeyError, TypeError, ValueError, IndexError, RuntimeError):  # a tensor where a tuple goes
         raise _refuse(path, key, "is not the random-generator states dxq fit saves") from None
 
 
@@ -235,7 +237,8 @@ def check_checkpoint_content(checkpoint: Mapping[str, Any], path: str | Path) ->
         if name in checkpoint and not (isinstance(checkpoint[name], str) and len(checkpoint[name]) < 256):
             raise _refuse(path, name, "is not a short text")
     for name in ("hyper_parameters", "datamodule_hyper_parameters"):
-        hparams = checkpoint.get(name) or {}
+        hparams = checkpoint.get(name)
+        hparams = {} if hparams is None else hparams  # not `or`: the truth of a tensor is an error
         if not isinstance(hparams, Mapping):
             raise _refuse(path, name, "is not a mapping")
         _check_plain(hparams, path, name, tensors=False)
