@@ -94,12 +94,13 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
 
-    hparams = read_checkpoint(args.ckpt)["hyper_parameters"]
+    checkpoint = read_checkpoint(args.ckpt)
+    hparams = checkpoint["hyper_parameters"]
     hparams["pose_layer"] = dict(hparams["pose_layer"], huber_delta=None)  # set at export, never in training
     if args.iterations:
         hparams["network"] = dict(hparams["network"], iterations=args.iterations)
     module = DXQNetModule.from_hparams(hparams)
-    module.load_state_dict(read_checkpoint(args.ckpt)["state_dict"], strict=False)
+    module.load_state_dict(checkpoint["state_dict"], strict=False)
     module.train()
     optimizer = torch.optim.AdamW(module.parameters(), lr=1e-5)
 

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import torch
 
-from dxq_lightning.calibration.image_check import swapped_samples
+from dxq_lightning.calibration.image_check import another_frame_shift, swapped_samples
 from dxq_lightning.data.datamodule import DXQDataModule
 from dxq_lightning.data.dataset import collate_calibration, render_batch_targets
 from dxq_lightning.data.sources import SourceConfig
@@ -105,15 +105,6 @@ def run_condition(
     out = {k: torch.cat(v).mean().item() for k, v in errors.items()}
     u, v = torch.cat(flow_err).mean(0).tolist()
     return {**out, "flow_u": u, "flow_v": v}
-
-
-def another_frame_shift(num_samples: int) -> int:
-    """Sample ``i`` is shown the image of sample ``i + shift``: half the set away.
-
-    The real sets list every frame ``repeat`` times in a row (``<id>#<k>``), so the neighbour
-    (``shift`` 1) would mostly be the same frame's own image under another perturbation.
-    """
-    return num_samples // 2
 
 
 def initial_errors(samples: list[dict]) -> dict[str, float]:

@@ -104,11 +104,20 @@ def compare_estimates(
     return ImageCheck(n, rot_fix, trans_fix, rot_change, trans_change, True, message)
 
 
+def another_frame_shift(num_samples: int) -> int:
+    """Sample ``i`` is shown the image of sample ``i + shift``: half the set away.
+
+    Sets may list every frame ``repeat`` times in a row (``<id>#<k>``), so the neighbour
+    (``shift`` 1) would mostly be the same frame's own image under another perturbation.
+    """
+    return num_samples // 2
+
+
 def swapped_samples(samples: list[dict[str, Any]], shift: int | None = None) -> list[dict[str, Any]]:
-    """Sample ``i`` with the image of sample ``i + shift`` (modulo the list; default: half the list
-    away); all images have the network size."""
+    """Sample ``i`` with the image of sample ``i + shift`` (modulo the list; default:
+    :func:`another_frame_shift`); all images have the network size."""
     n = len(samples)
-    shift = n // 2 if shift is None else shift
+    shift = another_frame_shift(n) if shift is None else shift
     return [dict(s, image=samples[(i + shift) % n]["image"]) for i, s in enumerate(samples)]
 
 
@@ -145,4 +154,4 @@ def image_swap_check(
     return compare_estimates(T_start, T_own, T_swapped)
 
 
-__all__ = ["ImageCheck", "compare_estimates", "image_swap_check", "swapped_samples"]
+__all__ = ["ImageCheck", "another_frame_shift", "compare_estimates", "image_swap_check", "swapped_samples"]

@@ -81,12 +81,11 @@ def _bad_option(args) -> str | None:
     from dxq_lightning.data.sizing import check_pixel_budget
     from dxq_lightning.data.synthetic.scene_types import check_scene_types
 
-    for check in (lambda: check_pixel_budget(args.pixel_budget, "--pixel_budget"),
-                  lambda: check_scene_types(args.scene_types, "--scene_types")):  # fmt: skip
-        try:
-            check()
-        except ValueError as err:
-            return str(err)
+    try:
+        check_pixel_budget(args.pixel_budget, "--pixel_budget")
+        check_scene_types(args.scene_types, "--scene_types")
+    except ValueError as err:
+        return str(err)
     return None
 
 
