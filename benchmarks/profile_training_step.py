@@ -18,7 +18,8 @@ median over the others and its share of the summed medians. The network and loss
 checkpoint's; inference-only settings of an exported file (``pose_layer.huber_delta``) are dropped, as
 every recipe stage trains without them.
 
-    python benchmarks/profile_training_step.py --ckpt checkpoints/dxq_small_anyrig.ckpt [--steps 8] [--threads 2]
+    python benchmarks/profile_training_step.py --ckpt checkpoints/dxq_small_anyrig.ckpt [--steps 8] [--threads 2] \
+        [--precision bf16-mixed]
 """
 
 from __future__ import annotations
@@ -43,8 +44,13 @@ from dxq_lightning.training.module import DXQNetModule
 PHASES = ("data", "targets", "forward", "pose layer", "loss", "backward", "optimizer")
 
 
-def timed_step(module: DXQNetModule, dataset, indices: list[int], optimizer) -> dict[str, float]:
-    """One training step on ``dataset[indices]``; wall seconds per phase."""
+def timed_step(module: DXQNetModule, dataset, indices: list[int], optimizer, precision: str = "32-true") -> dict[str, float]:
+    """One training step on ``dataset[indices]``; wall seconds per phase.
+
+    ``precision="bf16-mixed"`` runs the forward, the pose layer and the loss under bfloat16 autocast and the
+    backward outside it, as Lightning's ``trainer.precision: bf16-mixed`` does (the renderer, the correlation,
+    the pose layer and the geodesic loss turn autocast off themselves).
+    """
     times: dict[str, float] = {}
     clock = time.perf_counter()
 
@@ -59,16 +65,17 @@ def timed_step(module: DXQNetModule, dataset, indices: list[int], optimizer) -> 
     batch = render_batch_targets(batch)
     t = batch["targets"]
     lap("targets")
-    flows, sigmas, features = module.net(batch["image"], t.depth, return_features=True)
-    lap("forward")
-    T_pred = T_gt = None
-    if module.loss_config.pose_loss:
-        T_pred, _, _, _ = module.solve_pose(batch, flows[-1], sigmas[-1], mode="weighted")
-        T_pred, T_gt = T_pred.double(), batch["T_gt"].double()
-    lap("pose layer")
-    trained_sigmas = None if module.calibrator.settings.uncertainty == "none" else sigmas
-    loss, _ = module.criterion(flows, trained_sigmas, t.flow, t.mask, T_pred, T_gt, features)
-    lap("loss")
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16-mixed"):
+        flows, sigmas, features = module.net(batch["image"], t.depth, return_features=True)
+        lap("forward")
+        T_pred = T_gt = None
+        if module.loss_config.pose_loss:
+            T_pred, _, _, _ = module.solve_pose(batch, flows[-1], sigmas[-1], mode="weighted")
+            T_pred, T_gt = T_pred.double(), batch["T_gt"].double()
+        lap("pose layer")
+        trained_sigmas = None if module.calibrator.settings.uncertainty == "none" else sigmas
+        loss, _ = module.criterion(flows, trained_sigmas, t.flow, t.mask, T_pred, T_gt, features)
+        lap("loss")
     loss.backward()
     lap("backward")
     optimizer.step()
@@ -86,6 +93,8 @@ def main() -> None:
     parser.add_argument("--image-size", type=int, nargs=2, default=(256, 832), metavar=("H", "W"))
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--iterations", type=int, help="GRU iterations in training (default: the checkpoint's)")
+    parser.add_argument("--precision", choices=("32-true", "bf16-mixed"), default="32-true",
+                        help="as the trainer's precision setting (bf16-mixed: bfloat16 autocast for the network)")
     args = parser.parse_args()
     if not args.ckpt.is_file():
         parser.error(f"--ckpt {args.ckpt}: no such file")
@@ -113,13 +122,15 @@ def main() -> None:
         dataset = dm.dataset("train")
         for i in range(len(dataset)):  # writes the cache: training reads scenes written before it
             dataset[i]
-        rows = [timed_step(module, dataset, list(range(s * args.batch_size, (s + 1) * args.batch_size)), optimizer)
+        rows = [timed_step(module, dataset, list(range(s * args.batch_size, (s + 1) * args.batch_size)), optimizer,
+                           args.precision)
                 for s in range(args.steps)]  # fmt: skip
     kept = rows[args.skip :]
     medians = {p: statistics.median(r[p] for r in kept) for p in PHASES}
     total = sum(medians.values())
     net = hparams["network"]
-    print(f"checkpoint: {args.ckpt} (size {net.get('size')}, {net.get('iterations')} GRU iterations in training)")
+    print(f"checkpoint: {args.ckpt} (size {net.get('size')}, {net.get('iterations')} GRU iterations in training, "
+          f"precision {args.precision})")  # fmt: skip
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, threads "
           f"{torch.get_num_threads()}, load average {os.getloadavg()[0]:.2f}, {date.today()}")  # fmt: skip
     print(f"batch {args.batch_size} at {args.image_size[0]} x {args.image_size[1]}, median of {len(kept)} steps "

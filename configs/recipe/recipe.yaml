@@ -69,11 +69,19 @@ stages:
       - configs/recipe/stage9_random_rigs.yaml
       - configs/recipe/stage12_suburb.yaml
     weights: checkpoints/dxq_small_anyrig.ckpt
-    export_set:  # stage 11's, and a Huber kernel of 3 px in the pose layer (chosen on tuning rigs)
+    export_set: &anyrig  # stage 11's, and a Huber kernel of 3 px in the pose layer (chosen on tuning rigs)
       - inference.inference_weighting=weighted
       - pose_layer.prior_strength=1.0
       - inference.refinement_rounds=4
       - pose_layer.huber_delta=3
+  - name: bf16
+    configs:
+      - configs/recipe/stage4_resolution192.yaml
+      - configs/recipe/stage7_resolution256.yaml
+      - configs/recipe/stage8_pose_weight.yaml
+      - configs/recipe/stage9_random_rigs.yaml
+      - configs/recipe/stage13_bf16.yaml
+    export_set: *anyrig
 extras:  # run only when named (--stage NAME): not part of the chain
   - name: kitti360_finetune
     configs: [configs/recipe/kitti360_finetune.yaml]
