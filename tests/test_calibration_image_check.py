@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 from test_calibration_cli import save_checkpoint, write_rig
+from stand_in_nets import stand_in_output
 from test_experiments_image_swap_control import synthetic_samples
 
 from dxq_lightning.cli.calibrate import calibrate_main
@@ -109,11 +110,11 @@ def test_the_check_can_be_turned_off(image_blind_checkpoint, tmp_path, capsys):
 class _ImageShiftNet(torch.nn.Module):
     """A stand-in network that reads its answer from the image: a horizontal flow set by brightness."""
 
-    def forward(self, image, depth, iterations=None):
+    def forward(self, image, depth, iterations=None, return_features=False, rgb_features=None):
         shift = (image.mean(dim=(1, 2, 3)) - 0.5) * 100.0  # px
         flow = torch.zeros(image.shape[0], 2, *image.shape[-2:], dtype=image.dtype)
         flow[:, 0] = shift[:, None, None]
-        return [flow], [torch.ones_like(flow)]
+        return stand_in_output([flow], [torch.ones_like(flow)], image, depth, return_features)
 
 
 def test_a_model_that_reads_the_image_passes():
@@ -136,3 +137,4 @@ def test_frames_of_one_static_scene_give_no_verdict():
     samples = [{"image": torch.full((3, 4, 4), 0.5)} for _ in range(3)]  # identical images
     check = image_swap_check(None, samples, OWN, batch_size=2)  # never reaches the model
     assert check.passed is None and "nearly the same" in check.message
+

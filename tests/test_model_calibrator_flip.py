@@ -24,6 +24,7 @@ from dxq_lightning.model import (
     mirrored_flow,
 )
 from dxq_lightning.training.module import DXQNetModule
+from stand_in_nets import stand_in_output
 
 SIZE = (64, 208)
 MIRROR = torch.diag(torch.tensor([-1.0, 1.0, 1.0, 1.0]))
@@ -64,7 +65,7 @@ class MirrorAwareOracle(torch.nn.Module):
         super().__init__()
         self.batch, self.bias, self.T_init, self.seen = batch, bias, None, []
 
-    def forward(self, image, depth, iterations=None):
+    def forward(self, image, depth, iterations=None, return_features=False, rgb_features=None):
         plain = _targets(self.batch, self.T_init, mirrored=False)
         mirror = _targets(self.batch, self.T_init, mirrored=True)
         if torch.equal(depth, plain.depth):
@@ -74,7 +75,7 @@ class MirrorAwareOracle(torch.nn.Module):
             truth, self.seen = mirror, self.seen + ["mirror"]
         flow = truth.flow.clone()
         flow[:, 0] += self.bias
-        return [flow], [torch.ones_like(flow)]
+        return stand_in_output([flow], [torch.ones_like(flow)], image, depth, return_features)
 
 
 def _calibrate(batch, monkeypatch, bias: float, flip: bool, rounds: int = 1):

@@ -19,6 +19,7 @@ from dxq_lightning.geometry import calibration_error
 from dxq_lightning.model import DXQCalibrator
 from dxq_lightning.training.module import DXQNetModule
 from oracle_render import render_the_truth_into
+from stand_in_nets import stand_in_output
 
 SIZE = (64, 208)
 
@@ -37,11 +38,11 @@ class CorruptedOracle(torch.nn.Module):
         super().__init__()
         self.targets = None
 
-    def forward(self, image, depth, iterations=None):
+    def forward(self, image, depth, iterations=None, return_features=False, rgb_features=None):
         flow = self.targets.flow.clone()
         gross = torch.rand(flow[:, :1].shape, generator=torch.Generator().manual_seed(4)) < 0.1
         flow = flow + 25.0 * gross
-        return [flow], [torch.ones_like(flow)]
+        return stand_in_output([flow], [torch.ones_like(flow)], image, depth, return_features)
 
 
 def _calibrate(batch, monkeypatch, huber_delta):

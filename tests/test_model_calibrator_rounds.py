@@ -17,6 +17,7 @@ from dxq_lightning.geometry import calibration_error
 from dxq_lightning.model import DXQCalibrator, GaussNewtonPose
 from dxq_lightning.training.module import DXQNetModule
 from oracle_render import render_the_truth_into
+from stand_in_nets import stand_in_output
 
 
 class OracleNet(torch.nn.Module):
@@ -26,11 +27,11 @@ class OracleNet(torch.nn.Module):
         super().__init__()
         self.scale, self.targets, self.calls = scale, None, 0
 
-    def forward(self, image, depth, iterations=None):
+    def forward(self, image, depth, iterations=None, return_features=False, rgb_features=None):
         self.calls += 1
         assert torch.equal(depth, self.targets.depth)  # the network sees the re-rendered depth image
         flow = self.scale * self.targets.flow
-        return [flow], [torch.ones_like(flow)]
+        return stand_in_output([flow], [torch.ones_like(flow)], image, depth, return_features)
 
 
 @pytest.fixture(scope="module")
@@ -68,3 +69,23 @@ def test_each_round_removes_its_share_of_the_remaining_error(batch, monkeypatch)
 def test_rounds_must_be_positive():
     with pytest.raises(ValueError, match="refinement_rounds"):
         DXQNetModule.from_hparams(dict(size="small", refinement_rounds=0))
+
+
+def test_refinement_with_a_real_network_reuses_the_image_features_exactly(batch, monkeypatch):
+    """Rounds 2..4 reuse round 1's RGB features: the estimate is bit-identical to encoding the image
+    again in every round (the reference: the same calibrator with the cache handed nothing)."""
+    torch.manual_seed(0)
+    calibrator = DXQCalibrator.from_hparams(dict(size="small", iterations=2), refinement_rounds=4).eval()
+    args = (batch["image"], batch["points"], batch["K"], batch["T_init"], batch["point_mask"])
+    encodings = []
+    calibrator.net.rgb_encoder.register_forward_hook(lambda *_: encodings.append(1))
+    with torch.no_grad():
+        cached = calibrator(*args)
+        assert len(encodings) == 1  # the image encoded once for four passes
+        original = DXQCalibrator.predict
+        monkeypatch.setattr(DXQCalibrator, "predict", lambda self, image, depth, return_features=False,
+                            rgb_features=None: original(self, image, depth, return_features))  # fmt: skip
+        encoded_again = calibrator(*args)
+    assert len(encodings) == 1 + 4
+    assert len(cached.rounds) == 4
+    assert torch.equal(cached.T_pred, encoded_again.T_pred)

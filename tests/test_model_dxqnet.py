@@ -442,3 +442,16 @@ def test_depth_only_context_lets_the_image_in_through_the_correlation_alone():
     assert module.net.context_input == "depth" and module.hparams.network["context_input"] == "depth"
     with pytest.raises(ValueError, match="context_input"):
         DXQNet(size="small", context_input="rgb")
+
+
+def test_cached_rgb_features_give_the_same_numbers():
+    """Refinement passes hand the first pass's RGB features back in: with another depth image the
+    outputs are exactly those of encoding the image again (eval and no-grad, as in inference)."""
+    image, depth = _inputs()
+    _, other_depth = _inputs(seed=1)
+    net = _net().eval()
+    with torch.no_grad():
+        _, _, (_, f_rgb) = net(image, depth, return_features=True)
+        flows, sigmas = net(image, other_depth)
+        cached_flows, cached_sigmas = net(image, other_depth, rgb_features=f_rgb)
+    assert torch.equal(flows[-1], cached_flows[-1]) and torch.equal(sigmas[-1], cached_sigmas[-1])

@@ -131,8 +131,9 @@ class DXQCalibrator(nn.Module):
 
     # -- the steps ---------------------------------------------------------------------------
     def predict(
-        self, image: torch.Tensor, depth: torch.Tensor, return_features: bool = False
-    ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, torch.Tensor] | None]:
+        self, image: torch.Tensor, depth: torch.Tensor, return_features: bool = False,
+        rgb_features: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, torch.Tensor] | None]:  # fmt: skip
         """The network's last flow and uncertainty maps (fused with the mirrored input's
         prediction when ``flip_averaging`` is set, :func:`fuse_flows`).
 
@@ -144,12 +145,14 @@ class DXQCalibrator(nn.Module):
         Args:
             image: ``(B, 3, H, W)`` in ``[0, 1]``; depth: ``(B, 1, H, W)`` sparse inverse depth.
             return_features: also return the correlation features of the unmirrored pass.
+            rgb_features: ``(B, C, H/8, W/8)`` the unmirrored image's RGB features from an earlier
+                pass over the same image (``features[1]``), so that its encoder is not run again.
 
         Returns:
             ``(flow (B, 2, H, W), sigma (B, 2, H, W), features)``, ``features`` ``(f_depth, f_rgb)``
             each ``(B, C, H/8, W/8)`` or ``None``.
         """
-        out = self.net(image, depth, return_features=True) if return_features else self.net(image, depth)
+        out = self.net(image, depth, return_features=return_features, rgb_features=rgb_features)
         flow, sigma = out[0][-1], out[1][-1]
         if self.settings.flip_averaging:
             flows_m, sigmas_m = self.net(image.flip(-1), depth.flip(-1))[:2]
@@ -304,9 +307,9 @@ class DXQCalibrator(nn.Module):
         """
         size = tuple(image.shape[-2:])
         targets = self.render(points, K, T_init, size, point_mask)
-        flow_map, sigma_map, features = self.predict(image, targets.depth, return_features)
+        flow_map, sigma_map, features = self.predict(image, targets.depth, return_features=True)
         T_pred, diagnostics, first = self.solve_from_maps(points, K, T_init, targets, flow_map, sigma_map)
-        T_pred, diagnostics, rounds = self.refine(image, points, K, T_pred, diagnostics, point_mask)
+        T_pred, diagnostics, rounds = self.refine(image, points, K, T_pred, diagnostics, point_mask, features[1])
         kept = self.kept_points(first["sigma"], first["visible"])
         mean_sigma = (first["sigma"].mean(-1) * kept).sum(1) / kept.sum(1).clamp(min=1)
         return CalibrationResult(
@@ -325,7 +328,7 @@ class DXQCalibrator(nn.Module):
             flow_map=flow_map,
             sigma_map=sigma_map,
             rounds=rounds,
-            features=features,
+            features=features if return_features else None,
         )
 
     def refine(
@@ -336,6 +339,7 @@ class DXQCalibrator(nn.Module):
         T_pred: torch.Tensor,
         diagnostics: dict[str, torch.Tensor],
         point_mask: torch.Tensor | None = None,
+        rgb_features: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor], list[torch.Tensor]]:
         """Rounds 2..``refinement_rounds``: re-render through the last estimate, run the network
         and the gated pose layer again from there.
@@ -343,6 +347,8 @@ class DXQCalibrator(nn.Module):
         Args:
             image, points, K, point_mask: as in :meth:`forward`.
             T_pred: ``(B, 4, 4)`` round 1's estimate; diagnostics: its diagnostics.
+            rgb_features: ``(B, C, H/8, W/8)`` round 1's RGB features of ``image`` (reused: only the
+                depth image changes between rounds), or None to encode the image again.
 
         Returns:
             ``(T_pred, diagnostics)`` of the last round (round 1's when ``refinement_rounds`` is 1)
@@ -353,7 +359,7 @@ class DXQCalibrator(nn.Module):
         for _ in range(int(self.settings.refinement_rounds) - 1):
             start = T_pred.to(dtype)
             targets = self.render(points, K, start, tuple(image.shape[-2:]), point_mask)
-            flow_map, sigma_map, _ = self.predict(image, targets.depth)
+            flow_map, sigma_map, _ = self.predict(image, targets.depth, rgb_features=rgb_features)
             T_pred, diagnostics, _ = self.solve_from_maps(points, K, start, targets, flow_map, sigma_map)
             rounds.append(T_pred)
         return T_pred, diagnostics, rounds

@@ -292,6 +292,7 @@ class DXQNet(nn.Module):
         iterations: int | None = None,
         return_features: bool = False,
         all_iterations: bool | None = None,
+        rgb_features: torch.Tensor | None = None,
     ):
         """Predict the calibration flow and its uncertainty, once per GRU iteration.
 
@@ -306,6 +307,9 @@ class DXQNet(nn.Module):
                 only the last under ``torch.no_grad`` / ``inference_mode`` (inference reads
                 ``flows[-1]``; the mask head and the upsampling are then skipped for the others,
                 which changes nothing in the last output).
+            rgb_features: (B, C, H/8, W/8) the RGB encoder's output for this ``image`` from an
+                earlier call (``return_features``' second tensor): refinement passes see the same
+                image with a new depth image, so its encoder need not run again (the same numbers).
 
         Returns:
             ``(flows, sigmas)``: two lists of N tensors (B, 2, H, W) -- flow in pixels
@@ -324,7 +328,8 @@ class DXQNet(nn.Module):
                 f"got {image.shape[-2]}x{image.shape[-1]}"
             )
         image, depth = self._prepare_inputs(image, depth)
-        f_depth, f_rgb = self.depth_encoder(depth), self.rgb_encoder(image)
+        f_depth = self.depth_encoder(depth)
+        f_rgb = self.rgb_encoder(image) if rgb_features is None else rgb_features
         corr_fn = build_correlation(
             self.corr,
             f_depth,
