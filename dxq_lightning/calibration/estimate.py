@@ -249,6 +249,9 @@ def frame_views(
 ) -> dict[str, np.ndarray]:
     """What the report draws for one frame (all at the network size).
 
+    Everything drawn is of the network's first pass (the start's depth image and its flow and sigma),
+    so the refinement passes are not run: the same numbers at a fraction of the cost.
+
     Args:
         sample: a sample from :func:`prepare_sample` (starting at the initial extrinsic).
         T_after: ``(4, 4)`` the calibrated extrinsic.
@@ -260,7 +263,7 @@ def frame_views(
         ``visible (N,)`` and ``kept (N,)`` bool, and ``sigma_map (H, W)``.
     """
     batch = collate_calibration([sample])
-    result = calibrator.calibrate_batch(batch)
+    result = calibrator.with_settings(refinement_rounds=1).calibrate_batch(batch)
     device = result.T_pred.device
     points, K = batch["points"][:1].double().to(device), batch["K"][:1].double().to(device)
 

@@ -119,6 +119,11 @@ class DXQCalibrator(nn.Module):
             ) from None
         return calibrator.eval()
 
+    def with_settings(self, **overrides: Any) -> DXQCalibrator:
+        """The same network and pose layer (shared, not copied) with other inference settings,
+        e.g. ``refinement_rounds=1`` where only the first pass is read."""
+        return DXQCalibrator(self.net, self.pose_layer, self.settings, **overrides)
+
     @property
     def device(self) -> torch.device:
         param = next(self.net.parameters(), None)
