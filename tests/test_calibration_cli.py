@@ -286,6 +286,45 @@ def base_argv(checkpoint, data, out, *extra):
             "--min-points", "200", "--no-progress", "--threads", "1", *extra]  # fmt: skip
 
 
+# -- precision --------------------------------------------------------------------------------
+def test_bf16_runs_the_network_in_bfloat16_and_keeps_the_projection_exact(checkpoint, tmp_path, monkeypatch):
+    """``--precision bf16-mixed``: the network's layers compute in bfloat16 (and in float32 without it), and
+    the estimate moves, but only a little (an untrained network: a check of the plumbing, not of accuracy;
+    the accuracy on real frames is in BENCHMARKS.md)."""
+    from dxq_lightning.model import DXQNet
+
+    rig = write_rig(tmp_path / "rig", n=2)
+    dtypes = []
+    forward = DXQNet.forward
+
+    def recording(self, image, depth, *args, **kwargs):
+        dtypes.append(self.depth_encoder(depth * 0).dtype)  # what a layer computes in, under the same context
+        return forward(self, image, depth, *args, **kwargs)
+
+    monkeypatch.setattr(DXQNet, "forward", recording)
+    rows = {}
+    for precision in ("32-true", "bf16-mixed"):
+        dtypes.clear()
+        out = tmp_path / precision
+        argv = base_argv(checkpoint, rig, out, "--precision", precision, "--batch-size", "2", "--overlays", "0",
+                         *NO_CHECKS)  # fmt: skip
+        assert calibrate_main(argv) == 0
+        rows[precision] = read_rows(out / "frames.csv")
+        assert set(dtypes) == {torch.float32 if precision == "32-true" else torch.bfloat16}
+    for full, mixed in zip(rows["32-true"], rows["bf16-mixed"]):
+        T_full, T_mixed = frame_T(full), frame_T(mixed)
+        assert not np.array_equal(T_full, T_mixed)
+        np.testing.assert_allclose(T_mixed, T_full, atol=0.02)  # rotation entries and metres
+
+
+def test_precision_needs_a_known_value_and_a_model(checkpoint, tmp_path, capsys):
+    rig = write_rig(tmp_path / "rig", n=1)
+    assert "--precision fp8: expected one of 32-true, bf16-mixed" in run_bad(
+        base_argv(checkpoint, rig, tmp_path / "o1", "--precision", "fp8"), capsys)
+    argv = ["--method", "mi", "--data", str(rig), "--out", str(tmp_path / "o2"), "--precision", "bf16-mixed"]
+    assert "--precision bf16-mixed: applies to the model" in run_bad(argv, capsys)
+
+
 # -- flip averaging ---------------------------------------------------------------------------
 def test_flip_averaging_runs_the_network_on_the_mirrored_inputs_too(checkpoint, tmp_path, monkeypatch):
     from dxq_lightning.model import DXQNet

@@ -230,14 +230,16 @@ def calibration_method(args: CalibrateOptions, device: torch.device) -> Calibrat
     """The method ``--method`` (default: ``dxq`` with ``--ckpt``, else ``mi``), its model loaded on ``device``.
 
     Raises:
-        CalibrateError: a method that needs ``--ckpt`` without one, ``--flip_averaging`` without a
-            model, or a checkpoint that cannot be read (the message names it).
+        CalibrateError: a method that needs ``--ckpt`` without one, ``--flip_averaging`` or
+            ``--precision bf16-mixed`` without a model, or a checkpoint that cannot be read (the message names it).
     """
     try:
         name = resolve_method(args.method, args.ckpt)
         if name == "mi":
             if args.flip_averaging is not None:
                 raise CalibrateError("--flip_averaging: applies to the model, and --method mi uses none")
+            if args.precision != "32-true":
+                raise CalibrateError(f"--precision {args.precision}: applies to the model, and --method mi uses none")
             return DirectMethod()
         overrides = {} if args.flip_averaging is None else {"flip_averaging": args.flip_averaging}
         calibrator, checkpoint = load_model(args.ckpt, device, **overrides)

@@ -94,6 +94,9 @@ class CalibrateOptions:
     """Run the method again on a few frames from a second start (the result moved by half ``max_correction``)."""
     flip_averaging: bool | None = None
     """Also run the network on the mirrored inputs and fuse the flows; ``None``: the checkpoint's setting."""
+    precision: str = "32-true"
+    """The network's arithmetic: ``32-true``, or ``bf16-mixed`` (bfloat16 autocast for the network's layers;
+    the renderer, the correlation volume and the pose layer stay in float32 / float64)."""
     command: str = "dxq_lightning.calibration.calibrate(...)"
     """How the run was started, as the report and ``extrinsic.yaml`` record it."""
 
@@ -170,13 +173,17 @@ def calibrate(
     inputs = {"--data": args.data, "--ckpt": args.ckpt, "--initial": args.initial, "--ground_truth": args.ground_truth}
     output = OutputFolder(args.out, args.overwrite, inputs)
     try:
-        summary, rows = _calibrate_into(output.staging, args, warn or logger.warning)
+        with torch.autocast(_device(args.device).type, dtype=torch.bfloat16, enabled=args.precision == "bf16-mixed"):
+            summary, rows = _calibrate_into(output.staging, args, warn or logger.warning)
         summary.paths = output.publish(summary.paths)
     except BaseException:
         output.discard()
         raise
     return CalibrationRun(summary.final.T, rows, summary, summary.paths)
 
+
+PRECISIONS = ("32-true", "bf16-mixed")
+"""``--precision`` values, named as the trainer's ``precision`` setting."""
 
 COUNT_LIMITS = {
     "frames": (1, 10**7),
@@ -197,6 +204,8 @@ def _check_counts(args: CalibrateOptions) -> None:
             raise CalibrateError(f"--{name} {value}: must be >= {minimum}")
         if value is not None and value > maximum:
             raise CalibrateError(f"--{name} {value}: must be <= {maximum:,}")
+    if args.precision not in PRECISIONS:
+        raise CalibrateError(f"--precision {args.precision}: expected one of {', '.join(PRECISIONS)}")
     if args.image_size is not None and not all(8 <= int(v) <= 16384 for v in args.image_size):
         raise CalibrateError(f"--image_size {' '.join(map(str, args.image_size))}: each side must be from 8 to 16384")
     if args.perturb is not None and not all(math.isfinite(v) for v in args.perturb):

@@ -92,6 +92,11 @@ def build_parser() -> ToolParser:
         help="also run the network on the left-right mirrored inputs and fuse the two flows (twice the "
         "network's time; default: the checkpoint's setting)",
     )  # fmt: skip
+    p.option(
+        "precision", type=str, default="32-true", metavar="{32-true,bf16-mixed}",
+        help="the network's arithmetic: 32-true (default) or bf16-mixed (bfloat16 for the network's layers, "
+        "faster on CPUs with bf16 instructions; the projection and the pose layer stay in float32 / float64)",
+    )  # fmt: skip
     p.option("threads", type=Optional[int], help="CPU threads for torch (default: torch's choice)")
     p.option("progress", type=bool, default=True, help="show a progress bar (default: true)")
     p.option("verbose", action="store_true", help="also print the wall time of each phase of the run")
