@@ -68,7 +68,6 @@ stages:
       - configs/recipe/stage8_pose_weight.yaml
       - configs/recipe/stage9_random_rigs.yaml
       - configs/recipe/stage12_suburb.yaml
-    weights: checkpoints/dxq_small_anyrig.ckpt
     export_set: &anyrig  # stage 11's, and a Huber kernel of 3 px in the pose layer (chosen on tuning rigs)
       - inference.inference_weighting=weighted
       - pose_layer.prior_strength=1.0
@@ -81,6 +80,7 @@ stages:
       - configs/recipe/stage8_pose_weight.yaml
       - configs/recipe/stage9_random_rigs.yaml
       - configs/recipe/stage13_bf16.yaml
+    weights: checkpoints/dxq_small_anyrig.ckpt
     export_set: *anyrig
 extras:  # run only when named (--stage NAME): not part of the chain
   - name: kitti360_finetune

@@ -1,7 +1,8 @@
 # Stage 12 of the CPU training recipe (configs/recipe/recipe.yaml, docs/recipe.md): stage 11 continued on
 # hedge-lined suburban streets (scene type `suburb`) mixed with the scenes it was trained on, 512 steps,
 # from stage 11's weights. Stacked like stage 11, with this file last. Its export (with the Huber kernel
-# of 3 px in the pose layer, chosen on tuning rigs) is checkpoints/dxq_small_anyrig.ckpt.
+# of 3 px in the pose layer, chosen on tuning rigs) was checkpoints/dxq_small_anyrig.ckpt until
+# 2026-12-24 (the file's git history has it); stage 13 (stage13_bf16.yaml) continues from it.
 #
 # Why: on KITTI-360 (never trained on) stage 11's flow is good on the road and the far scene (3-5 px)
 # and off by 25-45 px on the tall hedge that fills the left third of the drive's images, with many

@@ -1,6 +1,7 @@
 # Stage 13 of the CPU training recipe (configs/recipe/recipe.yaml, docs/recipe.md): stage 12 continued
 # on fresh scenes of every type for 1,024 steps, in bfloat16 mixed precision, from stage 12's weights.
-# Stacked like stage 12, with this file last.
+# Stacked like stage 12, with this file last. Its export (stage 12's inference settings, the Huber kernel
+# included) is checkpoints/dxq_small_anyrig.ckpt.
 #
 # Why: every stage so far has moved the randomized rigs' translation a little (stage 11 -> 12: E_t
 # 8.8 -> 7.9 cm) and none has reached a plateau; steps are what the CPU lacks. bfloat16 autocast makes a
