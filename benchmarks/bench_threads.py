@@ -14,7 +14,8 @@ runs for the whole measurement, standing for a second job on the same cores. On 
 machine that already runs another job, measure without ``--load``: the load is already there
 (the script prints the load average).
 
-    python benchmarks/bench_threads.py [--threads 1 2 0] [--steps 8] [--rounds 1] [--load]
+    python benchmarks/bench_threads.py [--threads 1 2 0] [--steps 8] [--rounds 1] [--load] \
+        [--precision 32-true bf16-mixed]
 
 ``--threads 0`` sets nothing, so ``dxq`` picks its default (the idle cores, see
 ``dxq_lightning.cli.threads.default_torch_threads``).
@@ -42,8 +43,8 @@ def _spin() -> None:  # the competing load: one core kept busy
         pass
 
 
-def worker(config: str, steps: int, skip: int) -> dict:
-    """Run ``dxq fit`` for ``steps`` steps in this process; return the per-step times."""
+def worker(config: str, steps: int, skip: int, precision: str = "32-true", extra: list[str] | None = None) -> dict:
+    """Run ``dxq fit`` for ``steps`` steps at ``trainer.precision`` in this process; return the per-step times."""
     import lightning.pytorch as pl
     import torch
 
@@ -67,30 +68,35 @@ def worker(config: str, steps: int, skip: int) -> dict:
         original_init(self, *args, **kwargs)
 
     pl.Trainer.__init__ = init_with_timer
-    with tempfile.TemporaryDirectory() as tmp:
-        argv = ["fit", "--config", config]
-        for key, value in (
-            ("trainer.max_steps", steps),
-            ("trainer.limit_val_batches", 0),
-            ("trainer.num_sanity_val_steps", 0),
-            ("trainer.enable_progress_bar", "false"),
-            ("trainer.default_root_dir", tmp),
-            ("test_after_fit", "false"),
-        ):
-            argv += [f"--{key}", str(value)]
-        code = cli.main(argv)
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            argv = ["fit", "--config", config]
+            for key, value in (
+                ("trainer.max_steps", steps),
+                ("trainer.limit_val_batches", 0),
+                ("trainer.num_sanity_val_steps", 0),
+                ("trainer.enable_progress_bar", "false"),
+                ("trainer.default_root_dir", tmp),
+                ("test_after_fit", "false"),
+                ("trainer.precision", precision),
+            ):
+                argv += [f"--{key}", str(value)]
+            argv += list(extra or [])
+            code = cli.main(argv)
+    finally:
+        pl.Trainer.__init__ = original_init  # a worker called in-process leaves the Trainer as it was
     if code:
         raise SystemExit(f"dxq fit failed with exit code {code}")
     kept = times[skip:] or times
     return {"threads": torch.get_num_threads(), "median_s": statistics.median(kept), "steps_s": times}
 
 
-def measure(threads: int, args) -> dict:
+def measure(threads: int, args, precision: str = "32-true") -> dict:
     """One worker run; ``threads`` 0: no thread setting at all, so ``dxq`` picks its own default."""
     env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "DXQ_THREADS")}
     if threads:
         env.update(OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
-    spec = json.dumps({"config": args.config, "steps": args.steps, "skip": args.skip})
+    spec = json.dumps({"config": args.config, "steps": args.steps, "skip": args.skip, "precision": precision})
     out = subprocess.run(
         [sys.executable, __file__, "--worker", spec], cwd=ROOT, env=env, capture_output=True, text=True
     )
@@ -110,11 +116,13 @@ def main() -> None:
     parser.add_argument("--skip", type=int, default=2, help="first steps left out of the median")
     parser.add_argument("--rounds", type=int, default=1, help="interleaved runs per thread count")
     parser.add_argument("--load", action="store_true", help="start one busy process as a competing load")
+    parser.add_argument("--precision", nargs="+", default=["32-true"], metavar="P",
+                        help="trainer precisions to compare, interleaved with the thread counts (32-true, bf16-mixed)")
     parser.add_argument("--worker", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
         spec = json.loads(args.worker)
-        print(json.dumps(worker(spec["config"], spec["steps"], spec["skip"])))
+        print(json.dumps(worker(spec["config"], spec["steps"], spec["skip"], spec.get("precision", "32-true"))))
         return
 
     load = None
@@ -128,22 +136,26 @@ def main() -> None:
             f"{os.cpu_count()} CPUs, load average at start {os.getloadavg()[0]:.2f}",
             flush=True,
         )
-        results: dict[int, list[float]] = {t: [] for t in args.threads}
-        for _ in range(args.rounds):
-            for threads in args.threads:
-                r = measure(threads, args)
-                results[threads].append(r["median_s"])
+        runs = [(t, p) for t in args.threads for p in args.precision]
+        results: dict[tuple[int, str], list[float]] = {run: [] for run in runs}
+        for r_index in range(args.rounds):
+            for threads, precision in runs if r_index % 2 == 0 else runs[::-1]:
+                r = measure(threads, args, precision)
+                results[(threads, precision)].append(r["median_s"])
                 steps = " ".join(f"{s:.2f}" for s in r["steps_s"])
-                print(f"threads {threads or 'auto'} (torch {r['threads']}): median {r['median_s']:.2f} s/step; steps {steps}", flush=True)
+                print(f"threads {threads or 'auto'} (torch {r['threads']}), {precision}: median {r['median_s']:.2f} "
+                      f"s/step; steps {steps}", flush=True)  # fmt: skip
     finally:
         if load is not None:
             load.terminate()
             load.join()
     print(f"load average at end {os.getloadavg()[0]:.2f}")
-    base = statistics.median(results[args.threads[0]])
-    for threads, values in results.items():
+    first = runs[0]
+    base = statistics.median(results[first])
+    for (threads, precision), values in results.items():
         median = statistics.median(values)
-        print(f"threads {threads or 'auto'}: {median:.2f} s/step, ratio to {args.threads[0]} thread(s) {median / base:.2f}")
+        print(f"threads {threads or 'auto'}, {precision}: {median:.2f} s/step, ratio to {first[0] or 'auto'} "
+              f"thread(s) {first[1]} {median / base:.2f}")  # fmt: skip
 
 
 if __name__ == "__main__":
