@@ -43,7 +43,7 @@ def _spin() -> None:  # the competing load: one core kept busy
         pass
 
 
-def worker(config: str, steps: int, skip: int, precision: str = "32-true", extra: list[str] | None = None) -> dict:
+def worker(config: str, steps: int, skip: int, precision: str = "32-true") -> dict:
     """Run ``dxq fit`` for ``steps`` steps at ``trainer.precision`` in this process; return the per-step times."""
     import lightning.pytorch as pl
     import torch
@@ -81,7 +81,6 @@ def worker(config: str, steps: int, skip: int, precision: str = "32-true", extra
                 ("trainer.precision", precision),
             ):
                 argv += [f"--{key}", str(value)]
-            argv += list(extra or [])
             code = cli.main(argv)
     finally:
         pl.Trainer.__init__ = original_init  # a worker called in-process leaves the Trainer as it was
