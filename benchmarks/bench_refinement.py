@@ -28,10 +28,9 @@ import torch
 from dxq_lightning.calibration.errors import CalibrateError
 from dxq_lightning.calibration.estimate import prepare_sample
 from dxq_lightning.calibration.methods import network_image_size
-from dxq_lightning.calibration.pipeline import CalibrateOptions, open_source, select_frames
+from dxq_lightning.calibration.pipeline import CalibrateOptions, StartPolicy, open_source, select_frames
 from dxq_lightning.data.dataset import collate_calibration
 from dxq_lightning.data.errors import DataError
-from dxq_lightning.geometry import inverse_transform, perturbation_from_parameters
 from dxq_lightning.model import DXQCalibrator
 from dxq_lightning.model.checkpoint import read_checkpoint
 
@@ -70,16 +69,16 @@ def main(argv: list[str] | None = None) -> int:
     calibrator = DXQCalibrator.from_checkpoint_dict(checkpoint, args.ckpt)
     if calibrator.settings.refinement_rounds < 2:
         parser.error(f"--ckpt {args.ckpt}: refinement_rounds is {calibrator.settings.refinement_rounds}, nothing to reuse")
-    options = CalibrateOptions(data=args.data, out=".", ckpt=str(args.ckpt), image_size=args.image_size)
+    options = CalibrateOptions(data=args.data, out=".", ckpt=str(args.ckpt), image_size=args.image_size,
+                               perturb=list(args.perturb))  # fmt: skip
     try:
-        source, _, _ = open_source(options)
+        source, kind, camera = open_source(options)
     except (CalibrateError, DataError, ValueError) as err:  # the calibrate pipeline's messages name the folder
         parser.error(str(err))
     indices = select_frames(len(source), args.frames)
     size = network_image_size(options, calibrator, checkpoint, source, indices)
-    dT_inv = inverse_transform(perturbation_from_parameters(torch.tensor([list(args.perturb)], dtype=torch.float64)))
-    samples = [prepare_sample(source, i, lambda _, f: f.T_cam_lidar @ dT_inv[0].numpy(), size, 500, None)[0]
-               for i in indices]  # fmt: skip
+    start = StartPolicy.from_options(options, kind, camera).start  # as dxq calibrate --perturb starts
+    samples = [prepare_sample(source, i, start, size, options.min_points, options.max_points)[0] for i in indices]
     samples = [s for s in samples if s is not None]
     if not samples:
         parser.error(f"--data {args.data}: no frame has enough points in view")
@@ -89,17 +88,12 @@ def main(argv: list[str] | None = None) -> int:
     identical = True
     timed_refinement(calibrator, batches[0], True)  # warm-up (oneDNN primitives, allocator)
     for r in range(args.repeats):
+        estimates: dict[bool, list[torch.Tensor]] = {}
         for reuse in (True, False) if r % 2 == 0 else (False, True):
-            total, estimates = 0.0, {}
-            for b, batch in enumerate(batches):
-                dt, estimates[b] = timed_refinement(calibrator, batch, reuse)
-                total += dt
-            seconds[reuse].append(total)
-            if reuse:
-                cached = estimates
-            else:
-                encoded = estimates
-        identical &= all(torch.equal(cached[b], encoded[b]) for b in cached)
+            timed = [timed_refinement(calibrator, batch, reuse) for batch in batches]
+            seconds[reuse].append(sum(dt for dt, _ in timed))
+            estimates[reuse] = [T for _, T in timed]
+        identical &= all(torch.equal(a, b) for a, b in zip(estimates[True], estimates[False]))
     reused, again = statistics.median(seconds[True]), statistics.median(seconds[False])
     passes = calibrator.settings.refinement_rounds - 1
     print(f"checkpoint: {args.ckpt}; {len(samples)} frames of {args.data} at {size[0]} x {size[1]}, batch "

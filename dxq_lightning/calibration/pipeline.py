@@ -173,8 +173,9 @@ def calibrate(
     inputs = {"--data": args.data, "--ckpt": args.ckpt, "--initial": args.initial, "--ground_truth": args.ground_truth}
     output = OutputFolder(args.out, args.overwrite, inputs)
     try:
-        with torch.autocast(_device(args.device).type, dtype=torch.bfloat16, enabled=args.precision == "bf16-mixed"):
-            summary, rows = _calibrate_into(output.staging, args, warn or logger.warning)
+        device = _device(args.device)
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=args.precision == "bf16-mixed"):
+            summary, rows = _calibrate_into(output.staging, args, device, warn or logger.warning)
         summary.paths = output.publish(summary.paths)
     except BaseException:
         output.discard()
@@ -291,10 +292,9 @@ def _device(name: str) -> torch.device:
 
 
 def _calibrate_into(
-    out: Path, args: CalibrateOptions, warn: Callable[[str], None]
+    out: Path, args: CalibrateOptions, device: torch.device, warn: Callable[[str], None]
 ) -> tuple[CalibrationSummary, list[dict[str, Any]]]:
-    """The whole calibration, its files written into the (staging) folder ``out``: ``(summary, rows)``."""
-    device = _device(args.device)
+    """The whole calibration on ``device``, its files written into the (staging) folder ``out``: ``(summary, rows)``."""
     try:
         settings = check_settings(args.max_correction, args.accuracy, args.min_frames)
     except ValueError as err:

@@ -31,6 +31,7 @@ EXIT_FAILED = 3
 def build_parser() -> ToolParser:
     from dxq_lightning.calibration.direct.calibrate_round import METHODS
     from dxq_lightning.calibration.direct.refine import ESTIMATES
+    from dxq_lightning.calibration.pipeline import PRECISIONS
     from dxq_lightning.data.layout import LAYOUTS
 
     p = ToolParser(
@@ -93,7 +94,7 @@ def build_parser() -> ToolParser:
         "network's time; default: the checkpoint's setting)",
     )  # fmt: skip
     p.option(
-        "precision", type=str, default="32-true", metavar="{32-true,bf16-mixed}",
+        "precision", type=str, default=PRECISIONS[0], metavar="{" + ",".join(PRECISIONS) + "}",
         help="the network's arithmetic: 32-true (default) or bf16-mixed (bfloat16 for the network's layers, "
         "faster on CPUs with bf16 instructions; the projection and the pose layer stay in float32 / float64)",
     )  # fmt: skip
