@@ -283,3 +283,35 @@ def test_the_probes_log_a_training_panel_every_n_steps(tmp_path):
     panels = events.Images("calibration_panel")
     assert [p.step for p in panels] == [0, 2]
     assert panels[0].height >= 4 * 64 and panels[0].width == 208  # four rows of the input image
+
+
+def test_init_from_grows_the_global_motion_code_from_zero(tmp_path, batch):
+    """A checkpoint trained without the global motion code initialises a network with it: the code
+    starts at zero, so the grown network's flow is the old network's, bit for bit; a checkpoint with
+    the code still refuses a network without it."""
+    torch.manual_seed(0)
+    source = DXQNetModule(network=SMALL)
+    ckpt = tmp_path / "source.ckpt"
+    torch.save({"state_dict": source.state_dict(), "hyper_parameters": dict(source.hparams)}, ckpt)
+    grown_config = NetworkConfig(size="small", iterations=2, global_motion=True)
+    grown = DXQNetModule(network=grown_config, init_from=str(ckpt))
+    grown.setup("fit")
+    code = grown.net.update_block.global_motion
+    assert all(torch.count_nonzero(p) == 0 for p in code.parameters())
+    b = _prepared(source, batch)
+    with torch.no_grad():
+        old_flows, old_sigmas = source.net(b["image"], b["targets"].depth)
+        new_flows, new_sigmas = grown.net(b["image"], b["targets"].depth)
+    assert torch.equal(old_flows[-1], new_flows[-1]) and torch.equal(old_sigmas[-1], new_sigmas[-1])
+    # a non-zero code changes the flow (it is wired in), and its weights get gradients
+    loss = grown.net(b["image"], b["targets"].depth)[0][-1].abs().mean()
+    loss.backward()
+    assert code.code.weight.grad is not None and torch.count_nonzero(code.code.weight.grad) > 0
+    with torch.no_grad():
+        code.code.weight.normal_(std=0.1)
+        changed = grown.net(b["image"], b["targets"].depth)[0][-1]
+    assert not torch.allclose(changed, old_flows[-1])
+    with_code = tmp_path / "grown.ckpt"
+    torch.save({"state_dict": grown.state_dict(), "hyper_parameters": dict(grown.hparams)}, with_code)
+    with pytest.raises(ValueError, match=r"grown\.ckpt: network weights do not fit this model"):
+        load_network_weights(DXQNetModule(network=SMALL), with_code)

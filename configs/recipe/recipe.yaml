@@ -93,3 +93,13 @@ extras:  # run only when named (--stage NAME): not part of the chain
       - inference.inference_weighting=weighted
       - pose_layer.prior_strength=1.0
       - inference.refinement_rounds=4
+  - name: global_motion  # trial of a stage 14 (configs/recipe/stage14_global_motion.yaml), from stage 13
+    configs:
+      - configs/recipe/stage4_resolution192.yaml
+      - configs/recipe/stage7_resolution256.yaml
+      - configs/recipe/stage8_pose_weight.yaml
+      - configs/recipe/stage9_random_rigs.yaml
+      - configs/recipe/stage13_bf16.yaml
+      - configs/recipe/stage14_global_motion.yaml
+    init_from: checkpoints/dxq_small_anyrig.ckpt
+    export_set: *anyrig

@@ -46,6 +46,8 @@ class NetworkConfig:
         depth_dilation: odd ``k`` of a ``k x k`` max filter densifying the depth input (1: none, the paper).
         context_input: what the context encoder sees: ``"depth_rgb"`` (the depth image and the
             pixel-aligned RGB image) or ``"depth"`` (the depth image only, as in RAFT).
+        global_motion: the GRU also sees a code pooled from the whole image's motion features
+            (zero at the start, so weights trained without it load and compute the same).
     """
 
     size: str = "paper"
@@ -56,6 +58,7 @@ class NetworkConfig:
     encoder_init: Literal["independent", "mirrored"] = "independent"
     depth_dilation: int = 1
     context_input: Literal["depth_rgb", "depth"] = "depth_rgb"
+    global_motion: bool = False
 
     WEIGHT_FIELDS: ClassVar[tuple[str, ...]] = (
         "size",
@@ -64,6 +67,7 @@ class NetworkConfig:
         "context_input",
         "encoder_init",
         "depth_dilation",
+        "global_motion",
     )
     """The fields trained weights are tied to (the others may change after training)."""
 

@@ -198,6 +198,9 @@ class DXQNet(nn.Module):
             keeps the nearest surface, so the filtered image is a denser version of the same
             z-buffer (CalibNet and LCCNet densify their LiDAR input this way). The flow still
             lives on the original pixels.
+        global_motion: the GRU also sees a code pooled from the whole image's motion features
+            (:mod:`~dxq_lightning.model.global_motion`; off, the default and the paper). It starts
+            at zero, so weights trained without it load and give the same numbers.
     """
 
     SIZES = SIZES
@@ -214,6 +217,7 @@ class DXQNet(nn.Module):
         corr_chunk_size: int = 8192,
         encoder_init: str = "independent",
         depth_dilation: int = 1,
+        global_motion: bool = False,
     ) -> None:
         super().__init__()
         if int(depth_dilation) < 1 or int(depth_dilation) % 2 == 0:
@@ -252,6 +256,7 @@ class DXQNet(nn.Module):
             head_dim=cfg.head_dim,
             mask_dim=cfg.mask_dim,
             upsample_factor=FEATURE_STRIDE,
+            global_motion=bool(global_motion),
         )
 
     @property

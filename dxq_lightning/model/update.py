@@ -16,6 +16,8 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
+from dxq_lightning.model.global_motion import GlobalMotionCode
+
 #: The mask head's output is scaled down (RAFT's 0.25) to balance its gradients.
 MASK_SCALE = 0.25
 
@@ -107,6 +109,8 @@ class UpdateBlock(nn.Module):
         head_dim: hidden width of the flow and uncertainty heads.
         mask_dim: hidden width of the upsampling-mask head.
         upsample_factor: the mask has ``9 * factor^2`` channels.
+        global_motion: add a :class:`~dxq_lightning.model.global_motion.GlobalMotionCode` of the
+            motion features to the context at every step (off: the paper's update).
     """
 
     def __init__(
@@ -120,8 +124,10 @@ class UpdateBlock(nn.Module):
         head_dim: int = 256,
         mask_dim: int = 256,
         upsample_factor: int = 8,
+        global_motion: bool = False,
     ) -> None:
         super().__init__()
+        self.global_motion = GlobalMotionCode(motion_dim, context_dim) if global_motion else None
         self.motion_encoder = MotionEncoder(corr_channels, motion_corr_dims, motion_state_dims, motion_dim)
         self.gru = ConvGRU(hidden_dim, motion_dim + context_dim)
         self.flow_head = ConvHead(hidden_dim, head_dim, 2)
@@ -153,6 +159,8 @@ class UpdateBlock(nn.Module):
             mask (B, 9 * factor^2, h, w) or None)``.
         """
         motion = self.motion_encoder(corr, flow, log_sigma)
+        if self.global_motion is not None:
+            context = context + self.global_motion(motion)
         hidden = self.gru(hidden, torch.cat((motion, context), dim=1))
         mask = MASK_SCALE * self.mask_head(hidden) if with_mask else None
         return hidden, self.flow_head(hidden), self.uncertainty_head(hidden), mask

@@ -45,14 +45,36 @@ def restore_rng_states(states: dict[str, Any]) -> None:
         torch.cuda.set_rng_state_all(states["torch_cuda"])
 
 
+#: Parts a network may grow after training that start at zero, so that weights without them still fit.
+ZERO_START_PARTS = ("update_block.global_motion.",)
+
+
+def _grown_parts(net: torch.nn.Module, state: dict[str, torch.Tensor]) -> tuple[str, ...]:
+    """The :data:`ZERO_START_PARTS` ``net`` has and ``state`` lacks entirely."""
+    names = net.state_dict().keys()
+    return tuple(
+        part
+        for part in ZERO_START_PARTS
+        if any(k.startswith(part) for k in names) and not any(k.startswith(part) for k in state)
+    )
+
+
 def load_network_weights(module, checkpoint: str | Path) -> None:
     """Copy the network weights of a DXQ-Net checkpoint into ``module`` (no optimizer state).
+
+    A network grown with a zero-start part (:data:`ZERO_START_PARTS`, e.g. ``network.global_motion``)
+    takes the weights of a checkpoint trained without it; the part keeps its zero start.
 
     Raises:
         ValueError: the file is missing, is not a DXQ-Net checkpoint, or its network has
             other shapes (a different ``size``/``size_config``).
     """
     state = read_network_state(checkpoint)
+    grown = _grown_parts(module.net, state)
+    if grown:
+        # a zero-initialised add-on the checkpoint predates: keep its fresh (zero) weights
+        state = {**state, **{k: v for k, v in module.net.state_dict().items() if k.startswith(grown)}}
+        logger.info("%s has no %s; it starts at zero, as in a fresh network", checkpoint, ", ".join(grown))
     try:
         module.net.load_state_dict(state, strict=True)
     except RuntimeError as err:
