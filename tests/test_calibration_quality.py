@@ -161,6 +161,10 @@ def test_too_little_evidence_widens_to_the_start_range():
     assert "uncertainty_beyond_bound" in codes(assess_quality(probed, settings))
     assert "axis_not_estimated" in codes(q) and "image_check_not_run" not in codes(q)  # mi has no model to check
     np.testing.assert_allclose(q.components["curvature"][1:], 1.959963984540054 * np.array([0.2, 0.2, 0.01, 0.01, 0.01]))
+    # the direct method's z is biased beyond its curvature: 5 cm more where it estimated z, none where held
+    np.testing.assert_allclose(q.components["bias"], [0, 0, 5.0, 0, 0, 0])
+    others_z = np.sqrt(sum(c[2] ** 2 for name, c in q.components.items() if name != "bias"))
+    assert 0 < others_z < 1 and q.uncertainty_95[2] == pytest.approx(math.hypot(others_z, 5.0), rel=1e-9)
     # x unknown to 13 cm looks, at 10 m, like 0.745 deg of rotation: added to every rotation axis
     coupling = math.degrees(0.13 / 10.0)
     assert q.components["coupling"][3:] == pytest.approx([coupling] * 3)

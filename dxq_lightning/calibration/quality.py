@@ -14,7 +14,9 @@ yaw in degrees, the axes of :func:`~dxq_lightning.geometry.calibration_error`):
 - **methods**: ``|dxq - mi|`` where both ran (``dxq+mi``): one of two answers that far apart is
   off by at least half of it, and we do not know which;
 - **curvature**: the direct method's resolution (:mod:`~dxq_lightning.calibration.direct.curvature`)
-  times 1.96, a floor only: it is local and cannot see a wrong basin.
+  times 1.96, a floor only: it is local and cannot see a wrong basin;
+- **bias**: the direct method's systematic error on the axes where neither the curvature nor a
+  second start can see it (:data:`DIRECT_BIAS_95`, measured on development cases).
 
 They add as independent errors: root sum of squares. The result is then widened to the declared
 start range (``--max_correction``) on every axis where the evidence is missing: one frame, fewer
@@ -50,6 +52,13 @@ on every axis (inside the training range of +-10 cm / +-5 deg for the default bo
 PROBE_SIGNS = np.array([1.0, -1.0, 1.0, 1.0, -1.0, 1.0])
 """Signs of the probe's axes (x, y, z, roll, pitch, yaw): not all alike, so couplings show."""
 Z95 = 1.959963984540054
+DIRECT_BIAS_95 = np.array([0.0, 0.0, 5.0, 0.0, 0.0, 0.0])
+"""The direct method's systematic error per axis (cm, deg), a 95 % half-width added where it estimates
+the axis. Its height ``z`` comes from the scan's depth edges, whose fit is repeatable (a second start
+returns to it, so the start check cannot see the error) but off by 1-7 cm: on the development cases
+(``experiments/uncertainty_coverage.py --seed 3``, the 23 where ``mi`` estimated ``z``) the curvature's
+half-width held the truth in 48 % of them, median 1.4 cm, against errors of median 1.8 cm and 90th
+percentile 5.0 cm. The other axes were covered there (88-100 %) without it."""
 LEVER_ARM_M = 10.0
 """Typical distance of the scene (the robust aggregate's lever arm): a translation error ``d`` not
 estimated looks, at this distance, like a rotation of ``d / LEVER_ARM_M`` radians, which a rotation
@@ -259,6 +268,7 @@ def uncertainty_components(evidence: QualityEvidence, min_frames: int = 3) -> di
     if evidence.direct_resolution is not None:
         r = np.asarray(evidence.direct_resolution, dtype=np.float64)
         parts["curvature"] = np.where(np.isfinite(r), Z95 * np.nan_to_num(r, nan=0.0, posinf=0.0), 0.0)
+        parts["bias"] = np.where(np.isfinite(r), DIRECT_BIAS_95, 0.0)
     return parts
 
 
