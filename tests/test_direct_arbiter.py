@@ -13,7 +13,13 @@ import numpy as np
 import pytest
 from test_direct_range_overlap import walls_view  # noqa: F401 -- a fixture
 
-from dxq_lightning.calibration.direct.arbiter import RANGE_MARGIN, START_RANGE, choose, within_start_range
+from dxq_lightning.calibration.direct.arbiter import (
+    RANGE_MARGIN,
+    START_RANGE,
+    TRANSLATION_MARGIN_M,
+    choose,
+    within_start_range,
+)
 from dxq_lightning.calibration.direct import refine
 from dxq_lightning.calibration.direct.refine import Branch, Stage, refine_views
 
@@ -21,12 +27,16 @@ DEG = math.radians(1.0)
 
 
 def test_within_start_range_is_per_axis_with_the_margin():
-    limit_deg, limit_m = START_RANGE[1] * RANGE_MARGIN, START_RANGE[0] * RANGE_MARGIN
+    limit_deg, limit_m = START_RANGE[1] * RANGE_MARGIN, START_RANGE[0] + TRANSLATION_MARGIN_M
+    assert limit_m == pytest.approx(0.15)
     assert within_start_range(np.zeros(6))
     assert within_start_range(np.array([limit_m - 1e-6, -limit_m + 1e-6, 0, 0, (limit_deg - 0.01) * DEG, 0]))
     assert not within_start_range(np.array([0, 0, 0, 0, (limit_deg + 0.01) * DEG, 0]))
     assert not within_start_range(np.array([0, 0, -(limit_m + 1e-3), 0, 0, 0]))
     assert within_start_range(np.array([0.2, 0, 0, 0, 0, 0]), start_range=(0.3, 5.0))
+    assert not within_start_range(np.array([0.36, 0, 0, 0, 0, 0]), start_range=(0.3, 5.0))
+    # the held-out KITTI raw start: the rotation right, z 4.7 cm beyond the truth's 6.4 cm, is inside
+    assert within_start_range(np.array([0.0, -0.0603, 0.1109, -0.83 * DEG, 4.92 * DEG, 1.93 * DEG]))
 
 
 def test_a_better_score_outside_the_start_range_loses_to_a_result_inside():

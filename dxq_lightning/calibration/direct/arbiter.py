@@ -9,8 +9,8 @@ independent judge of that branch.
 
 The start range is evidence of its own that neither branch optimised: the true correction lies within it
 (the method is made for starts within +-10 cm / +-5 degrees per axis), so a result that moved beyond it is
-wrong by at least the excess. A branch whose correction leaves the range (with a margin,
-:data:`RANGE_MARGIN`, for the parametrisation) is set aside while another branch stays inside; only the
+wrong by at least the excess. A branch whose correction leaves the range (with margins for the
+method's accuracy, :data:`RANGE_MARGIN` and :data:`TRANSLATION_MARGIN_M`) is set aside while another branch stays inside; only the
 results inside it are compared by the score. If every branch left it, the score decides among all and a
 warning says the result moved beyond the range.
 """
@@ -25,8 +25,14 @@ import numpy as np
 START_RANGE = (0.10, 5.0)
 """The starts the method is made for: within +-0.10 m and +-5 degrees of the truth on every axis."""
 RANGE_MARGIN = 1.1
-"""A result counts as outside the range beyond ``RANGE_MARGIN`` times it: the correction's Euler angles
-and a start's per-axis draw differ slightly, and a result at the edge of the range may still be right."""
+"""A rotation counts as outside the range beyond ``RANGE_MARGIN`` times it: a result at the edge of the
+range may still be right within the method's rotation accuracy (a few tenths of a degree)."""
+TRANSLATION_MARGIN_M = 0.05
+"""A translation counts as outside the range beyond the range plus this: the method's height ``z`` is
+off by up to 5 cm (the 90th percentile of its error on development cases, the same figure as the
+verdict's bias term), so a right rotation found with a translation near the range's edge would
+otherwise be set aside. On a KITTI raw start 6.4 cm off in ``z`` the edges branch found the rotation
+to 0.27 degrees with ``z`` at 11.1 cm and lost, under a 10 % margin, to a branch 2.7 degrees off."""
 
 
 @dataclass
@@ -51,8 +57,10 @@ class Arbitration:
 
 def within_start_range(p: np.ndarray, start_range: tuple[float, float] = START_RANGE) -> bool:
     """Whether the correction ``p (6,)`` (m, rad) stays within ``start_range`` (m, deg) on every axis,
-    with :data:`RANGE_MARGIN`."""
-    limit = np.array([start_range[0]] * 3 + [np.deg2rad(start_range[1])] * 3) * RANGE_MARGIN
+    with :data:`TRANSLATION_MARGIN_M` and :data:`RANGE_MARGIN`."""
+    limit = np.array(
+        [start_range[0] + TRANSLATION_MARGIN_M] * 3 + [np.deg2rad(start_range[1]) * RANGE_MARGIN] * 3
+    )
     return bool((np.abs(np.asarray(p, np.float64)) <= limit).all())
 
 
