@@ -19,7 +19,7 @@ checkpoint's; inference-only settings of an exported file (``pose_layer.huber_de
 every recipe stage trains without them.
 
     python benchmarks/profile_training_step.py --ckpt checkpoints/dxq_small_anyrig.ckpt [--steps 8] [--threads 2] \
-        [--precision bf16-mixed]
+        [--precision bf16-mixed] [--supervised-iterations K]
 """
 
 from __future__ import annotations
@@ -66,7 +66,10 @@ def timed_step(module: DXQNetModule, dataset, indices: list[int], optimizer, pre
     t = batch["targets"]
     lap("targets")
     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16-mixed"):
-        flows, sigmas, features = module.net(batch["image"], t.depth, return_features=True)
+        flows, sigmas, features = module.net(
+            batch["image"], t.depth, return_features=True,
+            upsampled_iterations=module.loss_config.supervised_iterations,
+        )  # fmt: skip
         lap("forward")
         T_pred = T_gt = None
         if module.loss_config.pose_loss:
@@ -93,6 +96,8 @@ def main() -> None:
     parser.add_argument("--image-size", type=int, nargs=2, default=(256, 832), metavar=("H", "W"))
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--iterations", type=int, help="GRU iterations in training (default: the checkpoint's)")
+    parser.add_argument("--supervised-iterations", type=int,
+                        help="supervise only the last K iterations' upsampled flow (model.loss.supervised_iterations)")
     parser.add_argument("--precision", choices=("32-true", "bf16-mixed"), default="32-true",
                         help="as the trainer's precision setting (bf16-mixed: bfloat16 autocast for the network)")
     args = parser.parse_args()
@@ -108,6 +113,8 @@ def main() -> None:
     hparams["pose_layer"] = dict(hparams["pose_layer"], huber_delta=None)  # set at export, never in training
     if args.iterations:
         hparams["network"] = dict(hparams["network"], iterations=args.iterations)
+    if args.supervised_iterations:
+        hparams["loss"] = dict(hparams.get("loss") or {}, supervised_iterations=args.supervised_iterations)
     module = DXQNetModule.from_hparams(hparams)
     module.load_state_dict(checkpoint["state_dict"], strict=False)
     module.train()
@@ -129,8 +136,9 @@ def main() -> None:
     medians = {p: statistics.median(r[p] for r in kept) for p in PHASES}
     total = sum(medians.values())
     net = hparams["network"]
+    supervised = module.loss_config.supervised_iterations or "all"
     print(f"checkpoint: {args.ckpt} (size {net.get('size')}, {net.get('iterations')} GRU iterations in training, "
-          f"precision {args.precision})")  # fmt: skip
+          f"{supervised} supervised, precision {args.precision})")  # fmt: skip
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, threads "
           f"{torch.get_num_threads()}, load average {os.getloadavg()[0]:.2f}, {date.today()}")  # fmt: skip
     print(f"batch {args.batch_size} at {args.image_size[0]} x {args.image_size[1]}, median of {len(kept)} steps "

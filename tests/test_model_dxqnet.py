@@ -69,6 +69,28 @@ def test_forward_shapes_lengths_and_uncertainty_contract():
     assert len(flows) == len(sigmas) == 2
 
 
+def test_upsampling_only_the_last_iterations_returns_the_same_last_outputs():
+    """``upsampled_iterations=K`` skips the mask head and the upsampling of the earlier iterations:
+    the K outputs it returns are the full run's last K, bit for bit, and their gradients reach the weights."""
+    image, depth = _inputs()
+    net = _net()
+    with torch.no_grad():
+        full_flows, full_sigmas = net(image, depth, iterations=4, all_iterations=True)
+        flows, sigmas = net(image, depth, iterations=4, all_iterations=True, upsampled_iterations=2)
+    assert len(full_flows) == 4 and len(flows) == len(sigmas) == 2
+    for k in range(2):
+        assert torch.equal(flows[k], full_flows[2 + k]) and torch.equal(sigmas[k], full_sigmas[2 + k])
+    # more than the iterations run: all of them; under no_grad (all_iterations off): only the last
+    assert len(net(image, depth, iterations=3, all_iterations=True, upsampled_iterations=9)[0]) == 3
+    with torch.no_grad():
+        assert len(net(image, depth, iterations=3, upsampled_iterations=2)[0]) == 1
+    flows, _ = net(image, depth, iterations=3, upsampled_iterations=1)
+    flows[0].abs().mean().backward()
+    assert net.update_block.mask_head.conv2.weight.grad is not None
+    with pytest.raises(ValueError, match="upsampled_iterations must be >= 1"):
+        net(image, depth, upsampled_iterations=0)
+
+
 def test_upsampled_outputs_are_flow_times_8_and_unscaled_log_sigma():
     """Capture the first update's raw outputs and rebuild the full-resolution results."""
     net = _net()

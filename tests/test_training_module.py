@@ -315,3 +315,20 @@ def test_init_from_grows_the_global_motion_code_from_zero(tmp_path, batch):
     torch.save({"state_dict": grown.state_dict(), "hyper_parameters": dict(grown.hparams)}, with_code)
     with pytest.raises(ValueError, match=r"grown\.ckpt: network weights do not fit this model"):
         load_network_weights(DXQNetModule(network=SMALL), with_code)
+
+
+def test_supervising_the_last_iterations_is_the_sequence_loss_without_its_earliest_terms(batch):
+    """``loss.supervised_iterations=K``: the training loss is the criterion on the last K iterations'
+    outputs of a full run (their sequence weights unchanged), and a bad value names its key."""
+    config = NetworkConfig(size="small", iterations=3)
+    torch.manual_seed(0)
+    module = DXQNetModule(network=config, loss=LossConfig(pose_loss=False, supervised_iterations=2))
+    b = _prepared(module, batch)
+    t = b["targets"]
+    loss = module.training_step(b, 0)["loss"]
+    flows, sigmas = module.net(b["image"], t.depth, all_iterations=True)
+    expected, _ = module.criterion(flows[-2:], sigmas[-2:], t.flow, t.mask, None, None, None)
+    full, _ = module.criterion(flows, sigmas, t.flow, t.mask, None, None, None)
+    assert loss.item() == pytest.approx(expected.item(), rel=1e-5) and full.item() > 1.01 * expected.item()
+    with pytest.raises(ValueError, match=r"model\.loss\.supervised_iterations must be >= 1"):
+        LossConfig(supervised_iterations=0)

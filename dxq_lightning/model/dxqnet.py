@@ -298,6 +298,7 @@ class DXQNet(nn.Module):
         return_features: bool = False,
         all_iterations: bool | None = None,
         rgb_features: torch.Tensor | None = None,
+        upsampled_iterations: int | None = None,
     ):
         """Predict the calibration flow and its uncertainty, once per GRU iteration.
 
@@ -315,6 +316,9 @@ class DXQNet(nn.Module):
             rgb_features: (B, C, H/8, W/8) the RGB encoder's output for this ``image`` from an
                 earlier call (``return_features``' second tensor): refinement passes see the same
                 image with a new depth image, so its encoder need not run again (the same numbers).
+            upsampled_iterations: with ``all_iterations``, upsample only the last this many
+                iterations (None: all). The earlier ones then skip the mask head and the
+                upsampling; what they compute for the next iteration is unchanged.
 
         Returns:
             ``(flows, sigmas)``: two lists of N tensors (B, 2, H, W) -- flow in pixels
@@ -358,12 +362,15 @@ class DXQNet(nn.Module):
         flows: list[torch.Tensor] = []
         sigmas: list[torch.Tensor] = []
         every = torch.is_grad_enabled() if all_iterations is None else bool(all_iterations)
+        if upsampled_iterations is not None and int(upsampled_iterations) < 1:
+            raise ValueError(f"upsampled_iterations must be >= 1, got {upsampled_iterations}")
+        first_upsampled = 0 if upsampled_iterations is None else steps - int(upsampled_iterations)
         for step in range(steps):
             # RAFT: each step is supervised on its own; gradients never flow through
             # the state of earlier steps except via the GRU's hidden state.
             flow, log_sigma = flow.detach(), log_sigma.detach().clamp(-LOG_SIGMA_MAX, LOG_SIGMA_MAX)
             corr = corr_fn(coords0 + flow)
-            upsample = every or step == steps - 1
+            upsample = (every and step >= first_upsampled) or step == steps - 1
             hidden, delta_flow, delta_log_sigma, mask = self.update_block(
                 hidden, context, corr.to(hidden.dtype), flow, log_sigma, with_mask=upsample
             )

@@ -211,7 +211,10 @@ class DXQNetModule(L.LightningModule):
         t = batch["targets"]
         if self.global_step < self.optim_config.feature_warmup_steps:
             return self._feature_warmup_step(batch)
-        flows, sigmas, features = self.net(batch["image"], t.depth, return_features=True)
+        flows, sigmas, features = self.net(
+            batch["image"], t.depth, return_features=True,
+            upsampled_iterations=self.loss_config.supervised_iterations,
+        )  # fmt: skip
         T_pred = T_gt = None
         if self.loss_config.pose_loss:
             T_pred, _, _, _ = self.solve_pose(batch, flows[-1], sigmas[-1], mode="weighted")

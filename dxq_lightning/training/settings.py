@@ -35,6 +35,10 @@ class LossConfig:
             the plain L1 gradient), see :func:`~dxq_lightning.training.losses.flow_loss`.
         feature_weight: weight of the auxiliary correlation cross-entropy
             (:func:`~dxq_lightning.training.losses.feature_matching_loss`, not in the paper; 0 disables).
+        supervised_iterations: supervise only the last this many GRU iterations' upsampled flow
+            (None: every iteration, the paper and RAFT). Their sequence weights are unchanged
+            (``gamma^(N-i)``); the earlier iterations, weighted least, skip the mask head and the
+            upsampling, which saves time in the forward and the backward.
     """
 
     pose_loss: bool = True
@@ -44,16 +48,19 @@ class LossConfig:
     gamma: float = 0.8
     nll_beta: float = 0.0
     feature_weight: float = 0.0
+    supervised_iterations: int | None = None
 
     def __post_init__(self) -> None:
         if not self.translation_weight >= 0:  # also rejects NaN
             raise ValueError(f"model.loss.translation_weight must be >= 0, got {self.translation_weight}")
+        if self.supervised_iterations is not None and not int(self.supervised_iterations) >= 1:
+            raise ValueError(f"model.loss.supervised_iterations must be >= 1 (or null: all), got {self.supervised_iterations}")
 
     def criterion(self, uncertainty: str) -> DXQLoss:
         """The loss module (no state of its own) for a network trained with ``uncertainty``."""
         from dxq_lightning.training.losses import DXQLoss
 
-        weights = {k: v for k, v in asdict(self).items() if k != "pose_loss"}
+        weights = {k: v for k, v in asdict(self).items() if k not in ("pose_loss", "supervised_iterations")}
         return DXQLoss(uncertainty=uncertainty, **weights)
 
 
