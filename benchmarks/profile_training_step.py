@@ -19,12 +19,13 @@ checkpoint's; inference-only settings of an exported file (``pose_layer.huber_de
 every recipe stage trains without them.
 
     python benchmarks/profile_training_step.py --ckpt checkpoints/dxq_small_anyrig.ckpt [--steps 8] [--threads 2] \
-        [--precision bf16-mixed] [--supervised-iterations K]
+        [--precision bf16-mixed] [--supervised-iterations 0 2]   # all, then the last 2, interleaved
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import platform
 import statistics
@@ -96,8 +97,9 @@ def main() -> None:
     parser.add_argument("--image-size", type=int, nargs=2, default=(256, 832), metavar=("H", "W"))
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--iterations", type=int, help="GRU iterations in training (default: the checkpoint's)")
-    parser.add_argument("--supervised-iterations", type=int,
-                        help="supervise only the last K iterations' upsampled flow (model.loss.supervised_iterations)")
+    parser.add_argument("--supervised-iterations", type=int, nargs="+", metavar="K",
+                        help="supervise only the last K iterations' upsampled flow (model.loss.supervised_iterations; "
+                             "0: all). Several values run interleaved, step by step, each against the first")
     parser.add_argument("--precision", choices=("32-true", "bf16-mixed"), default="32-true",
                         help="as the trainer's precision setting (bf16-mixed: bfloat16 autocast for the network)")
     args = parser.parse_args()
@@ -113,8 +115,10 @@ def main() -> None:
     hparams["pose_layer"] = dict(hparams["pose_layer"], huber_delta=None)  # set at export, never in training
     if args.iterations:
         hparams["network"] = dict(hparams["network"], iterations=args.iterations)
-    if args.supervised_iterations:
-        hparams["loss"] = dict(hparams.get("loss") or {}, supervised_iterations=args.supervised_iterations)
+    settings = args.supervised_iterations or [None]
+    if any(k is not None and k < 0 for k in settings):
+        parser.error(f"--supervised-iterations {settings}: each K must be >= 0 (0: all)")
+    settings = [k or None for k in settings]
     module = DXQNetModule.from_hparams(hparams)
     module.load_state_dict(checkpoint["state_dict"], strict=False)
     module.train()
@@ -129,25 +133,31 @@ def main() -> None:
         dataset = dm.dataset("train")
         for i in range(len(dataset)):  # writes the cache: training reads scenes written before it
             dataset[i]
-        rows = [timed_step(module, dataset, list(range(s * args.batch_size, (s + 1) * args.batch_size)), optimizer,
-                           args.precision)
-                for s in range(args.steps)]  # fmt: skip
-    kept = rows[args.skip :]
-    medians = {p: statistics.median(r[p] for r in kept) for p in PHASES}
-    total = sum(medians.values())
+        rows: dict[int | None, list[dict[str, float]]] = {k: [] for k in settings}
+        for s in range(args.steps):  # interleaved: every setting sees the machine of the same minutes
+            indices = list(range(s * args.batch_size, (s + 1) * args.batch_size))
+            for k in settings:
+                module.loss_config = dataclasses.replace(module.loss_config, supervised_iterations=k)
+                rows[k].append(timed_step(module, dataset, indices, optimizer, args.precision))
     net = hparams["network"]
-    supervised = module.loss_config.supervised_iterations or "all"
     print(f"checkpoint: {args.ckpt} (size {net.get('size')}, {net.get('iterations')} GRU iterations in training, "
-          f"{supervised} supervised, precision {args.precision})")  # fmt: skip
+          f"precision {args.precision})")  # fmt: skip
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, threads "
           f"{torch.get_num_threads()}, load average {os.getloadavg()[0]:.2f}, {date.today()}")  # fmt: skip
-    print(f"batch {args.batch_size} at {args.image_size[0]} x {args.image_size[1]}, median of {len(kept)} steps "
-          f"(after {args.skip} warm-up)\n")  # fmt: skip
-    print("| phase | ms | share |")
-    print("|---|---:|---:|")
-    for p in PHASES:
-        print(f"| {p} | {1000 * medians[p]:.0f} | {medians[p] / total:.0%} |")
-    print(f"| **step** | **{1000 * total:.0f}** | |")
+    print(f"batch {args.batch_size} at {args.image_size[0]} x {args.image_size[1]}, median of "
+          f"{args.steps - args.skip} steps (after {args.skip} warm-up)")  # fmt: skip
+    reference = None
+    for k in settings:
+        medians = {p: statistics.median(r[p] for r in rows[k][args.skip :]) for p in PHASES}
+        total = sum(medians.values())
+        reference = reference or total
+        label = "every iteration" if k is None else f"the last {k}"
+        print(f"\nsupervised: {label} ({total / reference:.2f}x the first setting's step)\n")
+        print("| phase | ms | share |")
+        print("|---|---:|---:|")
+        for p in PHASES:
+            print(f"| {p} | {1000 * medians[p]:.0f} | {medians[p] / total:.0%} |")
+        print(f"| **step** | **{1000 * total:.0f}** | |")
 
 
 if __name__ == "__main__":

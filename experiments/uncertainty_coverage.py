@@ -20,7 +20,7 @@ Writes ``cases.csv``, ``summary.md`` and ``reliability.png`` (half-width against
 the cases it lacks (the same seed, case, data, frames, method and start), so an interrupted run continues.
 
     python experiments/uncertainty_coverage.py --cases 100 --seed 2 --out experiments/results/uncertainty_coverage
-        [--data-root DATA] [--ckpt checkpoints/dxq_small_synthetic.ckpt] [--rounds 1] [--threads 1]
+        [--data-root DATA] [--ckpt checkpoints/dxq_small_synthetic.ckpt] [--rounds 1] [--threads 1] [--shard K N]
     python experiments/uncertainty_coverage.py --tiny --out coverage_tiny     # 3 small synthetic cases, seconds
 
 Develop the rules on one ``--seed`` and report another: the cases of different seeds do not overlap.
@@ -64,14 +64,27 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--real-share", type=float, default=0.4, help="fraction of cases on the real frames")
     p.add_argument("--tiny", action="store_true", help="3 synthetic cases at 64 x 208 (the test suite's mode)")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--shard", type=int, nargs=2, metavar=("K", "N"),
+                   help="run only the cases i with i %% N == K: N processes share a seed, each into its own --out "
+                   "(join their cases.csv and summarise them with --from-csv)")  # fmt: skip
     p.add_argument("--from-csv", type=Path, help="summarise the rows of an earlier (maybe interrupted) run's "
                    "cases.csv into --out instead of running cases")  # fmt: skip
     args = p.parse_args(argv)
     if args.cases < 1 or args.rounds < 1 or not 0 <= args.real_share <= 1:
         p.error("--cases and --rounds must be >= 1, --real-share within [0, 1]")
+    if args.shard is not None and not 0 <= args.shard[0] < args.shard[1]:
+        p.error(f"--shard {args.shard[0]} {args.shard[1]}: need 0 <= K < N")
     if args.tiny:
         args.cases, args.real_share = 3, 0.0
     return args
+
+
+def shard_cases(cases: list[dict], shard: tuple[int, int] | None) -> list[dict]:
+    """The cases of shard ``(K, N)``: every N-th from the K-th (None: all)."""
+    if shard is None:
+        return cases
+    k, n = shard
+    return [c for i, c in enumerate(cases) if i % n == k]
 
 
 def draw_cases(args, real_available: bool) -> list[dict]:
@@ -272,12 +285,12 @@ def main(argv=None) -> dict:
 
     torch.set_num_threads(args.threads)
     real_available = (Path(args.data_root) / "SOURCES.md").is_file()
-    cases = draw_cases(args, real_available)
+    cases = shard_cases(draw_cases(args, real_available), args.shard)
     previous = read_rows(args.out / "cases.csv") if (args.out / "cases.csv").is_file() else []
     rows = list(previous)  # an earlier run's rows are kept (and rewritten with the new ones)
     done = {case_key(r) for r in rows if r.get("seed", "") != ""}
     cases = [c for c in cases if case_key({"seed": args.seed, **c}) not in done]
-    if len(cases) < args.cases:
+    if len(cases) < args.cases and args.shard is None:
         print(f"{args.cases - len(cases)} of the {args.cases} cases are already in {args.out / 'cases.csv'}")
     with tempfile.TemporaryDirectory(prefix="uncertainty_coverage-") as tmp:
         work = Path(tmp)

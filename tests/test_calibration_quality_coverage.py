@@ -46,3 +46,15 @@ def test_tiny_coverage_run_scores_real_calibrations(tmp_path, monkeypatch):
     monkeypatch.setattr(coverage, "run_case", lambda *a: pytest.fail("a finished case ran again"))
     again = coverage.main(["--tiny", "--out", str(tmp_path / "cov")])
     assert again["cases"] == 3 and again["coverage"] == pytest.approx(figures["coverage"])
+
+
+def test_shards_partition_the_cases_of_a_seed():
+    coverage = load_experiment("uncertainty_coverage")
+    args = coverage.parse_args(["--cases", "40", "--seed", "4"])
+    cases = coverage.draw_cases(args, real_available=True)
+    shards = [coverage.shard_cases(cases, (k, 3)) for k in range(3)]
+    keys = lambda cs: [coverage.case_key({"seed": 4, **c}) for c in cs]  # noqa: E731
+    assert sorted(sum((keys(s) for s in shards), [])) == sorted(keys(cases)) and len(keys(cases)) == 40
+    assert not set(keys(shards[0])) & set(keys(shards[1])) and coverage.shard_cases(cases, None) == cases
+    with pytest.raises(SystemExit):
+        coverage.parse_args(["--shard", "3", "3"])
