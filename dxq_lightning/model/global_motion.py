@@ -13,6 +13,8 @@ roll and parallax with the row, are summarised too), and maps the pooled vector 
 ``g0 + x gx + y gy`` added to the GRU's context input at every pixel. Its output layer starts at
 zero, so a network grown with it computes exactly what it computed before (weights of a network
 without it load unchanged, :func:`~dxq_lightning.training.resume.load_network_weights`).
+
+Off by default: one trial stage of 768 steps with it was a wash on the tuning rigs (docs/experiments.md).
 """
 
 from __future__ import annotations

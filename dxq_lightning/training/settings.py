@@ -54,7 +54,9 @@ class LossConfig:
         if not self.translation_weight >= 0:  # also rejects NaN
             raise ValueError(f"model.loss.translation_weight must be >= 0, got {self.translation_weight}")
         if self.supervised_iterations is not None and not int(self.supervised_iterations) >= 1:
-            raise ValueError(f"model.loss.supervised_iterations must be >= 1 (or null: all), got {self.supervised_iterations}")
+            raise ValueError(
+                f"model.loss.supervised_iterations must be >= 1 (or null: all), got {self.supervised_iterations}"
+            )
 
     def criterion(self, uncertainty: str) -> DXQLoss:
         """The loss module (no state of its own) for a network trained with ``uncertainty``."""

@@ -10,8 +10,8 @@ independent judge of that branch.
 The start range is evidence of its own that neither branch optimised: the true correction lies within it
 (the method is made for starts within +-10 cm / +-5 degrees per axis), so a result that moved beyond it is
 wrong by at least the excess. A branch whose correction leaves the range (with margins for the
-method's accuracy, :data:`RANGE_MARGIN` and :data:`TRANSLATION_MARGIN_M`) is set aside while another branch stays inside; only the
-results inside it are compared by the score. If every branch left it, the score decides among all and a
+method's accuracy, :data:`RANGE_MARGIN` and :data:`TRANSLATION_MARGIN_M`) is set aside while another
+branch stays inside; only the results inside it are compared by the score. If every branch left it, the score decides among all and a
 warning says the result moved beyond the range.
 """
 
