@@ -15,7 +15,8 @@ the tuning rigs, used by no training set) as ``dxq`` does, then, from the start 
 If the shuffled errors give a far smaller pose error than the network's own, the errors are shared by
 the points of a frame: they look like a motion, and averaging more points does not remove them.
 
-    python experiments/late_round_flow.py --ckpt checkpoints/dxq_small_anyrig.ckpt [--frames 32] [--seed 9300]
+    python experiments/late_round_flow.py --ckpt checkpoints/dxq_small_anyrig.ckpt [--frames 32] [--seed 9300] \
+        [--rig kitti]
 
 Prints a markdown table: E_t mean and median (cm), E_x / E_y / E_z (cm), E_r (deg).
 """
@@ -42,10 +43,11 @@ ERROR_COLUMNS = ("E_t", "E_x", "E_y", "E_z", "E_r")
 
 
 def random_rig_batches(calibrator_checkpoint, ckpt: Path, frames: int, seed: int, batch_size: int,
-                       pixel_budget: int = 256 * 832) -> list[dict]:  # fmt: skip
-    """The random-rig scenes as :func:`collate_calibration` batches of one image size each, perturbed
-    uniformly within ±10 cm / ±5 deg (test seed 7), as ``experiments/random_rigs.py`` draws them."""
-    scenes = SyntheticScenes(frames, seed=seed, scan="fov", rig="random", pixel_budget=pixel_budget,
+                       pixel_budget: int = 256 * 832, rig: str = "random") -> list[dict]:  # fmt: skip
+    """The random-rig scenes (``rig="kitti"``: the KITTI-like rig) as :func:`collate_calibration` batches of
+    one image size each, perturbed uniformly within ±10 cm / ±5 deg (test seed 7), as
+    ``experiments/random_rigs.py`` draws them."""
+    scenes = SyntheticScenes(frames, seed=seed, scan="fov", rig=rig, pixel_budget=pixel_budget,
                              rig_rotation_deg=3.0, scene_types=["street"])  # fmt: skip
     dataset = CalibrationDataset(
         scenes,
@@ -113,6 +115,8 @@ def main() -> None:
     parser.add_argument("--ckpt", type=Path, required=True)
     parser.add_argument("--frames", type=int, default=32)
     parser.add_argument("--seed", type=int, default=9300, help="scene seed (9300: the tuning rigs)")
+    parser.add_argument("--rig", choices=("random", "kitti"), default="random",
+                        help="randomized rigs, or the KITTI-like rig of the training scenes")
     parser.add_argument("--batch-size", type=int, default=4)
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
@@ -123,13 +127,14 @@ def main() -> None:
     generator = torch.Generator().manual_seed(0)
     rows: dict[str, list[torch.Tensor]] = {}
     stats = []
-    for batch in random_rig_batches(checkpoint, args.ckpt, args.frames, args.seed, args.batch_size):
+    for batch in random_rig_batches(checkpoint, args.ckpt, args.frames, args.seed, args.batch_size, rig=args.rig):
         batch_rows, batch_stats = late_round_rows(calibrator, batch, generator)
         for label, errors in batch_rows.items():
             rows.setdefault(label, []).append(errors)
         stats.append(batch_stats)
     print(f"machine: {platform.machine()}, torch {torch.__version__}, threads {torch.get_num_threads()}, {date.today()}")
-    print(f"{args.ckpt}: {args.frames} random rigs, seed {args.seed}; start uniform ±10 cm / ±5 deg (test seed 7)\n")
+    rigs = "random rigs" if args.rig == "random" else "scenes of the KITTI-like rig"
+    print(f"{args.ckpt}: {args.frames} {rigs}, seed {args.seed}; start uniform ±10 cm / ±5 deg (test seed 7)\n")
     s = torch.cat(stats).mean(0).tolist()
     print(f"last round, weighted points: median |flow error| u {s[0]:.2f} / v {s[1]:.2f} px; "
           f"median |true residual flow| u {s[2]:.2f} / v {s[3]:.2f} px (means over frames)\n")  # fmt: skip
