@@ -255,6 +255,7 @@ STACKS = [
         "stage4_resolution192", "stage7_resolution256", "stage8_pose_weight", "stage9_random_rigs",
     )], "configs/tried/suburb.yaml"],
     ["configs/synthetic_cpu.yaml", "configs/recipe/stage4_resolution192.yaml", "configs/tried/resolution320.yaml"],
+    ["configs/synthetic_cpu.yaml", "configs/random_rigs_test.yaml"],
     ["configs/synthetic_cpu.yaml", *[f"configs/recipe/{name}.yaml" for name in (
         "stage4_resolution192", "stage7_resolution256", "stage8_pose_weight", "stage9_random_rigs", "stage13_bf16",
     )], "configs/tried/global_motion.yaml"],
