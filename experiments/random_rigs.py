@@ -44,9 +44,14 @@ def family_keys(scenes: SyntheticScenes, index: int) -> dict[str, str]:
     return {"lidar": rig.lidar.name, "facing": rig.facing, "aspect": f"{W / H:.1f}", "hfov_deg": fov_bin}
 
 
-def evaluate(ckpt: Path, scenes: SyntheticScenes, crop, batch_size: int, rounds: int | None):
+def evaluate(ckpt: Path, scenes: SyntheticScenes, crop, batch_size: int, rounds: int | None,
+             prior_strength: float | None = None, huber_delta: float | None = None):  # fmt: skip
     overrides = {} if rounds is None else {"refinement_rounds": rounds}
     calibrator, checkpoint = load_model(ckpt, **overrides)
+    if prior_strength is not None:
+        calibrator.pose_layer.prior_strength = float(prior_strength)
+    if huber_delta is not None:  # 0: no kernel
+        calibrator.pose_layer.huber_delta = float(huber_delta) or None
     budget = None if crop else training_pixel_budget(checkpoint, ckpt)
     size = tuple(crop) if crop else training_image_size(checkpoint, ckpt) or (256, 832)
     dataset = CalibrationDataset(
@@ -89,6 +94,9 @@ def main() -> None:
     parser.add_argument("--pixel-budget", type=int, default=256 * 832, help="pixels of every drawn image")
     parser.add_argument("--crop", type=int, nargs=2, metavar=("H", "W"), help="crop every image to this size")
     parser.add_argument("--rounds", type=int, help="refinement rounds (default: the checkpoint's)")
+    parser.add_argument("--prior-strength", type=float, help="the pose layer's prior (default: the checkpoint's)")
+    parser.add_argument("--huber-delta", type=float, help="the pose layer's Huber kernel in px (0: none; default: "
+                        "the checkpoint's)")
     parser.add_argument("--batch-size", type=int, default=4)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--scene-types", nargs="+", default=["street"], metavar="TYPE",
@@ -107,7 +115,8 @@ def main() -> None:
     keys = {i: family_keys(scenes, i) for i in range(args.frames)}
     for path in args.ckpt:
         t0 = time.perf_counter()
-        start, final, view = evaluate(path, scenes, args.crop, args.batch_size, args.rounds)
+        start, final, view = evaluate(path, scenes, args.crop, args.batch_size, args.rounds,
+                                      args.prior_strength, args.huber_delta)
         print(f"\n### {path} ({view}; {time.perf_counter() - t0:.0f} s)")
         lines = table("all frames", {"all": sorted(final)}, start, final)
         for family in ("lidar", "facing", "aspect", "hfov_deg"):

@@ -1,0 +1,23 @@
+"""`experiments/random_rigs.py`: the pose layer's options reach the calibration it runs."""
+
+from __future__ import annotations
+
+import pytest
+from cli_helpers import EXPERIMENTS, load_experiment
+
+from dxq_lightning.data.synthetic import SyntheticScenes
+
+CKPT = EXPERIMENTS.parent / "checkpoints" / "dxq_small_anyrig.ckpt"
+
+
+@pytest.mark.skipif(not CKPT.is_file(), reason="the shipped random-rig checkpoint is not in this checkout")
+def test_a_huge_prior_keeps_the_start_and_the_options_change_the_result():
+    rigs = load_experiment("random_rigs")
+    scenes = SyntheticScenes(2, seed=5, scan="fov", rig="random", pixel_budget=128 * 416, rig_rotation_deg=3.0)
+    start, shipped, _ = rigs.evaluate(CKPT, scenes, None, 2, 1)
+    held_start, held, _ = rigs.evaluate(CKPT, scenes, None, 2, 1, prior_strength=1e8, huber_delta=0)
+    assert held_start == start  # the same samples and starts
+    for i in start:
+        assert held[i][0] == pytest.approx(start[i][0], abs=0.05)  # cm: the prior holds the start
+        assert held[i][1] == pytest.approx(start[i][1], abs=0.01)  # deg
+        assert abs(shipped[i][1] - start[i][1]) > 0.5  # the checkpoint's own prior lets the rotation move
