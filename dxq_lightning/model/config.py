@@ -134,6 +134,7 @@ FLAT_NAMES: dict[str, tuple[str, str]] = {
     "gamma": ("loss", "gamma"),
     "nll_beta": ("loss", "nll_beta"),
     "feature_loss_weight": ("loss", "feature_weight"),
+    "supervised_iterations": ("loss", "supervised_iterations"),
     "feature_warmup_steps": ("optim", "feature_warmup_steps"),
     "lr": ("optim", "lr"),
     "weight_decay": ("optim", "weight_decay"),
