@@ -31,34 +31,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch.utils.data import SequentialSampler
 
-from dxq_lightning.calibration.estimate import load_model, training_image_size, training_pixel_budget
-from dxq_lightning.data.buckets import SizeBucketBatchSampler
-from dxq_lightning.data.dataset import CalibrationDataset, collate_calibration
-from dxq_lightning.data.synthetic import SyntheticScenes
+from random_rigs import held_out_scenes, model_batches  # the same scenes and starts
+
+from dxq_lightning.calibration.estimate import load_model
 from dxq_lightning.geometry import calibration_error, render_calibration_targets
 
 ERROR_COLUMNS = ("E_t", "E_x", "E_y", "E_z", "E_r")
-
-
-def random_rig_batches(calibrator_checkpoint, ckpt: Path, frames: int, seed: int, batch_size: int,
-                       pixel_budget: int = 256 * 832, rig: str = "random") -> list[dict]:  # fmt: skip
-    """The random-rig scenes (``rig="kitti"``: the KITTI-like rig) as :func:`collate_calibration` batches of
-    one image size each, perturbed uniformly within ±10 cm / ±5 deg (test seed 7), as
-    ``experiments/random_rigs.py`` draws them."""
-    scenes = SyntheticScenes(frames, seed=seed, scan="fov", rig=rig, pixel_budget=pixel_budget,
-                             rig_rotation_deg=3.0, scene_types=["street"])  # fmt: skip
-    dataset = CalibrationDataset(
-        scenes,
-        image_size=training_image_size(calibrator_checkpoint, ckpt) or (256, 832),
-        pixel_budget=training_pixel_budget(calibrator_checkpoint, ckpt),
-        split="test",
-        seed=7,
-        min_points=200,
-    )
-    sampler = SizeBucketBatchSampler(SequentialSampler(dataset), batch_size, False, dataset.sizes())
-    return [collate_calibration([dataset[i] for i in indices]) for indices in sampler]
 
 
 def _errors(T: torch.Tensor, T_gt: torch.Tensor) -> torch.Tensor:
@@ -127,7 +106,9 @@ def main() -> None:
     generator = torch.Generator().manual_seed(0)
     rows: dict[str, list[torch.Tensor]] = {}
     stats = []
-    for batch in random_rig_batches(checkpoint, args.ckpt, args.frames, args.seed, args.batch_size, rig=args.rig):
+    scenes = held_out_scenes(args.frames, args.seed, rig=args.rig)
+    batches, _ = model_batches(checkpoint, args.ckpt, scenes, args.batch_size)
+    for _, batch in batches:
         batch_rows, batch_stats = late_round_rows(calibrator, batch, generator)
         for label, errors in batch_rows.items():
             rows.setdefault(label, []).append(errors)

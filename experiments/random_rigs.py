@@ -44,6 +44,28 @@ def family_keys(scenes: SyntheticScenes, index: int) -> dict[str, str]:
     return {"lidar": rig.lidar.name, "facing": rig.facing, "aspect": f"{W / H:.1f}", "hfov_deg": fov_bin}
 
 
+def held_out_scenes(frames: int, seed: int, pixel_budget: int = 256 * 832, scene_types=("street",),
+                    rig: str = "random") -> SyntheticScenes:  # fmt: skip
+    """The scenes of this script: randomized rigs (``rig="kitti"``: the KITTI-like one), camera-view scans."""
+    return SyntheticScenes(frames, seed=seed, scan="fov", rig=rig, pixel_budget=pixel_budget, rig_rotation_deg=3.0,
+                           scene_types=list(scene_types))  # fmt: skip
+
+
+def model_batches(checkpoint: dict, ckpt: Path, scenes: SyntheticScenes, batch_size: int, crop=None):
+    """``scenes`` as the model at ``ckpt`` was trained to see them (whole at their aspect with its pixel budget,
+    or scaled and centre-cropped to its training size; ``crop`` forces a size), perturbed uniformly within
+    ±10 cm / ±5 deg (test seed 7). Returns ``(batches, view)``: ``(indices, collated batch)`` of one image size
+    each, and a few words on the view."""
+    budget = None if crop else training_pixel_budget(checkpoint, ckpt)
+    size = tuple(crop) if crop else training_image_size(checkpoint, ckpt) or (256, 832)
+    dataset = CalibrationDataset(
+        scenes, image_size=size, pixel_budget=budget, split="test", seed=7, min_points=200
+    )
+    sampler = SizeBucketBatchSampler(SequentialSampler(dataset), batch_size, False, dataset.sizes())
+    batches = ((indices, collate_calibration([dataset[i] for i in indices])) for indices in sampler)
+    return batches, "whole image at its aspect" if budget else f"cropped to {size[0]}x{size[1]}"
+
+
 def evaluate(ckpt: Path, scenes: SyntheticScenes, crop, batch_size: int, rounds: int | None,
              prior_strength: float | None = None, huber_delta: float | None = None):  # fmt: skip
     overrides = {} if rounds is None else {"refinement_rounds": rounds}
@@ -52,22 +74,15 @@ def evaluate(ckpt: Path, scenes: SyntheticScenes, crop, batch_size: int, rounds:
         calibrator.pose_layer.prior_strength = float(prior_strength)
     if huber_delta is not None:  # 0: no kernel
         calibrator.pose_layer.huber_delta = float(huber_delta) or None
-    budget = None if crop else training_pixel_budget(checkpoint, ckpt)
-    size = tuple(crop) if crop else training_image_size(checkpoint, ckpt) or (256, 832)
-    dataset = CalibrationDataset(
-        scenes, image_size=size, pixel_budget=budget, split="test", seed=7, min_points=200
-    )
-    batches = SizeBucketBatchSampler(SequentialSampler(dataset), batch_size, False, dataset.sizes())
+    batches, view = model_batches(checkpoint, ckpt, scenes, batch_size, crop)
     start_err, final_err = {}, {}
-    for indices in batches:
-        batch = collate_calibration([dataset[i] for i in indices])
+    for indices, batch in batches:
         result = calibrator.calibrate_batch(batch)
         e0 = calibration_error(batch["T_init"].double(), batch["T_gt"].double())
         e1 = calibration_error(result.T_pred.double().cpu(), batch["T_gt"].double())
         for j, i in enumerate(indices):
             start_err[i] = (e0["E_t"][j].item(), e0["E_r"][j].item())
             final_err[i] = (e1["E_t"][j].item(), e1["E_r"][j].item())
-    view = "whole image at its aspect" if budget else f"cropped to {size[0]}x{size[1]}"
     return start_err, final_err, view
 
 
@@ -106,8 +121,7 @@ def main() -> None:
         if not path.is_file():
             parser.error(f"--ckpt {path}: no such file")
     torch.set_num_threads(args.threads)
-    scenes = SyntheticScenes(args.frames, seed=args.seed, scan="fov", rig="random", pixel_budget=args.pixel_budget,
-                             rig_rotation_deg=3.0, scene_types=args.scene_types)
+    scenes = held_out_scenes(args.frames, args.seed, args.pixel_budget, args.scene_types)
     print(f"machine: {platform.machine()}, torch {torch.__version__}, threads {torch.get_num_threads()}, {date.today()}")
     print(f"scenes: {args.frames} random rigs, seed {args.seed}, {args.pixel_budget} pixels, "
           f"{' / '.join(args.scene_types)}; start uniform "

@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import torch
-from cli_helpers import load_experiment
+from cli_helpers import EXPERIMENTS, load_experiment
 
 from dxq_lightning.data.dataset import CalibrationDataset, collate_calibration
 from dxq_lightning.data.synthetic import SyntheticScenes
 from dxq_lightning.training.module import DXQNetModule
 
 
-def test_late_round_rows_recompute_the_last_round_and_the_true_flow_is_exact():
+def test_late_round_rows_recompute_the_last_round_and_the_true_flow_is_exact(monkeypatch):
+    monkeypatch.syspath_prepend(str(EXPERIMENTS))  # it draws its scenes with random_rigs.py
     late = load_experiment("late_round_flow")
     torch.manual_seed(0)
     module = DXQNetModule.from_hparams(dict(size="small", iterations=2, pose_prior_strength=0.5)).eval()

@@ -41,6 +41,7 @@ import torch
 from scipy.stats import t as student_t
 
 from dxq_lightning.calibration.aggregate import MAD_TO_SIGMA, robust_se3_mean
+from dxq_lightning.calibration.direct.arbiter import TRANSLATION_MARGIN_M
 from dxq_lightning.geometry import inverse_transform, matrix_to_euler
 
 AXIS_KEYS = ("x_cm", "y_cm", "z_cm", "roll_deg", "pitch_deg", "yaw_deg")
@@ -52,13 +53,14 @@ on every axis (inside the training range of +-10 cm / +-5 deg for the default bo
 PROBE_SIGNS = np.array([1.0, -1.0, 1.0, 1.0, -1.0, 1.0])
 """Signs of the probe's axes (x, y, z, roll, pitch, yaw): not all alike, so couplings show."""
 Z95 = 1.959963984540054
-DIRECT_BIAS_95 = np.array([0.0, 0.0, 5.0, 0.0, 0.0, 0.0])
+DIRECT_BIAS_95 = np.array([0.0, 0.0, 100 * TRANSLATION_MARGIN_M, 0.0, 0.0, 0.0])
 """The direct method's systematic error per axis (cm, deg), a 95 % half-width added where it estimates
 the axis. Its height ``z`` comes from the scan's depth edges, whose fit is repeatable (a second start
 returns to it, so the start check cannot see the error) but off by 1-7 cm: on the development cases
 (``experiments/uncertainty_coverage.py --seed 3``, the 23 where ``mi`` estimated ``z``) the curvature's
 half-width held the truth in 48 % of them, median 1.4 cm, against errors of median 1.8 cm and 90th
-percentile 5.0 cm. The other axes were covered there (88-100 %) without it. On held-out cases (``--seed 4``)
+percentile 5.0 cm, the figure the direct method's start-range rule also allows
+(:data:`~dxq_lightning.calibration.direct.arbiter.TRANSLATION_MARGIN_M`). The other axes were covered there (88-100 %) without it. On held-out cases (``--seed 4``)
 z is covered in 98 % with it."""
 LEVER_ARM_M = 10.0
 """Typical distance of the scene (the robust aggregate's lever arm): a translation error ``d`` not

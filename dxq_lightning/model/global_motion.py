@@ -54,9 +54,7 @@ class GlobalMotionCode(nn.Module):
         batch, _, height, width = motion.shape
         attention = torch.softmax(self.score(motion).flatten(2), dim=-1)  # (B, 1, h*w)
         x, y = normalised_grid(batch, height, width, motion.device, motion.dtype)
-        flat = motion.flatten(2)  # (B, M, h*w)
-        moments = [
-            (flat * weight.flatten(2) * attention).sum(-1) for weight in (torch.ones_like(x), x, y)
-        ]  # each (B, M)
+        weighted = motion.flatten(2) * attention  # (B, M, h*w)
+        moments = [weighted.sum(-1), (weighted * x.flatten(2)).sum(-1), (weighted * y.flatten(2)).sum(-1)]  # (B, M)
         g0, gx, gy = self.code(torch.cat(moments, dim=1)).split(self.out_dim, dim=1)  # each (B, C)
         return g0[..., None, None] + x * gx[..., None, None] + y * gy[..., None, None]
