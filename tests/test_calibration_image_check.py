@@ -138,3 +138,59 @@ def test_frames_of_one_static_scene_give_no_verdict():
     check = image_swap_check(None, samples, OWN, batch_size=2)  # never reaches the model
     assert check.passed is None and "nearly the same" in check.message
 
+
+
+class _CountingShiftNet(_ImageShiftNet):
+    """:class:`_ImageShiftNet` that counts its forward passes."""
+
+    def __init__(self):
+        super().__init__()
+        self.calls = 0
+
+    def forward(self, *args, **kwargs):
+        self.calls += 1
+        return super().forward(*args, **kwargs)
+
+
+def _rig_frames(tmp_path, n):
+    from dxq_lightning.calibration.pipeline import CalibrateOptions, open_source
+
+    rig = write_rig(tmp_path / "rig", n=n)
+    source, _, _ = open_source(CalibrateOptions(data=str(rig), out=str(tmp_path / "out")))
+    return source
+
+
+def test_frame_estimates_keep_the_first_pass(tmp_path):
+    """``T_first_pass`` is what a one-pass calibrator returns, ``T_pred`` what all passes return (bit for bit)."""
+    from dxq_lightning.calibration.estimate import estimate_frames
+
+    source = _rig_frames(tmp_path, 3)
+    start = lambda index, frame: frame.T_cam_lidar @ _pose(0.03, -0.02, 0.01, 1.0, -0.5, 0.8)  # noqa: E731
+    args = dict(image_size=(80, 256), batch_size=2, min_points=50, progress=False)
+    three = DXQCalibrator(_ImageShiftNet(), refinement_rounds=3).eval()
+    full = estimate_frames(three, source, range(3), start, **args)
+    one = estimate_frames(three.with_settings(refinement_rounds=1), source, range(3), start, **args)
+    for est_full, est_one in zip(full, one):
+        np.testing.assert_array_equal(est_full.T_first_pass, est_one.T_pred)
+        assert not np.array_equal(est_full.T_pred, est_one.T_pred)  # the refinement passes moved it on
+
+
+def test_the_pipelines_check_runs_one_pass_per_swapped_frame(tmp_path):
+    """``run_image_check`` compares first passes: one network pass per swapped batch, whatever the rounds."""
+    from types import SimpleNamespace
+
+    from dxq_lightning.calibration.estimate import estimate_frames
+    from dxq_lightning.calibration.pipeline import select_frames
+    from dxq_lightning.calibration.rounds import run_image_check
+
+    source = _rig_frames(tmp_path, 4)
+    start = lambda index, frame: frame.T_cam_lidar  # noqa: E731
+    net = _CountingShiftNet()
+    calibrator = DXQCalibrator(net, refinement_rounds=4).eval()
+    estimates = estimate_frames(calibrator, source, range(4), start, (80, 256), 2, 50, progress=False)
+    assert net.calls == 2 * 4  # two batches, four passes each
+    args = SimpleNamespace(image_check_frames=16, min_points=50, max_points=None, batch_size=2)
+    net.calls = 0
+    check = run_image_check(args, calibrator, source, start, (80, 256), estimates, select_frames)
+    assert net.calls == 2  # two batches of swapped images, one pass each
+    assert check.frames == 4

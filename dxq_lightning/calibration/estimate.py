@@ -99,6 +99,8 @@ class FrameEstimate:
             ground truth for KITTI data), or None when the frame could not be read.
         T_start: ``(4, 4)`` the extrinsic the frame started from, or None.
         T_pred: ``(4, 4)`` the model's estimate, or None when skipped.
+        T_first_pass: ``(4, 4)`` the estimate after the model's first pass (before its refinement
+            passes), or None; what the image-swap check compares against.
         mean_sigma_px: mean uncertainty (sigma, pixels at the network size) of the kept points.
         rms_px: weighted reprojection RMS of the pose layer at ``T_pred``, pixels.
         kept_points: points kept by the uncertainty gate.
@@ -112,6 +114,7 @@ class FrameEstimate:
     T_source: np.ndarray | None = None
     T_start: np.ndarray | None = None
     T_pred: np.ndarray | None = None
+    T_first_pass: np.ndarray | None = None
     mean_sigma_px: float = float("nan")
     rms_px: float = float("nan")
     kept_points: int = 0
@@ -220,6 +223,8 @@ def estimate_frames(
         out = run_batch(calibrator, [s for s, _ in pending])
         for b, (_, est) in enumerate(pending):
             est.T_pred = out.T_pred[b].detach().double().cpu().numpy()
+            first = out.rounds[0] if out.rounds else out.T_pred
+            est.T_first_pass = first[b].detach().double().cpu().numpy()
             est.mean_sigma_px = float(out.mean_sigma_kept[b])
             est.rms_px = float(out.diagnostics["rms_px"][b])
             est.kept_points = int(out.kept_points[b])

@@ -13,6 +13,8 @@ the median change between the two estimates with the median correction itself, s
 rotation and the translation. If the change is below ``RATIO_THRESHOLD`` times the correction, the
 correction does not depend on the image and the check fails. The check needs frames of different
 scenes (a drive): where all images are nearly the same (a static rig), it gives no verdict.
+``dxq calibrate`` runs it on the model's first pass, both sides
+(:func:`~dxq_lightning.calibration.rounds.run_image_check`).
 """
 
 from __future__ import annotations

@@ -239,7 +239,13 @@ def run_image_check(
     args, calibrator, source, start: StartFn, image_size: tuple[int, int], estimates: list[FrameEstimate],
     select: Callable[[int, int], list[int]],
 ) -> ImageCheck | None:  # fmt: skip
-    """The image-swap check (``calibration.image_check``) on up to ``--image_check_frames`` frames of round 1."""
+    """The image-swap check (``calibration.image_check``) on up to ``--image_check_frames`` frames of round 1.
+
+    Both sides of the comparison are the model's first pass: the estimate it read from the frame's own
+    image before its refinement passes (``FrameEstimate.T_first_pass``) against one pass with another
+    frame's image. The first pass is where the image decides the correction (the later passes refine
+    from it), and one pass instead of all of them makes the check a quarter of the cost.
+    """
     if args.image_check_frames <= 0:
         return None
     done = [e for e in estimates if e.T_pred is not None]
@@ -250,9 +256,10 @@ def run_image_check(
         sample, _ = prepare_sample(source, est.index, start, image_size, args.min_points, args.max_points)
         if sample is not None:
             samples.append(sample)
-            T_own.append(est.T_pred)
+            T_own.append(est.T_pred if est.T_first_pass is None else est.T_first_pass)
+    one_pass = calibrator.with_settings(refinement_rounds=1)
     with torch.no_grad():
-        return image_swap_check(calibrator, samples, T_own, args.batch_size)
+        return image_swap_check(one_pass, samples, T_own, args.batch_size)
 
 
 def quality_evidence(
