@@ -32,6 +32,7 @@ from dxq_lightning.calibration.estimate import load_model, training_image_size, 
 from dxq_lightning.data.buckets import SizeBucketBatchSampler
 from dxq_lightning.data.dataset import CalibrationDataset, collate_calibration
 from dxq_lightning.data.synthetic import SyntheticScenes
+from dxq_lightning.data.synthetic.random_rig import RIG_FACTORS
 from dxq_lightning.geometry import calibration_error
 
 
@@ -45,10 +46,11 @@ def family_keys(scenes: SyntheticScenes, index: int) -> dict[str, str]:
 
 
 def held_out_scenes(frames: int, seed: int, pixel_budget: int = 256 * 832, scene_types=("street",),
-                    rig: str = "random") -> SyntheticScenes:  # fmt: skip
-    """The scenes of this script: randomized rigs (``rig="kitti"``: the KITTI-like one), camera-view scans."""
+                    rig: str = "random", rig_factors=RIG_FACTORS) -> SyntheticScenes:  # fmt: skip
+    """The scenes of this script: randomized rigs (``rig="kitti"``: the KITTI-like one; ``rig_factors``: only
+    some of camera, LiDAR and mount drawn), camera-view scans."""
     return SyntheticScenes(frames, seed=seed, scan="fov", rig=rig, pixel_budget=pixel_budget, rig_rotation_deg=3.0,
-                           scene_types=list(scene_types))  # fmt: skip
+                           scene_types=list(scene_types), rig_factors=rig_factors)  # fmt: skip
 
 
 def model_batches(checkpoint: dict, ckpt: Path, scenes: SyntheticScenes, batch_size: int, crop=None):

@@ -345,3 +345,44 @@ def test_the_street_alone_is_the_historical_scene_and_types_are_drawn_uniformly(
 
     with pytest.raises(ValueError, match="data.train.scene_types"):
         check_source_config(SourceConfig(kind="synthetic", scene_types=["desert"]), "data.train")
+
+
+def test_rig_factors_draw_one_kind_of_variation_and_keep_the_kitti_rig_for_the_rest():
+    from dxq_lightning.data.synthetic.rig import KITTI_FOCAL, KITTI_WIDTH, kitti_extrinsic
+
+    budget = 256 * 832
+    nominal = kitti_extrinsic()
+    for seed in range(12):
+        full = draw_rig(np.random.default_rng(seed), budget)
+        lidar_only = draw_rig(np.random.default_rng(seed), budget, factors=["lidar"])
+        camera_only = draw_rig(np.random.default_rng(seed), budget, factors=["camera"])
+        mount_and_camera = draw_rig(np.random.default_rng(seed), budget, factors=["mount", "camera"])
+        assert lidar_only.lidar is full.lidar and camera_only.lidar is HDL64E
+        np.testing.assert_array_equal(camera_only.K, full.K)
+        np.testing.assert_array_equal(mount_and_camera.T_cam_lidar, full.T_cam_lidar)
+        assert mount_and_camera.facing == full.facing and mount_and_camera.lidar_height == full.lidar_height
+        # the KITTI-like camera: its field of view at the budget (focal within the 2 % variation), 3.3:1
+        H, W = lidar_only.image_size
+        assert W / H == pytest.approx(KITTI_WIDTH / 375, rel=0.03)
+        assert lidar_only.K[0, 0] == pytest.approx(KITTI_FOCAL * W / KITTI_WIDTH, rel=0.021)
+        # the KITTI-like mount: within 2.5 sd (3 deg each) per axis of the nominal rig, facing forward at 1.73 m
+        dR = lidar_only.T_cam_lidar[:3, :3] @ nominal[:3, :3].T
+        assert math.degrees(math.acos(np.clip((np.trace(dR) - 1) / 2, -1, 1))) < 3**0.5 * 7.5
+        assert lidar_only.facing == "front" and lidar_only.lidar_height == 1.73
+    with pytest.raises(ValueError, match="subset of"):
+        draw_rig(np.random.default_rng(0), budget, factors=["lens"])
+    with pytest.raises(ValueError, match="list of names"):
+        SyntheticScenes(2, rig="random", rig_factors="camera")
+    none = draw_rig(np.random.default_rng(0), budget, factors=[])
+    assert none.lidar is HDL64E and none.facing == "front" and none.image_size == lidar_only.image_size
+
+
+def test_rig_factors_reach_the_frames_and_the_default_keeps_the_set_key():
+    scenes = SyntheticScenes(2, seed=3, scan="fov", rig="random", pixel_budget=BUDGET, rig_factors=["lidar"])
+    assert "rig_factors=['lidar']" in repr(scenes)
+    assert "rig_factors" not in repr(SyntheticScenes(2, seed=3, rig="random"))  # caches written before keep their key
+    sample = scenes.sample(0)
+    every = SyntheticScenes(2, seed=3, scan="fov", rig="random", pixel_budget=BUDGET)
+    assert sample.rig.lidar is every.rig_of(0).lidar and sample.rig.facing == "front"
+    assert sample.frame.image.shape[:2] == scenes.rig_of(0).image_size
+    np.testing.assert_array_equal(sample.frame.K, scenes.rig_of(0).K)

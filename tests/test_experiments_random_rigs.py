@@ -21,3 +21,14 @@ def test_a_huge_prior_keeps_the_start_and_the_options_change_the_result():
         assert held[i][0] == pytest.approx(start[i][0], abs=0.05)  # cm: the prior holds the start
         assert held[i][1] == pytest.approx(start[i][1], abs=0.01)  # deg
         assert abs(shipped[i][1] - start[i][1]) > 0.5  # the checkpoint's own prior lets the rotation move
+
+
+def test_rig_factors_covers_every_subset_and_summarises_by_hand(monkeypatch):
+    monkeypatch.syspath_prepend(str(EXPERIMENTS))
+    factors = load_experiment("rig_factors")
+    sets = factors.factor_sets()
+    assert sets[0] == () and sets[-1] == ("camera", "lidar", "mount") and len(sets) == 8 == len(set(sets))
+    start = {0: (10.0, 5.0), 1: (8.0, 4.0), 2: (6.0, 3.0)}
+    final = {0: (4.0, 0.2), 1: (9.0, 0.4), 2: (2.0, 0.9)}  # frame 1's translation ends worse
+    row = factors.summary_row("camera", start, final)
+    assert row == "| camera | 3 | 8.00 | 5.00 | 4.00 | 4.00 | 0.50 | 0.40 | 33 % |"

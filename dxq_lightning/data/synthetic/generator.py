@@ -12,7 +12,13 @@ from dxq_lightning.data.frame import Frame
 from dxq_lightning.data.synthetic.camera import CAMERA_IMAGES, CameraRender, depth_shaded_image, render_camera
 from dxq_lightning.data.synthetic.lidar import Scan, camera_view_rays, scan_lidar
 from dxq_lightning.data.synthetic.lidar_models import HDL64E
-from dxq_lightning.data.synthetic.random_rig import DEFAULT_PIXEL_BUDGET, RigDraw, draw_rig
+from dxq_lightning.data.synthetic.random_rig import (
+    DEFAULT_PIXEL_BUDGET,
+    RIG_FACTORS,
+    RigDraw,
+    check_rig_factors,
+    draw_rig,
+)
 from dxq_lightning.data.synthetic.rig import RIG_ROTATION_DEG, kitti_extrinsic, kitti_intrinsics
 from dxq_lightning.data.synthetic.scene import LIDAR_HEIGHT, Scene
 from dxq_lightning.data.synthetic.scene_types import check_scene_types, generate_typed_scene
@@ -65,6 +71,7 @@ def generate_sample(
     rig: Literal["kitti", "random"] = "kitti",
     pixel_budget: int = DEFAULT_PIXEL_BUDGET,
     scene_types: Sequence[str] = ("street",),
+    rig_factors: Sequence[str] = RIG_FACTORS,
 ) -> SyntheticSample:
     """Generate frame ``index`` of the set ``seed`` (a pure function of its arguments).
 
@@ -74,13 +81,14 @@ def generate_sample(
     :func:`~dxq_lightning.data.synthetic.camera.depth_shaded_image` of the camera's depth.
     ``rig="random"`` draws the camera, the LiDAR and the mount per frame
     (:func:`~dxq_lightning.data.synthetic.random_rig.draw_rig`); the image then has the drawn
-    camera's aspect at ``pixel_budget`` pixels and ``image_size`` is not used.
+    camera's aspect at ``pixel_budget`` pixels and ``image_size`` is not used; ``rig_factors`` draws only
+    some of camera, LiDAR and mount, the others the KITTI-like rig's.
     """
     scene_rng, rig_rng, camera_rng, lidar_rng = _streams(seed, index)
     scene = generate_typed_scene(scene_rng, scene_types)
     drawn, lidar_model = None, HDL64E
     if rig == "random":
-        drawn = draw_rig(rig_rng, pixel_budget, rig_rotation_deg)
+        drawn = draw_rig(rig_rng, pixel_budget, rig_rotation_deg, rig_factors)
         image_size, K, T_cam_lidar, lidar_model = drawn.image_size, drawn.K, drawn.T_cam_lidar, drawn.lidar
         T_world_lidar = scene.T_world_lidar.copy()
         T_world_lidar[2, 3] += drawn.lidar_height - LIDAR_HEIGHT
@@ -138,6 +146,8 @@ class SyntheticScenes(Sequence):
         pixel_budget: ``rig="random"``: pixels of every image (multiples of 8 per side).
         scene_types: the kinds of scene drawn from, uniformly: ``street`` (default), ``highway``,
             ``parking``, ``offroad``, ``suburb`` (:mod:`~dxq_lightning.data.synthetic.scene_types`).
+        rig_factors: ``rig="random"``: what each frame draws, a subset of ``("camera", "lidar", "mount")``
+            (default: all); the others are the KITTI-like rig's.
     """
 
     def __init__(
@@ -152,6 +162,7 @@ class SyntheticScenes(Sequence):
         rig: Literal["kitti", "random"] = "kitti",
         pixel_budget: int = DEFAULT_PIXEL_BUDGET,
         scene_types: Sequence[str] = ("street",),
+        rig_factors: Sequence[str] = RIG_FACTORS,
     ) -> None:
         if int(num_frames) < 0:
             raise ValueError(f"num_frames must be >= 0, got {num_frames}")
@@ -168,6 +179,7 @@ class SyntheticScenes(Sequence):
         if not 64 * 64 <= int(pixel_budget) <= 1920 * 1200:
             raise ValueError(f"pixel_budget must be within [{64 * 64}, {1920 * 1200}], got {pixel_budget}")
         self.rig = rig
+        self.rig_factors = check_rig_factors(rig_factors)
         self.pixel_budget = int(pixel_budget)
         self.scene_types = check_scene_types(scene_types)
         self.rig_rotation_deg = float(rig_rotation_deg)
@@ -198,7 +210,8 @@ class SyntheticScenes(Sequence):
         """Frame ``index``'s drawn rig without rendering the frame (``None`` for the KITTI-like rig)."""
         if self.rig == "kitti":
             return None
-        return draw_rig(_streams(self.seed, self._index(index))[1], self.pixel_budget, self.rig_rotation_deg)
+        rng = _streams(self.seed, self._index(index))[1]
+        return draw_rig(rng, self.pixel_budget, self.rig_rotation_deg, self.rig_factors)
 
     def image_size_of(self, index: int) -> tuple[int, int]:
         """``(H, W)`` of frame ``index``'s image, without rendering it (random rigs draw only the rig)."""
@@ -218,6 +231,7 @@ class SyntheticScenes(Sequence):
             self.rig,
             self.pixel_budget,
             self.scene_types,
+            self.rig_factors,
         )
 
     def __getitem__(self, index):  # type: ignore[override]
@@ -230,5 +244,8 @@ class SyntheticScenes(Sequence):
             f"SyntheticScenes(num_frames={self.num_frames}, seed={self.seed}, "
             f"image_size={self.image_size}, scan={self.scan!r}, shadows={self.shadows}, "
             f"rig_rotation_deg={self.rig_rotation_deg}, camera_image={self.camera_image!r}, "
-            f"rig={self.rig!r}, pixel_budget={self.pixel_budget}, scene_types={list(self.scene_types)})"
+            f"rig={self.rig!r}, pixel_budget={self.pixel_budget}, scene_types={list(self.scene_types)}"
+            # only when not the default, so that the caches of the sets written before it keep their key
+            + ("" if self.rig_factors == RIG_FACTORS else f", rig_factors={list(self.rig_factors)}")
+            + ")"
         )

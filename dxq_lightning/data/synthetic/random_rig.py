@@ -18,6 +18,10 @@ rig per frame from ranges that cover the rigs of public driving datasets and of 
 The image size follows the camera's aspect at a fixed pixel budget
 (:func:`~dxq_lightning.data.sizing.network_image_size`),
 as the network sees a user's camera: the whole image, not a crop.
+
+``factors`` draws only some of the three (:data:`RIG_FACTORS`); the others keep the KITTI-like rig's
+values (its camera at the pixel budget, the HDL-64E, its mount at 1.73 m), so that the cost of each kind
+of variation can be measured alone (``experiments/rig_factors.py``) or a curriculum can widen one at a time.
 """
 
 from __future__ import annotations
@@ -29,12 +33,23 @@ import numpy as np
 
 from dxq_lightning.data.sizing import DEFAULT_PIXEL_BUDGET, network_image_size
 from dxq_lightning.data.synthetic.lidar_models import LIDAR_MODELS, LidarModel
-from dxq_lightning.data.synthetic.rig import AXES_CAM_FROM_LIDAR, round_to_calib_precision
+from dxq_lightning.data.synthetic.rig import (
+    AXES_CAM_FROM_LIDAR,
+    KITTI_HEIGHT,
+    KITTI_WIDTH,
+    kitti_extrinsic,
+    kitti_intrinsics,
+    round_to_calib_precision,
+)
+from dxq_lightning.data.synthetic.scene import LIDAR_HEIGHT
 
 ASPECTS = (4 / 3, 16 / 10, 16 / 9, 2.0, 2.5, 3.3, 3.75, 4.0)
 """Camera aspects (width / height) the random rigs draw from: 4:3 industrial and phone cameras,
 16:10 and 16:9 automotive cameras (1920 x 1200, 1600 x 900, 1920 x 1080), 2:1, and the wide crops of
 rectified stereo rigs (KITTI 3.3:1, KITTI-360 3.75:1) up to 4:1."""
+
+RIG_FACTORS = ("camera", "lidar", "mount")
+"""What a random rig draws: the camera (field of view, aspect, principal point), the LiDAR model, the mount."""
 
 FACINGS = ((0.0, 0.6), (90.0, 0.15), (-90.0, 0.15), (180.0, 0.10))
 """Camera yaw about the LiDAR's vertical axis (deg, left positive) and its probability."""
@@ -123,13 +138,42 @@ def draw_mount(rng: np.random.Generator, lidar_height: float, rotation_deg: floa
     return round_to_calib_precision(T), facing
 
 
+def check_rig_factors(factors) -> tuple[str, ...]:
+    """``factors`` as a tuple in :data:`RIG_FACTORS` order (empty: the KITTI-like rig at the pixel budget);
+    ``ValueError`` for an unknown name."""
+    if isinstance(factors, str):
+        raise ValueError(f"rig factors must be a list of names from {list(RIG_FACTORS)}, got {factors!r}")
+    chosen = tuple(str(f) for f in factors)
+    unknown = sorted(set(chosen) - set(RIG_FACTORS))
+    if unknown:
+        raise ValueError(f"rig factors must be a subset of {list(RIG_FACTORS)}, got {list(chosen)}")
+    return tuple(f for f in RIG_FACTORS if f in chosen)
+
+
 def draw_rig(
-    rng: np.random.Generator, pixel_budget: int = DEFAULT_PIXEL_BUDGET, rotation_deg: float = 3.0
+    rng: np.random.Generator,
+    pixel_budget: int = DEFAULT_PIXEL_BUDGET,
+    rotation_deg: float = 3.0,
+    factors=RIG_FACTORS,
 ) -> RigDraw:
-    """Draw a whole rig (camera, LiDAR, mount) from ``rng``; see the module docstring for the ranges."""
+    """Draw a whole rig (camera, LiDAR, mount) from ``rng``; see the module docstring for the ranges.
+
+    ``factors``: what to draw (:data:`RIG_FACTORS`); the others are the KITTI-like rig's. Every factor is
+    drawn first, so a frame's drawn factors are the same whichever of the others are replaced.
+    """
+    factors = check_rig_factors(factors)
     image_size, K = draw_intrinsics(rng, pixel_budget)
     names = sorted(LIDAR_MODELS)
     lidar = LIDAR_MODELS[names[int(rng.integers(0, len(names)))]]
     height = float(rng.uniform(1.2, 2.2))
     T, facing = draw_mount(rng, height, rotation_deg)
+    if factors != RIG_FACTORS:
+        nominal = np.random.default_rng(int(rng.integers(0, 2**31 - 1)))  # the KITTI-like rig's own variation
+        if "camera" not in factors:
+            image_size = network_image_size(KITTI_HEIGHT, KITTI_WIDTH, pixel_budget)
+            K = kitti_intrinsics(image_size, nominal)
+        if "lidar" not in factors:
+            lidar = LIDAR_MODELS["hdl64"]
+        if "mount" not in factors:
+            T, height, facing = kitti_extrinsic(nominal, rotation_deg), LIDAR_HEIGHT, "front"
     return RigDraw(image_size, K, T, lidar, height, facing)
