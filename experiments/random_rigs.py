@@ -88,19 +88,21 @@ def evaluate(ckpt: Path, scenes: SyntheticScenes, crop, batch_size: int, rounds:
     return start_err, final_err, view
 
 
+def group_row(name: str, idx: list[int], start: dict, final: dict, translation_only: bool = False) -> str:
+    """One markdown row from per-frame ``(E_t cm, E_r deg)`` at the start and after: the frames, the start's mean,
+    the result's mean and median of each, and the share of frames made worse than their start (on either error,
+    or on E_t alone with ``translation_only``)."""
+    s = np.array([start[i] for i in idx])
+    f = np.array([final[i] for i in idx])
+    worse = f[:, 0] > s[:, 0] if translation_only else (f[:, 0] > s[:, 0]) | (f[:, 1] > s[:, 1])
+    return (f"| {name} | {len(idx)} | {s[:, 0].mean():.2f} | {f[:, 0].mean():.2f} | {np.median(f[:, 0]):.2f} | "
+            f"{s[:, 1].mean():.2f} | {f[:, 1].mean():.2f} | {np.median(f[:, 1]):.2f} | {100 * np.mean(worse):.0f} % |")  # fmt: skip
+
+
 def table(title: str, groups: dict[str, list[int]], start: dict, final: dict) -> list[str]:
     lines = [f"\n{title}\n", "| group | frames | E_t start | E_t mean | E_t median | E_r start | E_r mean | "
              "E_r median | worse than start |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    for name in sorted(groups):
-        idx = groups[name]
-        s = np.array([start[i] for i in idx])
-        f = np.array([final[i] for i in idx])
-        worse = np.mean((f[:, 0] > s[:, 0]) | (f[:, 1] > s[:, 1]))
-        lines.append(
-            f"| {name} | {len(idx)} | {s[:, 0].mean():.2f} | {f[:, 0].mean():.2f} | {np.median(f[:, 0]):.2f} | "
-            f"{s[:, 1].mean():.2f} | {f[:, 1].mean():.2f} | {np.median(f[:, 1]):.2f} | {100 * worse:.0f} % |"
-        )
-    return lines
+    return lines + [group_row(name, groups[name], start, final) for name in sorted(groups)]
 
 
 def main() -> None:

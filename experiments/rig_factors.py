@@ -21,9 +21,8 @@ import time
 from datetime import date
 from pathlib import Path
 
-import numpy as np
 import torch
-from random_rigs import evaluate, held_out_scenes
+from random_rigs import evaluate, group_row, held_out_scenes
 
 from dxq_lightning.data.synthetic.random_rig import RIG_FACTORS
 
@@ -38,11 +37,7 @@ def factor_sets(names=RIG_FACTORS) -> list[tuple[str, ...]]:
 
 def summary_row(label: str, start: dict, final: dict) -> str:
     """One markdown row of the table from per-frame ``(E_t cm, E_r deg)`` at the start and after."""
-    idx = sorted(final)
-    s, f = np.array([start[i] for i in idx]), np.array([final[i] for i in idx])
-    worse = np.mean(f[:, 0] > s[:, 0])
-    return (f"| {label} | {len(idx)} | {s[:, 0].mean():.2f} | {f[:, 0].mean():.2f} | {np.median(f[:, 0]):.2f} | "
-            f"{s[:, 1].mean():.2f} | {f[:, 1].mean():.2f} | {np.median(f[:, 1]):.2f} | {100 * worse:.0f} % |")  # fmt: skip
+    return group_row(label, sorted(final), start, final, translation_only=True)
 
 
 def main() -> None:

@@ -223,8 +223,7 @@ def estimate_frames(
         out = run_batch(calibrator, [s for s, _ in pending])
         for b, (_, est) in enumerate(pending):
             est.T_pred = out.T_pred[b].detach().double().cpu().numpy()
-            first = out.rounds[0] if out.rounds else out.T_pred
-            est.T_first_pass = first[b].detach().double().cpu().numpy()
+            est.T_first_pass = out.rounds[0][b].detach().double().cpu().numpy()
             est.mean_sigma_px = float(out.mean_sigma_kept[b])
             est.rms_px = float(out.diagnostics["rms_px"][b])
             est.kept_points = int(out.kept_points[b])

@@ -248,7 +248,7 @@ def run_image_check(
     """
     if args.image_check_frames <= 0:
         return None
-    done = [e for e in estimates if e.T_pred is not None]
+    done = [e for e in estimates if e.T_first_pass is not None]
     if len(done) > args.image_check_frames:
         done = [done[i] for i in select(len(done), args.image_check_frames)]
     samples, T_own = [], []
@@ -256,7 +256,7 @@ def run_image_check(
         sample, _ = prepare_sample(source, est.index, start, image_size, args.min_points, args.max_points)
         if sample is not None:
             samples.append(sample)
-            T_own.append(est.T_pred if est.T_first_pass is None else est.T_first_pass)
+            T_own.append(est.T_first_pass)
     one_pass = calibrator.with_settings(refinement_rounds=1)
     with torch.no_grad():
         return image_swap_check(one_pass, samples, T_own, args.batch_size)
