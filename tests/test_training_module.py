@@ -332,3 +332,36 @@ def test_supervising_the_last_iterations_is_the_sequence_loss_without_its_earlie
     assert loss.item() == pytest.approx(expected.item(), rel=1e-5) and full.item() > 1.01 * expected.item()
     with pytest.raises(ValueError, match=r"model\.loss\.supervised_iterations must be >= 1"):
         LossConfig(supervised_iterations=0)
+
+
+def test_init_from_widens_the_gru_state_so_that_the_network_computes_the_same(tmp_path, batch):
+    """A checkpoint with a narrower GRU state initialises a wider network: the new channels start at
+    zero and stay there, so the flow and uncertainty are the narrow network's at every iteration; the
+    new parts get gradients (they can learn), and weights differing in more than the width are refused."""
+    torch.manual_seed(0)
+    source = DXQNetModule(network=SMALL)
+    ckpt = tmp_path / "source.ckpt"
+    torch.save({"state_dict": source.state_dict(), "hyper_parameters": dict(source.hparams)}, ckpt)
+    wide_config = NetworkConfig(size="small", iterations=2, size_config={"hidden_dim": 80})
+    wide = DXQNetModule(network=wide_config, init_from=str(ckpt))
+    wide.setup("fit")
+    assert wide.net.update_block.gru.candidate.bias.shape == (80,)
+    b = _prepared(source, batch)
+    source.net.double(), wide.net.double()
+    image, depth = b["image"].double(), b["targets"].depth.double()
+    with torch.no_grad():
+        old_flows, old_sigmas = source.net(image, depth, all_iterations=True)
+        new_flows, new_sigmas = wide.net(image, depth, all_iterations=True)
+    for old, new in zip((*old_flows, *old_sigmas), (*new_flows, *new_sigmas)):
+        torch.testing.assert_close(new, old, rtol=0, atol=1e-12)
+    # the zero rows that write the new state learn: their gradient is not zero
+    wide.net(image, depth)[0][-1].abs().mean().backward()
+    candidate = wide.net.update_block.gru.candidate.weight
+    assert torch.count_nonzero(candidate[64:]) == 0 and torch.count_nonzero(candidate.grad[64:]) > 0
+    assert torch.count_nonzero(wide.net.context_encoder.head.weight.grad[64:80]) > 0
+    # narrower than the weights, or wider with other changes: refused with the file's name
+    with pytest.raises(ValueError, match=r"source\.ckpt: network weights do not fit this model"):
+        load_network_weights(DXQNetModule(network=NetworkConfig(size="small", size_config={"hidden_dim": 48})), ckpt)
+    other = NetworkConfig(size="small", size_config={"hidden_dim": 80, "head_dim": 96})
+    with pytest.raises(ValueError, match=r"source\.ckpt: network weights do not fit this model"):
+        load_network_weights(DXQNetModule(network=other), ckpt)

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from dxq_lightning.model.checkpoint import read_network_state
+from dxq_lightning.model.widen import hidden_width, widen_hidden_state
 
 logger = logging.getLogger(__name__)
 
@@ -45,6 +46,8 @@ def restore_rng_states(states: dict[str, Any]) -> None:
         torch.cuda.set_rng_state_all(states["torch_cuda"])
 
 
+_CANDIDATE_BIAS = "update_block.gru.candidate.bias"
+
 #: Parts a network may grow after training that start at zero, so that weights without them still fit.
 ZERO_START_PARTS = ("update_block.global_motion.",)
 
@@ -63,7 +66,9 @@ def load_network_weights(module, checkpoint: str | Path) -> None:
     """Copy the network weights of a DXQ-Net checkpoint into ``module`` (no optimizer state).
 
     A network grown with a zero-start part (:data:`ZERO_START_PARTS`, e.g. ``network.global_motion``)
-    takes the weights of a checkpoint trained without it; the part keeps its zero start.
+    takes the weights of a checkpoint trained without it; the part keeps its zero start. A network
+    with a wider GRU state (``size_config.hidden_dim``) takes a narrower checkpoint's weights widened
+    so that it computes the same (:func:`~dxq_lightning.model.widen.widen_hidden_state`).
 
     Raises:
         ValueError: the file is missing, is not a DXQ-Net checkpoint, or its network has
@@ -75,6 +80,17 @@ def load_network_weights(module, checkpoint: str | Path) -> None:
         # a zero-initialised add-on the checkpoint predates: keep its fresh (zero) weights
         state = {**state, **{k: v for k, v in module.net.state_dict().items() if k.startswith(grown)}}
         logger.info("%s has no %s; it starts at zero, as in a fresh network", checkpoint, ", ".join(grown))
+    fresh = module.net.state_dict()
+    if _CANDIDATE_BIAS in state and _CANDIDATE_BIAS in fresh and hidden_width(state) < hidden_width(fresh):
+        narrow = hidden_width(state)
+        try:
+            state = widen_hidden_state(state, fresh)
+        except ValueError as err:
+            raise ValueError(f"{checkpoint}: network weights do not fit this model ({err})") from None
+        logger.info(
+            "%s: GRU state widened from %d to %d channels (the new ones start at zero)",
+            checkpoint, narrow, hidden_width(fresh),
+        )
     try:
         module.net.load_state_dict(state, strict=True)
     except RuntimeError as err:
