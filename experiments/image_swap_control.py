@@ -11,6 +11,9 @@ depth image. ``--rig-rotation-deg 3`` tests synthetic frames whose true extrinsi
 per axis: such a prior fails there, and real matching would not.
 
     python experiments/image_swap_control.py --ckpt runs/synthetic_cpu/.../best.ckpt [--kitti]
+        [--conditions own other grey]
+
+``--conditions own`` alone is the model's accuracy one frame at a time.
 
 Prints one markdown table per test set: mean errors (cm, degrees) and the mean absolute flow error
 per image axis at the LiDAR points that own a pixel (u horizontal, v vertical; px).
@@ -113,6 +116,10 @@ def initial_errors(samples: list[dict]) -> dict[str, float]:
     return {k: e[k].mean().item() for k in COLUMNS}
 
 
+CONDITIONS = ("own", "other", "grey")
+"""The images shown: the frame's own, another frame's (:func:`another_frame_shift`), a uniform grey one."""
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -137,6 +144,10 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=8)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument(
+        "--conditions", nargs="+", choices=CONDITIONS, default=list(CONDITIONS),
+        help="the images shown (default: all three; own alone is the model's single-frame accuracy)",
+    )
+    parser.add_argument(
         "--max-points", type=int, default=0,
         help="LiDAR points per frame (0, the default: all in view, as the training recipe and dxq calibrate)",
     )
@@ -160,7 +171,9 @@ def main() -> None:
         dataset = dm.dataset("test")
         samples = [dataset[i] for i in range(len(dataset))]
         n = len(samples)
-        conditions = {"own image": 0, "image of another frame": another_frame_shift(n), "uniform grey image": None}
+        shifts = {"own": ("own image", 0), "other": ("image of another frame", another_frame_shift(n)),
+                  "grey": ("uniform grey image", None)}  # fmt: skip
+        conditions = dict(shifts[c] for c in args.conditions)
         shown = sorted({tuple(s["image"].shape[-2:]) for s in samples})
         if len(shown) > 1:
             raise SystemExit(f"{name}: frames of several sizes {shown}; the swap needs one size per set")

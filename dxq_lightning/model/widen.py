@@ -31,7 +31,8 @@ def hidden_width(state: dict[str, torch.Tensor]) -> int:
 def _columns(old: torch.Tensor, fresh: torch.Tensor, old_hidden: int, new_hidden: int) -> torch.Tensor:
     """(O, old_hidden + I, k, k) -> (O, new_hidden + I, k, k): the old hidden columns, then ``fresh``'s
     columns for the new hidden channels, then the old input columns."""
-    return torch.cat((old[:, :old_hidden], fresh[: old.shape[0], old_hidden:new_hidden], old[:, old_hidden:]), dim=1)
+    new_columns = fresh[: old.shape[0], old_hidden:new_hidden].to(old)
+    return torch.cat((old[:, :old_hidden], new_columns, old[:, old_hidden:]), dim=1)
 
 
 def widen_hidden_state(state: dict[str, torch.Tensor], fresh: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -62,7 +63,7 @@ def widen_hidden_state(state: dict[str, torch.Tensor], fresh: dict[str, torch.Te
     # context encoder head: [hidden | context] rows -> [hidden | new hidden (zero) | context]
     for suffix in ("weight", "bias"):
         old = state[f"{_CONTEXT_HEAD}.{suffix}"]
-        zeros = torch.zeros((new_h - old_h, *old.shape[1:]), dtype=old.dtype)
+        zeros = old.new_zeros((new_h - old_h, *old.shape[1:]))
         out[f"{_CONTEXT_HEAD}.{suffix}"] = torch.cat((old[:old_h], zeros, old[old_h:]))
     # GRU: old rows keep their columns and read the new channels with fresh columns; new rows are
     # fresh for the gates and zero for the candidate (the new state stays at zero)
@@ -72,11 +73,11 @@ def widen_hidden_state(state: dict[str, torch.Tensor], fresh: dict[str, torch.Te
         old_rows = _columns(weight, fresh_weight, old_h, new_h)
         new_rows = fresh_weight[old_h:] if name != _CANDIDATE else torch.zeros_like(fresh_weight[old_h:])
         new_bias = fresh_bias[old_h:] if name != _CANDIDATE else torch.zeros_like(fresh_bias[old_h:])
-        out[f"{name}.weight"] = torch.cat((old_rows, new_rows.to(weight.dtype)))
-        out[f"{name}.bias"] = torch.cat((bias, new_bias.to(bias.dtype)))
+        out[f"{name}.weight"] = torch.cat((old_rows, new_rows.to(weight)))
+        out[f"{name}.bias"] = torch.cat((bias, new_bias.to(bias)))
     for name in _HEADS:
         weight, fresh_weight = state[f"{name}.weight"], fresh[f"{name}.weight"]
-        out[f"{name}.weight"] = torch.cat((weight, fresh_weight[:, old_h:new_h].to(weight.dtype)), dim=1)
+        out[f"{name}.weight"] = torch.cat((weight, fresh_weight[:, old_h:new_h].to(weight)), dim=1)
     for key, value in out.items():
         if value.shape != fresh[key].shape:
             raise ValueError(_differ(key, state, fresh))
