@@ -164,7 +164,7 @@ def test_the_recipe_is_contiguous_and_each_stage_starts_from_the_one_before():
     shipped = {s.name: s.weights for s in recipe.stages if s.weights.parent == Path("checkpoints")}
     assert shipped == {
         "pose_weight": Path("checkpoints/dxq_small_synthetic.ckpt"),
-        "bf16": Path("checkpoints/dxq_small_anyrig.ckpt"),
+        "wider_gru": Path("checkpoints/dxq_small_anyrig.ckpt"),
     }
     # no stage config carries its own run folder or loggers: the runner derives them
     for config in Path("configs/recipe").glob("stage*.yaml"):
@@ -232,8 +232,8 @@ def test_the_runner_prints_the_commands_it_would_run_and_resumes(tmp_path, capsy
     fits = [line for line in out.splitlines() if line.startswith("dxq fit")]
     assert "# stage 1 (a): skipped" in out and len(fits) == 1 and "stage3_residual" in fits[0]
     assert recipe_main(["--recipe", "configs/recipe/recipe.yaml", "--dry-run"]) == 0
-    out = capsys.readouterr().out  # the shipped files are stage 8's and 13's weights: nothing left to run
-    assert "# stage 13 (bf16): done" in out and not [line for line in out.splitlines() if line.startswith("dxq ")]
+    out = capsys.readouterr().out  # the shipped files are stage 8's and 14's weights: nothing left to run
+    assert "# stage 14 (wider_gru): done" in out and not [line for line in out.splitlines() if line.startswith("dxq ")]
     assert recipe_main(["--recipe", str(path), "--stage", "nope"]) == 2
     assert "no stage named 'nope'" in capsys.readouterr().err
 
@@ -262,9 +262,6 @@ STACKS = [
     ["configs/synthetic_cpu.yaml", *[f"configs/recipe/{name}.yaml" for name in (
         "stage4_resolution192", "stage7_resolution256", "stage8_pose_weight", "stage9_random_rigs", "stage13_bf16",
     )], "configs/tried/pose_weight160.yaml"],
-    ["configs/synthetic_cpu.yaml", *[f"configs/recipe/{name}.yaml" for name in (
-        "stage4_resolution192", "stage7_resolution256", "stage8_pose_weight", "stage9_random_rigs", "stage13_bf16",
-    )], "configs/tried/wider_gru.yaml"],
 ]  # fmt: skip
 
 

@@ -25,7 +25,8 @@ def test_every_committed_checkpoint_is_small_and_loads_safely(path):
     # what `--model.init_from` does with it: the weights fit the network its hyper-parameters describe
     # (flat files from before the settings were nested, and nested ones, both)
     hparams = nested_hparams(checkpoint["hyper_parameters"])
-    module = DXQNetModule.from_hparams(dict(network=dict(size=hparams["network"]["size"])))
+    network = {k: hparams["network"][k] for k in ("size", "size_config") if hparams["network"].get(k) is not None}
+    module = DXQNetModule.from_hparams(dict(network=network))
     load_network_weights(module, path)
     assert len(checkpoint["datamodule_hyper_parameters"]["image_size"]) == 2  # `dxq calibrate` reads it
 

@@ -80,6 +80,15 @@ stages:
       - configs/recipe/stage8_pose_weight.yaml
       - configs/recipe/stage9_random_rigs.yaml
       - configs/recipe/stage13_bf16.yaml
+    export_set: *anyrig
+  - name: wider_gru
+    configs:
+      - configs/recipe/stage4_resolution192.yaml
+      - configs/recipe/stage7_resolution256.yaml
+      - configs/recipe/stage8_pose_weight.yaml
+      - configs/recipe/stage9_random_rigs.yaml
+      - configs/recipe/stage13_bf16.yaml
+      - configs/recipe/stage14_wider_gru.yaml
     weights: checkpoints/dxq_small_anyrig.ckpt
     export_set: *anyrig
 extras:  # run only when named (--stage NAME): not part of the chain
