@@ -10,3 +10,7 @@
 #       --ckpt_path runs/recipe/kitti360_finetune_anyrig/weights.ckpt --model.pose_layer.prior_strength 1
 data:
   pixel_budget: 212992
+model:
+  network:
+    size_config:
+      hidden_dim: 128  # the random-rig model's GRU state (stage 14): its weights fit only this network
