@@ -15,17 +15,19 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["hidden_width", "widen_hidden_state"]
+__all__ = ["GRU_STATE_KEY", "hidden_width", "widen_hidden_state"]
 
 _GATES = ("update_block.gru.update_gate", "update_block.gru.reset_gate")
 _CANDIDATE = "update_block.gru.candidate"
 _HEADS = ("update_block.flow_head.conv1", "update_block.uncertainty_head.conv1", "update_block.mask_head.conv1")
 _CONTEXT_HEAD = "context_encoder.head"
+GRU_STATE_KEY = f"{_CANDIDATE}.bias"
+"""The parameter whose length is the GRU state width."""
 
 
 def hidden_width(state: dict[str, torch.Tensor]) -> int:
     """The GRU state width of a network ``state_dict``."""
-    return int(state[f"{_CANDIDATE}.bias"].shape[0])
+    return int(state[GRU_STATE_KEY].shape[0])
 
 
 def _columns(old: torch.Tensor, fresh: torch.Tensor, old_hidden: int, new_hidden: int) -> torch.Tensor:

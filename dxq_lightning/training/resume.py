@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from dxq_lightning.model.checkpoint import read_network_state
-from dxq_lightning.model.widen import hidden_width, widen_hidden_state
+from dxq_lightning.model.widen import GRU_STATE_KEY, hidden_width, widen_hidden_state
 
 logger = logging.getLogger(__name__)
 
@@ -45,8 +45,6 @@ def restore_rng_states(states: dict[str, Any]) -> None:
     if "torch_cuda" in states and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(states["torch_cuda"])
 
-
-_CANDIDATE_BIAS = "update_block.gru.candidate.bias"
 
 #: Parts a network may grow after training that start at zero, so that weights without them still fit.
 ZERO_START_PARTS = ("update_block.global_motion.",)
@@ -81,7 +79,7 @@ def load_network_weights(module, checkpoint: str | Path) -> None:
         state = {**state, **{k: v for k, v in module.net.state_dict().items() if k.startswith(grown)}}
         logger.info("%s has no %s; it starts at zero, as in a fresh network", checkpoint, ", ".join(grown))
     fresh = module.net.state_dict()
-    if _CANDIDATE_BIAS in state and _CANDIDATE_BIAS in fresh and hidden_width(state) < hidden_width(fresh):
+    if GRU_STATE_KEY in state and GRU_STATE_KEY in fresh and hidden_width(state) < hidden_width(fresh):
         narrow = hidden_width(state)
         try:
             state = widen_hidden_state(state, fresh)
