@@ -71,15 +71,14 @@ def widen_hidden_state(state: dict[str, torch.Tensor], fresh: dict[str, torch.Te
     # fresh for the gates and zero for the candidate (the new state stays at zero)
     for name in (*_GATES, _CANDIDATE):
         weight, bias = state[f"{name}.weight"], state[f"{name}.bias"]
-        fresh_weight, fresh_bias = fresh[f"{name}.weight"], fresh[f"{name}.bias"]
-        old_rows = _columns(weight, fresh_weight, old_h, new_h)
-        new_rows = fresh_weight[old_h:] if name != _CANDIDATE else torch.zeros_like(fresh_weight[old_h:])
-        new_bias = fresh_bias[old_h:] if name != _CANDIDATE else torch.zeros_like(fresh_bias[old_h:])
+        new_rows, new_bias = fresh[f"{name}.weight"][old_h:], fresh[f"{name}.bias"][old_h:]
+        if name == _CANDIDATE:
+            new_rows, new_bias = torch.zeros_like(new_rows), torch.zeros_like(new_bias)
+        old_rows = _columns(weight, fresh[f"{name}.weight"], old_h, new_h)
         out[f"{name}.weight"] = torch.cat((old_rows, new_rows.to(weight)))
         out[f"{name}.bias"] = torch.cat((bias, new_bias.to(bias)))
-    for name in _HEADS:
-        weight, fresh_weight = state[f"{name}.weight"], fresh[f"{name}.weight"]
-        out[f"{name}.weight"] = torch.cat((weight, fresh_weight[:, old_h:new_h].to(weight)), dim=1)
+    for name in _HEADS:  # the heads read the state alone: their columns are all hidden ones
+        out[f"{name}.weight"] = _columns(state[f"{name}.weight"], fresh[f"{name}.weight"], old_h, new_h)
     for key, value in out.items():
         if value.shape != fresh[key].shape:
             raise ValueError(_differ(key, state, fresh))

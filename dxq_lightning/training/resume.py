@@ -50,9 +50,9 @@ def restore_rng_states(states: dict[str, Any]) -> None:
 ZERO_START_PARTS = ("update_block.global_motion.",)
 
 
-def _grown_parts(net: torch.nn.Module, state: dict[str, torch.Tensor]) -> tuple[str, ...]:
-    """The :data:`ZERO_START_PARTS` ``net`` has and ``state`` lacks entirely."""
-    names = net.state_dict().keys()
+def _grown_parts(fresh: dict[str, torch.Tensor], state: dict[str, torch.Tensor]) -> tuple[str, ...]:
+    """The :data:`ZERO_START_PARTS` the network (its ``state_dict`` ``fresh``) has and ``state`` lacks entirely."""
+    names = fresh.keys()
     return tuple(
         part
         for part in ZERO_START_PARTS
@@ -73,12 +73,12 @@ def load_network_weights(module, checkpoint: str | Path) -> None:
             other shapes (a different ``size``/``size_config``).
     """
     state = read_network_state(checkpoint)
-    grown = _grown_parts(module.net, state)
+    fresh = module.net.state_dict()
+    grown = _grown_parts(fresh, state)
     if grown:
         # a zero-initialised add-on the checkpoint predates: keep its fresh (zero) weights
-        state = {**state, **{k: v for k, v in module.net.state_dict().items() if k.startswith(grown)}}
+        state = {**state, **{k: v for k, v in fresh.items() if k.startswith(grown)}}
         logger.info("%s has no %s; it starts at zero, as in a fresh network", checkpoint, ", ".join(grown))
-    fresh = module.net.state_dict()
     if GRU_STATE_KEY in state and GRU_STATE_KEY in fresh and hidden_width(state) < hidden_width(fresh):
         narrow = hidden_width(state)
         try:
