@@ -9,7 +9,12 @@ stopped. The summary (median, 90th percentile and worst of E_r and E_t, the star
 within 0.5 degree) is computed from the rows in the file.
 
     python experiments/direct_start_range.py --data-root DATA --csv OUT.csv [--datasets kitti_object kitti360
-        kitti_raw] [--starts 30] [--seed 11] [--frames 0] [--threads 1] [--summary-only]
+        kitti_raw] [--starts 30] [--seed 11] [--frames 0] [--threads 1] [--summary-only] [--replay OLD.csv]
+
+``--replay OLD.csv`` takes the starts of ``OLD.csv`` (a file of this benchmark written before the wider search
+of the arbiter's score existed, ``calibration/direct/wide_search.py``) and runs only that last step from each
+recorded result. The search before it is unchanged and deterministic, so the row is what a full run gives now,
+in a minute or two instead of five; such rows say ``replayed: 1``, and their time is the old run's plus the step's.
 
 ``--frames N`` uses N frames spread evenly over the data set (0: all). Errors are the paper's, in the
 LiDAR frame (x forward, y left, z up on KITTI): ``E_t`` in cm, ``E_r`` in degrees. Seeds 0 to 4 were used
@@ -27,6 +32,7 @@ from pathlib import Path
 from peer_table import DATASETS
 
 COLUMNS = ("E_t", "E_x", "E_y", "E_z", "E_r", "E_roll", "E_pitch", "E_yaw")
+CORRECTION = ("tx_m", "ty_m", "tz_m", "roll_deg", "pitch_deg", "yaw_deg")
 KEY = ("dataset", "seed", "start", "frames", "estimate")
 GOAL_DEG = 0.5
 NAMES = ("kitti_raw", "kitti360", "kitti_object")
@@ -44,6 +50,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--csv", type=Path, required=True, help="rows are appended; finished starts are skipped")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--summary-only", action="store_true", help="print the summary of --csv, run nothing")
+    p.add_argument("--replay", type=Path, help="a file written before the wider search: run only that step from its rows")
     args = p.parse_args(argv)
     if not args.summary_only and (not args.data_root or not Path(args.data_root).is_dir()):
         p.error(f"--data-root {args.data_root!r}: not a folder (or set DXQ_DATA_ROOT)")
@@ -51,6 +58,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--starts must be >= 1 and --frames >= 0")
     if args.csv.exists() and not args.csv.is_file():
         p.error(f"--csv {args.csv}: not a file")
+    if args.replay is not None and not args.replay.is_file():
+        p.error(f"--replay {args.replay}: not a file")
     return args
 
 
@@ -121,6 +130,7 @@ def run(args: argparse.Namespace) -> None:
     print(f"direct method over the start range: {args.starts} starts per data set, seed {args.seed}, "
           f"uniform +-10 cm / +-5 deg per axis, --estimate {args.estimate}, {args.threads} thread(s)\n")  # fmt: skip
     done = {row_key(r) for r in read_rows(args.csv)}
+    replayed = None if args.replay is None else {row_key(r): r for r in read_rows(args.replay)}
     for name in args.datasets:
         _, spec = DATASETS[name]
         source = build_source(SourceConfig(**dict(spec, root=str(Path(args.data_root) / spec["root"]))))
@@ -133,6 +143,11 @@ def run(args: argparse.Namespace) -> None:
             if row_key(key) in done:
                 continue
             starts = [T @ np.linalg.inv(dT) for T in truths.numpy()]
+            if replayed is not None:
+                old = replayed.get(row_key(key))
+                if old is not None:
+                    append_row(args.csv, replay_row(old, key, frames, starts, truths))
+                continue
             t0, c0 = time.perf_counter(), time.process_time()
             fit = refine_extrinsic(frames, starts, estimate=args.estimate)
             seconds, cpu_seconds = time.perf_counter() - t0, time.process_time() - c0
@@ -151,13 +166,43 @@ def run(args: argparse.Namespace) -> None:
             if fit.arbitration is not None:
                 for b, s, inside in zip(fit.branches, fit.arbitration.scores, fit.arbitration.in_range):
                     row |= {f"{b}_score": s, f"{b}_in_range": int(inside)}
-            row |= {f"correction_{a}": float(v) for a, v in
-                    zip(("tx_m", "ty_m", "tz_m", "roll_deg", "pitch_deg", "yaw_deg"), fit.parameters)}  # fmt: skip
+            row |= {f"correction_{a}": float(v) for a, v in zip(CORRECTION, fit.parameters)}
+            row |= {"wide_replaced": int(fit.wide_search is not None and fit.wide_search.replaced), "replayed": 0}
             append_row(args.csv, row)
             print(f"  {name} start {k}: E_r {row['start_E_r']:.2f} -> {row['E_r']:.2f} deg "
                   f"(roll {row['E_roll']:.2f}, pitch {row['E_pitch']:.2f}, yaw {row['E_yaw']:.2f}), "
                   f"E_t {row['start_E_t']:.1f} -> {row['E_t']:.1f} cm, {fit.branch}, {seconds:.0f} s "
                   f"({cpu_seconds:.0f} s CPU)", flush=True)  # fmt: skip
+
+
+def replay_row(old: dict, key: dict, frames: list, starts: list, truths) -> dict:
+    """``old``'s row with its result moved by the wider search of the arbiter's score (``--replay``)."""
+    import numpy as np
+    import torch
+
+    from dxq_lightning.calibration.direct import correction_matrix, prepare_view
+    from dxq_lightning.calibration.direct.arbiter import START_RANGE
+    from dxq_lightning.calibration.direct.wide_search import search_wider
+    from dxq_lightning.geometry import calibration_error
+
+    # the defaults of refine_extrinsic: its pyramid, histogram bins and bounds (+-0.3 m, +-10 deg)
+    bounds = np.array([[-0.3] * 3 + [-np.deg2rad(10.0)] * 3, [0.3] * 3 + [np.deg2rad(10.0)] * 3])
+    t0, c0 = time.perf_counter(), time.process_time()
+    views = [prepare_view(f, T, 2) for f, T in zip(frames, starts)]
+    p = np.array([float(old[f"correction_{a}"]) for a in CORRECTION])
+    p[3:] = np.deg2rad(p[3:])
+    p, wide = search_wider(views, p, 32, "nid", bounds, START_RANGE)
+    seconds, cpu_seconds = time.perf_counter() - t0, time.process_time() - c0
+    D = correction_matrix(p)
+    e = calibration_error(torch.as_tensor(np.stack([T @ D for T in starts])), truths)
+    row = dict(old) | key | {c: float(e[c].mean()) for c in COLUMNS}
+    row |= {"seconds": round(float(old["seconds"]) + seconds, 1),
+            "cpu_seconds": round(float(old["cpu_seconds"]) + cpu_seconds, 1)}  # fmt: skip
+    row |= {f"correction_{a}": float(v) for a, v in zip(CORRECTION, np.concatenate([p[:3], np.rad2deg(p[3:])]))}
+    row |= {"wide_replaced": int(wide.replaced), "replayed": 1}
+    print(f"  {key['dataset']} start {key['start']} (replayed): E_r {old['E_r']:.2f} -> {row['E_r']:.2f} deg, "
+          f"{'replaced' if wide.replaced else 'kept'}, {seconds:.0f} s", flush=True)
+    return row
 
 
 def print_summary(rows: list[dict], args: argparse.Namespace) -> None:
@@ -198,6 +243,9 @@ def summarise(results: list[dict]) -> list[str]:
         chosen = np.array([float(r[f"{r['branch']}_E_r"]) for r in results])
         lines.append(f"the arbiter chose the branch nearer the truth (E_r) on {np.mean(chosen <= best + 1e-9):.0%} "
                      f"of starts; the nearer branch alone: median {np.median(best):.2f}, worst {best.max():.2f} deg")  # fmt: skip
+    if all("wide_replaced" in r for r in results):
+        lines.append(f"the wider search of the arbiter's score replaced the result on "
+                     f"{np.mean(column('wide_replaced')):.0%} of starts ({int(column('replayed').sum())} rows replayed)")  # fmt: skip
     return lines
 
 

@@ -82,17 +82,17 @@ def test_a_branch_that_walked_beyond_the_range_is_set_aside_in_the_search(walls_
     wander = Stage(0, 4, 0.02, 1.0, False, grid=((4, 7.0, 1),), radius=0.01, **terms)
     fooled = Stage(0, 2, 0.01, 0.1, False, **terms)  # an arbiter whose score prefers the wrong pose
     upside_down = (wander, fooled)
-    real = refine._objective
+    real = refine.stage_objective
 
     def objective(views, stage, *args, **kwargs):
         made = real(views, stage, *args, **kwargs)
         return Negated(made) if any(stage is s for s in upside_down) else made
 
-    monkeypatch.setattr(refine, "_objective", objective)
+    monkeypatch.setattr(refine, "stage_objective", objective)
     schedule = (steady, Branch("wanderer", search=(wander,), finish=()))
-    failure = refine_views([walls_view], schedule=schedule, arbiter=fooled, start_range=None)
+    failure = refine_views([walls_view], schedule=schedule, arbiter=fooled, start_range=None, wide_search=False)
     assert failure.branch == "wanderer" and abs(abs(failure.parameters[4]) - 7.0) < 0.05  # the failure
-    result = refine_views([walls_view], schedule=schedule, arbiter=fooled)
+    result = refine_views([walls_view], schedule=schedule, arbiter=fooled, wide_search=False)
     assert result.branch == "steady" and np.abs(result.parameters[3:]).max() < 2.0
     assert result.arbitration.in_range == [True, False]
     assert result.arbitration.scores[1] < result.arbitration.scores[0]  # the score alone would pick it

@@ -19,6 +19,7 @@ from dxq_lightning.data.frame import Frame
 from dxq_lightning.data.synthetic import SyntheticScenes
 from dxq_lightning.geometry import calibration_error, inverse_transform, perturbation_from_parameters
 
+
 @pytest.fixture(scope="module")
 def scenes():
     source = SyntheticScenes(3, seed=5, image_size=(188, 621), scan="fov")
@@ -104,15 +105,15 @@ def test_bad_frames_give_one_line_errors(scenes, change, message):
 
 def test_powell_from_a_start_beyond_the_bound_searches_inside_it():
     # a grid cell can lie further beyond the bound than the stage's trust region reaches
-    from dxq_lightning.calibration.direct.refine import _powell
     from dxq_lightning.calibration.direct.schedule import Stage
+    from dxq_lightning.calibration.direct.search_pass import powell
 
     target = np.array([0.0, 0.04, 0.0, 0.0, np.deg2rad(1.0), 0.0])
     bounds = np.stack([-np.array([0.05] * 3 + [np.deg2rad(3.0)] * 3), np.array([0.05] * 3 + [np.deg2rad(3.0)] * 3)])
     stage = Stage(0, point_step=1, step_m=0.01, step_deg=0.25, translation=True, radius=2.0)
     start = np.array([0.0, 0.2, 0.0, 0.0, np.deg2rad(8.0), 0.0])  # 15 cm and 5 deg beyond the bound
     free = np.ones(6, dtype=bool)
-    found = _powell(lambda p: float(np.sum(((p - target) / 0.01) ** 2)), start, free, stage, bounds)
+    found = powell(lambda p: float(np.sum(((p - target) / 0.01) ** 2)), start, free, stage, bounds)
     assert np.all(found >= bounds[0] - 1e-12) and np.all(found <= bounds[1] + 1e-12)
     # from the clipped start (5 cm, 3 deg) within the trust region of 2 steps: y reaches the optimum,
     # the pitch the region's edge towards it (3 - 2 x 0.25 deg)

@@ -4,7 +4,8 @@
 joint histogram of LiDAR intensity and grey level over all frames, from ``histogram``, plus the
 depth-edge contrast of ``edges`` or the gradient orientation of ``gradients``) -> ``refine``
 (coarse-to-fine Powell search in two branches, their stages in ``schedule``; ``overlap`` keeps the
-points compared fixed; ``arbiter`` picks a branch's result) -> ``curvature``
+points compared fixed; ``arbiter`` picks a branch's result; ``wide_search`` searches the arbiter's score
+around it; ``search_pass`` holds a stage's objective and its Powell search) -> ``curvature``
 (per-axis confidence at the optimum). ``calibrate_round`` makes it a round of ``dxq calibrate``.
 """
 

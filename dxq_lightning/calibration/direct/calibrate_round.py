@@ -217,6 +217,8 @@ def branch_summary(result: DirectResult) -> dict[str, Any]:
             summary[name] |= {"arbiter_score": a.scores[k], "within_start_range": a.in_range[k]}
     if a is not None:
         summary["chosen_because"] = a.reason
+    if result.wide_search is not None:
+        summary["wide_search"] = result.wide_search.as_dict()
     return summary
 
 

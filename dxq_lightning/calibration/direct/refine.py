@@ -25,7 +25,9 @@ With the translation
 held several centimetres off, the rotation absorbs the offset (a wrong height looks like a roll where the
 near structure lies to one side) and ends in a minimum of its own. Each branch runs to its end, and the
 full-resolution sum of information and gradient orientation (:data:`ARBITER`) picks the better result
-among those that stayed within the start range (:mod:`~dxq_lightning.calibration.direct.arbiter`).
+among those that stayed within the start range (:mod:`~dxq_lightning.calibration.direct.arbiter`). That score
+has local minima a few degrees apart, and both branches can end in one: it is then searched itself, over a
++-4 degree grid of rotations around the chosen result (:mod:`~dxq_lightning.calibration.direct.wide_search`).
 
 Powell starts from the few best grid cells that are not neighbours (:data:`GRID_STARTS`). Poses degrees
 apart (grid cells, the ends of those starts, the branches) are compared on one fixed set of points, those
@@ -40,12 +42,11 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import minimize
 
 from dxq_lightning.calibration.direct.arbiter import START_RANGE, Arbitration, choose
 from dxq_lightning.calibration.direct.curvature import AxisConfidence, axis_confidence
-from dxq_lightning.calibration.direct.objective import JointObjective, correction_matrix
-from dxq_lightning.calibration.direct.overlap import box_corners, in_view_throughout
+from dxq_lightning.calibration.direct.objective import correction_matrix
+from dxq_lightning.calibration.direct.overlap import box_corners
 from dxq_lightning.calibration.direct.schedule import (  # noqa: F401 -- re-exported
     ARBITER,
     DEFAULT_SCHEDULE,
@@ -58,7 +59,9 @@ from dxq_lightning.calibration.direct.schedule import (  # noqa: F401 -- re-expo
     _grid_cells,
     _grid_starts,
 )
+from dxq_lightning.calibration.direct.search_pass import powell, stage_objective
 from dxq_lightning.calibration.direct.views import FrameView, prepare_view
+from dxq_lightning.calibration.direct.wide_search import WIDE_MIN_FRAMES, WideSearch, search_wider
 from dxq_lightning.data.frame import Frame
 
 logger = logging.getLogger(__name__)
@@ -85,6 +88,7 @@ class DirectResult:
         warnings: what the result cannot be trusted for (unobservable axes ...).
         branches: every branch's final correction ``(6,)`` (m, deg), by name.
         arbitration: the arbiter's scores, which results stayed within the start range, and why one won.
+        wide_search: the wider search of the arbiter's score around the chosen branch's result (None: not run).
     """
 
     T: np.ndarray
@@ -102,39 +106,11 @@ class DirectResult:
     branch: str = ""
     branches: dict[str, np.ndarray] = field(default_factory=dict)
     arbitration: Arbitration | None = None
+    wide_search: WideSearch | None = None
 
     def transforms(self, T_starts: Sequence[np.ndarray]) -> list[np.ndarray]:
         """Every frame's refined extrinsic ``T_start_i @ D``."""
         return [np.asarray(T) @ self.correction for T in T_starts]
-
-
-def _powell(
-    objective: JointObjective, p0: np.ndarray, free: np.ndarray, stage: Stage, bounds: np.ndarray
-) -> np.ndarray:
-    """Minimise over the ``free`` axes of ``p`` (m, rad) with per-axis steps; returns the full ``p``.
-
-    Returns the best point evaluated, not SciPy's ``res.x``: with bounds, SciPy's Powell can
-    end on a point worse than its start on a rough objective.
-    """
-    steps = np.array([stage.step_m] * 3 + [np.deg2rad(stage.step_deg)] * 3)[free]
-    # a grid cell may lie beyond the bound, further than the trust region reaches: its trust region would
-    # then be empty (SciPy refuses bounds whose upper end is below the lower); start at the nearest allowed point
-    p0 = np.clip(p0, bounds[0], bounds[1])
-    p = p0.copy()
-    best = [objective(p0), p0.copy()]
-
-    def f(x: np.ndarray) -> float:
-        p[free] = x * steps
-        value = objective(p)
-        if value < best[0]:
-            best[0], best[1] = value, p.copy()
-        return value
-
-    lo = np.maximum(bounds[0][free], p0[free] - stage.radius * steps) / steps
-    hi = np.minimum(bounds[1][free], p0[free] + stage.radius * steps) / steps
-    options = {"xtol": 0.05, "ftol": 1e-7, "maxfev": 600}
-    minimize(f, p0[free] / steps, method="Powell", bounds=list(zip(lo, hi)), options=options)
-    return best[1]
 
 
 def _moved_far(stage: Stage, free: np.ndarray, before: np.ndarray, after: np.ndarray) -> bool:
@@ -155,18 +131,6 @@ def viewing_axis(T_start: np.ndarray, min_cosine: float = 0.9) -> int | None:
     return axis if abs(optical[axis]) >= min_cosine else None
 
 
-def _objective(
-    views: Sequence[FrameView], stage: Stage, bins: int, measure: str, poses: np.ndarray | None = None
-) -> JointObjective:
-    """The stage's objective on the points in view under every one of ``poses (M, 6)`` (None: all)."""
-    keep = None if poses is None else [in_view_throughout(v, poses) for v in views]
-    return JointObjective(
-        views, stage.level, bins, measure=measure, point_step=stage.point_step,
-        info_weight=stage.info_weight, edge_weight=stage.edge_weight, edge_tau=stage.edge_tau,
-        gradient_weight=stage.gradient_weight, gradient_range_m=stage.gradient_range_m, keep=keep,
-    )  # fmt: skip
-
-
 def refine_views(
     views: Sequence[FrameView],
     estimate: str = "all",
@@ -179,12 +143,15 @@ def refine_views(
     progress: Callable[[int, int, str], None] | None = None,
     start_range: tuple[float, float] | None = START_RANGE,
     arbiter: Stage = ARBITER,
+    wide_search: bool = True,
 ) -> DirectResult:
     """:func:`refine_extrinsic` on frames already prepared with :func:`prepare_view`.
 
     ``start_range`` (m, deg per axis; None: no check): branch results that moved beyond it are set aside
     while another stays inside (:func:`~dxq_lightning.calibration.direct.arbiter.choose`); ``arbiter``
-    scores the branches' results.
+    scores the branches' results; ``wide_search`` then searches the arbiter's score over +-4 degrees around
+    the chosen one (:func:`~dxq_lightning.calibration.direct.wide_search.search_wider`, a minute or two), on
+    :data:`~dxq_lightning.calibration.direct.wide_search.WIDE_MIN_FRAMES` frames or more.
 
     ``progress(done, total, step)``, when given, is called when a stage of the search starts
     (``done`` unchanged, ``step`` says what runs) and when it ends (``done`` one more); a long run
@@ -199,7 +166,8 @@ def refine_views(
     held = viewing_axis(views[0].T_start) if hold_viewing_axis and estimate == "all" else None
     moves = np.array([estimate == "all" and i != held for i in range(3)] + [True] * 3)
     evaluations = [0]
-    done = [0, sum(len(b.search) + len(b.finish) for b in schedule) + 2]
+    wide_search = wide_search and len(views) >= WIDE_MIN_FRAMES  # on fewer its score misleads it
+    done = [0, sum(len(b.search) + len(b.finish) for b in schedule) + 2 + int(wide_search)]
 
     def tick(step: str, advance: int = 1) -> None:
         done[0] += advance
@@ -210,16 +178,16 @@ def refine_views(
         starts = [p]
         cells = _grid_cells(stage, free)
         if len(cells):  # poses degrees (or centimetres) apart: scored on the points in view under all
-            objective = _objective(views, stage, bins, measure, box_corners(p, np.abs(cells).max(0)))
+            objective = stage_objective(views, stage, bins, measure, box_corners(p, np.abs(cells).max(0)))
             starts = _grid_starts(objective, p, cells, GRID_STARTS)
             evaluations[0] += objective.evaluations
         # Powell moves a little at a time, so the set changes little from step to step: all points
-        objective = _objective(views, stage, bins, measure)
-        ends = [_powell(objective, q, free, stage, bounds) for q in starts]
+        objective = stage_objective(views, stage, bins, measure)
+        ends = [powell(objective, q, free, stage, bounds) for q in starts]
         evaluations[0] += objective.evaluations
         if len(ends) == 1:
             return ends[0]
-        judge = _objective(views, stage, bins, measure, np.stack(ends))
+        judge = stage_objective(views, stage, bins, measure, np.stack(ends))
         evaluations[0] += judge.evaluations
         return min(ends, key=judge)
 
@@ -241,7 +209,7 @@ def refine_views(
 
     # every branch runs to its end; the arbiter scores the complete results (a finish may move far)
     found = [run(branch.finish, run(branch.search, np.zeros(6))) for branch in schedule]
-    judge = _objective(views, arbiter, bins, measure, np.stack(found))
+    judge = stage_objective(views, arbiter, bins, measure, np.stack(found))
     names = [b.name for b in schedule]
     arbitration = choose(found, [judge(p) for p in found], names, start_range)
     best = arbitration.winner
@@ -250,7 +218,15 @@ def refine_views(
     tick(f"{schedule[best].name} branch chosen")
     p = found[best]
     evaluations = evaluations[0] + judge.evaluations
-    final = _objective(views, (schedule[best].search + schedule[best].finish)[-1], bins, measure)
+    wide = None
+    if wide_search:
+        tick("wider search of the arbiter's score, full-size image", advance=0)
+        p, wide = search_wider(views, p, bins, measure, bounds, start_range)
+        evaluations += wide.evaluations
+        logger.info("wider search: scores %s, %s", np.round(wide.scores, 5),
+                    "replaced the result" if wide.replaced else "kept the result")  # fmt: skip
+        tick("wider search of the arbiter's score")
+    final = stage_objective(views, (schedule[best].search + schedule[best].finish)[-1], bins, measure)
     tick("per-axis confidence", advance=0)
     confidence = axis_confidence(final, p, moves)
     tick("per-axis confidence")
@@ -281,6 +257,7 @@ def refine_views(
         branch=schedule[best].name,
         branches={n: np.concatenate([q[:3], np.rad2deg(q[3:])]) for n, q in zip(names, found)},
         arbitration=arbitration,
+        wide_search=wide,
     )
 
 
@@ -293,6 +270,7 @@ def refine_extrinsic(
     schedule: Sequence[Branch] = DEFAULT_SCHEDULE,
     hold_viewing_axis: bool = True,
     start_range: tuple[float, float] | None = START_RANGE,
+    wide_search: bool = True,
 ) -> DirectResult:
     """Refine a LiDAR-camera extrinsic by maximising the agreement of LiDAR intensity and grey level.
 
@@ -310,6 +288,8 @@ def refine_extrinsic(
             axis that points where the camera looks (it is barely observable; see the warning).
         start_range: ``(m, deg)`` per axis, the farthest the start may be off: a branch whose result moved
             beyond it is set aside while another stays inside (None: the score alone decides).
+        wide_search: search the arbiter's score over +-4 degrees of rotation around the chosen result
+            (:mod:`~dxq_lightning.calibration.direct.wide_search`; about a minute or two on 15-20 frames).
 
     Raises:
         DirectInputError: a frame has no points in view, a constant image or constant intensities.
@@ -320,5 +300,6 @@ def refine_extrinsic(
     levels = 1 + max(s.level for b in schedule for s in (*b.search, *b.finish, ARBITER))
     views = [prepare_view(f, T, levels) for f, T in zip(frames, starts)]
     return refine_views(
-        views, estimate, measure, bins, schedule, hold_viewing_axis=hold_viewing_axis, start_range=start_range
+        views, estimate, measure, bins, schedule, hold_viewing_axis=hold_viewing_axis, start_range=start_range,
+        wide_search=wide_search,
     )
