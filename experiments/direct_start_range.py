@@ -167,7 +167,9 @@ def run(args: argparse.Namespace) -> None:
                 for b, s, inside in zip(fit.branches, fit.arbitration.scores, fit.arbitration.in_range):
                     row |= {f"{b}_score": s, f"{b}_in_range": int(inside)}
             row |= {f"correction_{a}": float(v) for a, v in zip(CORRECTION, fit.parameters)}
-            row |= {"wide_replaced": int(fit.wide_search is not None and fit.wide_search.replaced), "replayed": 0}
+            wide = fit.wide_search
+            row |= {"wide_replaced": int(wide is not None and wide.replaced),
+                    "wide_moved_deg": 0.0 if wide is None else wide.moved_deg, "replayed": 0}  # fmt: skip
             append_row(args.csv, row)
             print(f"  {name} start {k}: E_r {row['start_E_r']:.2f} -> {row['E_r']:.2f} deg "
                   f"(roll {row['E_roll']:.2f}, pitch {row['E_pitch']:.2f}, yaw {row['E_yaw']:.2f}), "
@@ -199,9 +201,9 @@ def replay_row(old: dict, key: dict, frames: list, starts: list, truths) -> dict
     row |= {"seconds": round(float(old["seconds"]) + seconds, 1),
             "cpu_seconds": round(float(old["cpu_seconds"]) + cpu_seconds, 1)}  # fmt: skip
     row |= {f"correction_{a}": float(v) for a, v in zip(CORRECTION, np.concatenate([p[:3], np.rad2deg(p[3:])]))}
-    row |= {"wide_replaced": int(wide.replaced), "replayed": 1}
+    row |= {"wide_replaced": int(wide.replaced), "wide_moved_deg": wide.moved_deg, "replayed": 1}
     print(f"  {key['dataset']} start {key['start']} (replayed): E_r {old['E_r']:.2f} -> {row['E_r']:.2f} deg, "
-          f"{'replaced' if wide.replaced else 'kept'}, {seconds:.0f} s", flush=True)
+          f"moved {wide.moved_deg:.2f} deg, {seconds:.0f} s", flush=True)
     return row
 
 
@@ -243,9 +245,11 @@ def summarise(results: list[dict]) -> list[str]:
         chosen = np.array([float(r[f"{r['branch']}_E_r"]) for r in results])
         lines.append(f"the arbiter chose the branch nearer the truth (E_r) on {np.mean(chosen <= best + 1e-9):.0%} "
                      f"of starts; the nearer branch alone: median {np.median(best):.2f}, worst {best.max():.2f} deg")  # fmt: skip
-    if all("wide_replaced" in r for r in results):
-        lines.append(f"the wider search of the arbiter's score replaced the result on "
-                     f"{np.mean(column('wide_replaced')):.0%} of starts ({int(column('replayed').sum())} rows replayed)")  # fmt: skip
+    if all("wide_moved_deg" in r for r in results):
+        moved = column("wide_moved_deg")
+        lines.append(f"the wider search of the arbiter's score moved the rotation by more than 1 deg on "
+                     f"{np.mean(moved > 1.0):.0%} of starts, by 0.1-1 deg on {np.mean((moved > 0.1) & (moved <= 1.0)):.0%} "
+                     f"({int(column('replayed').sum())} of {len(results)} rows replayed)")  # fmt: skip
     return lines
 
 

@@ -2,7 +2,8 @@
 is computed from the file.
 
 The calibration itself is replaced by a stand-in that undoes half of the start's error (so every row's
-errors are known: half the start's), on two synthetic frames written in the KITTI object layout.
+errors are known: half the start's), on two synthetic frames written in the KITTI object layout; in a replay
+the wider search is replaced by one that returns the correction to the truth.
 """
 
 import sys
@@ -37,7 +38,7 @@ def halfway(calls):
         found = {"edges": np.zeros(6), "gradients": np.zeros(6)}
         choice = arbiter.choose(list(found.values()), [1.0, 2.0], list(found))
         return SimpleNamespace(transforms=lambda Ts: [np.asarray(T) @ half for T in Ts], branch="edges",
-                               branches=found, arbitration=choice, parameters=np.zeros(6))  # fmt: skip
+                               branches=found, arbitration=choice, parameters=np.zeros(6), wide_search=None)  # fmt: skip
 
     return refine
 
@@ -76,3 +77,49 @@ def test_a_file_of_other_columns_is_refused(benchmark, tmp_path):
     with pytest.raises(SystemExit, match="columns differ"):
         benchmark.append_row(out, {"dataset": "kitti_raw", "seed": 1})
     assert out.read_text() == "a,b\n1,2\n"
+
+
+def as_parameters(D: np.ndarray) -> np.ndarray:
+    """``(6,)`` m, rad: the inverse of ``correction_matrix`` (``R = Rz(yaw) Ry(pitch) Rx(roll)``)."""
+    R = D[:3, :3]
+    roll, pitch, yaw = np.arctan2(R[2, 1], R[2, 2]), -np.arcsin(R[2, 0]), np.arctan2(R[1, 0], R[0, 0])
+    return np.concatenate([D[:3, 3], [roll, pitch, yaw]])
+
+
+def test_a_replay_runs_the_wider_search_from_the_recorded_rows_only(benchmark, tmp_path, monkeypatch):
+    from dxq_lightning.calibration.direct import correction_matrix, wide_search
+
+    scenes = SyntheticScenes(2, seed=7, image_size=(64, 208), scan="fov")
+    write_kitti_object([scenes[i] for i in range(2)], tmp_path / "data" / "kitti_object")
+    calls, searched = [], []
+    monkeypatch.setattr("dxq_lightning.calibration.direct.refine_extrinsic", halfway(calls))
+    old, new = tmp_path / "old.csv", tmp_path / "new.csv"
+    common = ["--data-root", str(tmp_path / "data"), "--datasets", "kitti_object", "--seed", "31"]
+    benchmark.main([*common, "--starts", "2", "--csv", str(old)])
+    truth = scenes[0].T_cam_lidar
+    perturbations = benchmark_perturbations(2, 31)
+
+    def to_truth(views, p, *args):
+        searched.append(len(views))
+        start = truth @ np.linalg.inv(perturbations[len(searched) - 1])
+        q = as_parameters(np.linalg.inv(start) @ truth)
+        np.testing.assert_allclose(correction_matrix(q), np.linalg.inv(start) @ truth, atol=1e-9)
+        before = np.concatenate([p[:3], np.rad2deg(p[3:])])
+        return q, wide_search.WideSearch(before, np.zeros((0, 6)), [1.0], [], True,
+                                         np.concatenate([q[:3], np.rad2deg(q[3:])]))  # fmt: skip
+
+    monkeypatch.setattr(wide_search, "search_wider", to_truth)
+    benchmark.main([*common, "--starts", "3", "--csv", str(new), "--replay", str(old)])
+    assert calls == [2, 2] and searched == [2, 2]  # nothing ran in full; start 2 is not in the old file
+    rows = benchmark.read_rows(new)
+    assert [int(r["start"]) for r in rows] == [0, 1] and all(r["replayed"] == 1 for r in rows)
+    for r, o in zip(rows, benchmark.read_rows(old)):
+        assert r["E_r"] < 1e-6 and r["E_t"] < 1e-6  # the stand-in's correction reaches the truth
+        assert r["start_E_r"] == o["start_E_r"] and r["seconds"] >= o["seconds"] and r["wide_moved_deg"] > 0
+
+
+def benchmark_perturbations(count: int, seed: int) -> np.ndarray:
+    """The benchmark's starts: ``sample_perturbation`` over +-10 cm / +-5 deg from ``seed``."""
+    from dxq_lightning.geometry import sample_perturbation
+
+    return sample_perturbation(count, 0.10, 5.0, generator=torch.Generator().manual_seed(seed)).numpy()

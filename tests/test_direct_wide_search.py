@@ -49,6 +49,7 @@ def test_it_leaves_a_local_minimum_for_a_deeper_one_a_few_degrees_away(monkeypat
     np.testing.assert_array_equal(p[:3], [0.01, -0.02, 0.0])  # the translation is held
     assert found.replaced and found.scores[0] == pytest.approx(0.5) and min(found.scores) < 0.02
     np.testing.assert_allclose(found.before[3:], shallow)
+    assert found.moved_deg == pytest.approx(3.6, abs=0.1) and found.as_dict()["moved_deg"] == pytest.approx(found.moved_deg, abs=1e-4)
     assert found.as_dict()["replaced"] is True and len(found.as_dict()["ends"]) == len(found.ends)
 
 
@@ -68,7 +69,7 @@ def test_the_result_is_kept_when_nothing_scores_better(monkeypatch):
     with_score(monkeypatch, TwoBasins(at, at + 10.0, depth=5.0))  # one basin: the result's own
     p, found = search_wider([], correction(at), 32, "nid", BOUNDS, (0.10, 5.0))
     np.testing.assert_array_equal(p, correction(at))
-    assert not found.replaced and found.scores[0] == pytest.approx(0.0)
+    assert not found.replaced and found.scores[0] == pytest.approx(0.0) and found.moved_deg == 0.0
 
 
 def test_every_grid_cell_is_scored_unless_it_leaves_the_range(monkeypatch):

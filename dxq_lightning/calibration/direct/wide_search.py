@@ -56,7 +56,9 @@ class WideSearch:
             cell among them when it is one of the best.
         scores: the arbiter's score of ``before`` and of every end, on the points in view under all of them.
         in_range: whether each end stays within the start range.
-        replaced: whether an end replaced the result (it scored better and stayed within the range).
+        replaced: whether an end replaced the result (it scored better and stayed within the range; a
+            polish of the result's own cell counts).
+        after: ``(6,)`` the correction it returned (m, deg).
         evaluations: objective evaluations.
     """
 
@@ -65,12 +67,19 @@ class WideSearch:
     scores: list[float] = field(default_factory=list)
     in_range: list[bool] = field(default_factory=list)
     replaced: bool = False
+    after: np.ndarray | None = None
     evaluations: int = 0
+
+    @property
+    def moved_deg(self) -> float:
+        """How far the rotation moved, the largest of the three angles (degrees)."""
+        return 0.0 if self.after is None else float(np.abs(self.after[3:] - self.before[3:]).max())
 
     def as_dict(self) -> dict:
         """Plain-Python figures for ``extrinsic.yaml``."""
         return {
             "replaced": self.replaced,
+            "moved_deg": round(self.moved_deg, 4),
             "score_of_result": float(self.scores[0]) if self.scores else None,
             "ends": [
                 {"correction": [round(float(v), 6) for v in end], "score": float(s), "within_start_range": bool(r)}
@@ -117,6 +126,7 @@ def search_wider(
         replaced=bool(better),
         evaluations=objective.evaluations + search.evaluations + judge.evaluations,
     )
-    if not better:
-        return p, found
-    return ends[min(better, key=lambda k: scores[k + 1])], found
+    if better:
+        p = ends[min(better, key=lambda k: scores[k + 1])]
+    found.after = np.concatenate([p[:3], np.rad2deg(p[3:])])
+    return p, found
