@@ -334,6 +334,38 @@ def test_supervising_the_last_iterations_is_the_sequence_loss_without_its_earlie
         LossConfig(supervised_iterations=0)
 
 
+def test_init_from_widens_the_encoders_so_that_the_network_computes_the_same(tmp_path, batch):
+    """A checkpoint with narrower encoders initialises a network with wider ones (every stage of the RGB, depth
+    and context encoders): the old channels compute what they did, so the flow and uncertainty are the narrow
+    network's at every iteration (fp64); the zero columns that read the new channels get gradients, and a
+    narrower network or a different block structure is refused with the file's name."""
+    torch.manual_seed(0)
+    source = DXQNetModule(network=SMALL)
+    ckpt = tmp_path / "source.ckpt"
+    torch.save({"state_dict": source.state_dict(), "hyper_parameters": dict(source.hparams)}, ckpt)
+    wider = {"encoder_dims": [48, 48, 64, 96]}  # small is (32, 32, 48, 64): the same skips (identity, then 1x1)
+    wide = DXQNetModule(network=NetworkConfig(size="small", iterations=2, size_config=wider), init_from=str(ckpt))
+    wide.setup("fit")
+    assert wide.net.rgb_encoder.head.weight.shape[1] == 96 and wide.net.context_encoder.stem[0].weight.shape[0] == 48
+    b = _prepared(source, batch)
+    source.net.double(), wide.net.double()
+    image, depth = b["image"].double(), b["targets"].depth.double()
+    with torch.no_grad():
+        old_flows, old_sigmas = source.net(image, depth, all_iterations=True)
+        new_flows, new_sigmas = wide.net(image, depth, all_iterations=True)
+    for old, new in zip((*old_flows, *old_sigmas), (*new_flows, *new_sigmas)):
+        torch.testing.assert_close(new, old, rtol=0, atol=1e-10)
+    wide.net(image, depth)[0][-1].abs().mean().backward()
+    for encoder in (wide.net.rgb_encoder, wide.net.depth_encoder, wide.net.context_encoder):
+        head = encoder.head.weight
+        assert torch.count_nonzero(head[:, 64:]) == 0 and torch.count_nonzero(head.grad[:, 64:]) > 0
+    with pytest.raises(ValueError, match=r"source\.ckpt: network weights do not fit this model"):
+        load_network_weights(DXQNetModule(network=NetworkConfig(size="small", size_config={"encoder_dims": [32, 32, 40, 56]})), ckpt)
+    other = NetworkConfig(size="small", size_config={"encoder_dims": [32, 48, 48, 64]})  # block 0 gains a 1x1 skip
+    with pytest.raises(ValueError, match=r"source\.ckpt: network weights do not fit this model"):
+        load_network_weights(DXQNetModule(network=other), ckpt)
+
+
 def test_init_from_widens_the_gru_state_so_that_the_network_computes_the_same(tmp_path, batch):
     """A checkpoint with a narrower GRU state initialises a wider network: the new channels start at
     zero and stay there, so the flow and uncertainty are the narrow network's at every iteration; the

@@ -16,6 +16,7 @@ import torch
 
 from dxq_lightning.model.checkpoint import read_network_state
 from dxq_lightning.model.widen import GRU_STATE_KEY, hidden_width, widen_hidden_state
+from dxq_lightning.model.widen_encoders import ENCODERS, encoder_dims_of, widen_encoders
 
 logger = logging.getLogger(__name__)
 
@@ -60,13 +61,23 @@ def _grown_parts(fresh: dict[str, torch.Tensor], state: dict[str, torch.Tensor])
     )
 
 
+def _encoders_narrower(state: dict, fresh: dict) -> bool:
+    """Whether the checkpoint's encoders are narrower than the network's on some stage (and nowhere wider)."""
+    key = f"{ENCODERS[0]}.stem.0.weight"
+    if key not in state or key not in fresh or set(state) != set(fresh):
+        return False
+    old, new = encoder_dims_of(state), encoder_dims_of(fresh)
+    return old != new and all(a <= b for a, b in zip(old, new))
+
+
 def load_network_weights(module, checkpoint: str | Path) -> None:
     """Copy the network weights of a DXQ-Net checkpoint into ``module`` (no optimizer state).
 
     A network grown with a zero-start part (:data:`ZERO_START_PARTS`, e.g. ``network.global_motion``)
     takes the weights of a checkpoint trained without it; the part keeps its zero start. A network
     with a wider GRU state (``size_config.hidden_dim``) takes a narrower checkpoint's weights widened
-    so that it computes the same (:func:`~dxq_lightning.model.widen.widen_hidden_state`).
+    so that it computes the same (:func:`~dxq_lightning.model.widen.widen_hidden_state`), and one with wider
+    encoders (``size_config.encoder_dims``) likewise (:func:`~dxq_lightning.model.widen_encoders.widen_encoders`).
 
     Raises:
         ValueError: the file is missing, is not a DXQ-Net checkpoint, or its network has
@@ -89,6 +100,16 @@ def load_network_weights(module, checkpoint: str | Path) -> None:
             "%s: GRU state widened from %d to %d channels (the new ones start at zero)",
             checkpoint, narrow, hidden_width(fresh),
         )
+    if _encoders_narrower(state, fresh):
+        before = encoder_dims_of(state)
+        try:
+            state = widen_encoders(state, fresh)
+        except ValueError as err:
+            raise ValueError(f"{checkpoint}: network weights do not fit this model ({err})") from None
+        logger.info(
+            "%s: encoders widened from %s to %s (the old channels compute what they did)",
+            checkpoint, before, encoder_dims_of(fresh),
+        )  # fmt: skip
     try:
         module.net.load_state_dict(state, strict=True)
     except RuntimeError as err:
