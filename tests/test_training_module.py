@@ -334,6 +334,20 @@ def test_supervising_the_last_iterations_is_the_sequence_loss_without_its_earlie
         LossConfig(supervised_iterations=0)
 
 
+def _assert_same_flows(source, wide, batch, atol: float):
+    """Both networks in fp64 on the batch: the flow and uncertainty of every iteration agree within ``atol``.
+    Returns the fp64 ``(image, depth)``."""
+    b = _prepared(source, batch)
+    source.net.double(), wide.net.double()
+    image, depth = b["image"].double(), b["targets"].depth.double()
+    with torch.no_grad():
+        old_flows, old_sigmas = source.net(image, depth, all_iterations=True)
+        new_flows, new_sigmas = wide.net(image, depth, all_iterations=True)
+    for old, new in zip((*old_flows, *old_sigmas), (*new_flows, *new_sigmas)):
+        torch.testing.assert_close(new, old, rtol=0, atol=atol)
+    return image, depth
+
+
 def test_init_from_widens_the_encoders_so_that_the_network_computes_the_same(tmp_path, batch):
     """A checkpoint with narrower encoders initialises a network with wider ones (every stage of the RGB, depth
     and context encoders): the old channels compute what they did, so the flow and uncertainty are the narrow
@@ -347,14 +361,7 @@ def test_init_from_widens_the_encoders_so_that_the_network_computes_the_same(tmp
     wide = DXQNetModule(network=NetworkConfig(size="small", iterations=2, size_config=wider), init_from=str(ckpt))
     wide.setup("fit")
     assert wide.net.rgb_encoder.head.weight.shape[1] == 96 and wide.net.context_encoder.stem[0].weight.shape[0] == 48
-    b = _prepared(source, batch)
-    source.net.double(), wide.net.double()
-    image, depth = b["image"].double(), b["targets"].depth.double()
-    with torch.no_grad():
-        old_flows, old_sigmas = source.net(image, depth, all_iterations=True)
-        new_flows, new_sigmas = wide.net(image, depth, all_iterations=True)
-    for old, new in zip((*old_flows, *old_sigmas), (*new_flows, *new_sigmas)):
-        torch.testing.assert_close(new, old, rtol=0, atol=1e-10)
+    image, depth = _assert_same_flows(source, wide, batch, atol=1e-10)
     wide.net(image, depth)[0][-1].abs().mean().backward()
     for encoder in (wide.net.rgb_encoder, wide.net.depth_encoder, wide.net.context_encoder):
         head = encoder.head.weight
@@ -378,14 +385,7 @@ def test_init_from_widens_the_gru_state_so_that_the_network_computes_the_same(tm
     wide = DXQNetModule(network=wide_config, init_from=str(ckpt))
     wide.setup("fit")
     assert wide.net.update_block.gru.candidate.bias.shape == (80,)
-    b = _prepared(source, batch)
-    source.net.double(), wide.net.double()
-    image, depth = b["image"].double(), b["targets"].depth.double()
-    with torch.no_grad():
-        old_flows, old_sigmas = source.net(image, depth, all_iterations=True)
-        new_flows, new_sigmas = wide.net(image, depth, all_iterations=True)
-    for old, new in zip((*old_flows, *old_sigmas), (*new_flows, *new_sigmas)):
-        torch.testing.assert_close(new, old, rtol=0, atol=1e-12)
+    image, depth = _assert_same_flows(source, wide, batch, atol=1e-12)
     # the zero rows that write the new state learn: their gradient is not zero
     wide.net(image, depth)[0][-1].abs().mean().backward()
     candidate = wide.net.update_block.gru.candidate.weight

@@ -61,6 +61,16 @@ def _grown_parts(fresh: dict[str, torch.Tensor], state: dict[str, torch.Tensor])
     )
 
 
+def _widen(checkpoint, widen, state: dict, fresh: dict, what: str) -> dict:
+    """``widen(state, fresh)``, its refusal naming ``checkpoint``; logs ``what`` was done."""
+    try:
+        state = widen(state, fresh)
+    except ValueError as err:
+        raise ValueError(f"{checkpoint}: network weights do not fit this model ({err})") from None
+    logger.info("%s: %s", checkpoint, what)
+    return state
+
+
 def _encoders_narrower(state: dict, fresh: dict) -> bool:
     """Whether the checkpoint's encoders are narrower than the network's on some stage (and nowhere wider)."""
     key = f"{ENCODERS[0]}.stem.0.weight"
@@ -91,25 +101,11 @@ def load_network_weights(module, checkpoint: str | Path) -> None:
         state = {**state, **{k: v for k, v in fresh.items() if k.startswith(grown)}}
         logger.info("%s has no %s; it starts at zero, as in a fresh network", checkpoint, ", ".join(grown))
     if GRU_STATE_KEY in state and GRU_STATE_KEY in fresh and hidden_width(state) < hidden_width(fresh):
-        narrow = hidden_width(state)
-        try:
-            state = widen_hidden_state(state, fresh)
-        except ValueError as err:
-            raise ValueError(f"{checkpoint}: network weights do not fit this model ({err})") from None
-        logger.info(
-            "%s: GRU state widened from %d to %d channels (the new ones start at zero)",
-            checkpoint, narrow, hidden_width(fresh),
-        )
+        what = f"GRU state widened from {hidden_width(state)} to {hidden_width(fresh)} channels (the new ones start at zero)"
+        state = _widen(checkpoint, widen_hidden_state, state, fresh, what)
     if _encoders_narrower(state, fresh):
-        before = encoder_dims_of(state)
-        try:
-            state = widen_encoders(state, fresh)
-        except ValueError as err:
-            raise ValueError(f"{checkpoint}: network weights do not fit this model ({err})") from None
-        logger.info(
-            "%s: encoders widened from %s to %s (the old channels compute what they did)",
-            checkpoint, before, encoder_dims_of(fresh),
-        )  # fmt: skip
+        what = f"encoders widened from {encoder_dims_of(state)} to {encoder_dims_of(fresh)} (the old channels compute the same)"
+        state = _widen(checkpoint, widen_encoders, state, fresh, what)
     try:
         module.net.load_state_dict(state, strict=True)
     except RuntimeError as err:
