@@ -101,10 +101,10 @@ def load_network_weights(module, checkpoint: str | Path) -> None:
         state = {**state, **{k: v for k, v in fresh.items() if k.startswith(grown)}}
         logger.info("%s has no %s; it starts at zero, as in a fresh network", checkpoint, ", ".join(grown))
     if GRU_STATE_KEY in state and GRU_STATE_KEY in fresh and hidden_width(state) < hidden_width(fresh):
-        what = f"GRU state widened from {hidden_width(state)} to {hidden_width(fresh)} channels (the new ones start at zero)"
+        what = f"GRU state widened from {hidden_width(state)} to {hidden_width(fresh)} channels (new ones start at zero)"
         state = _widen(checkpoint, widen_hidden_state, state, fresh, what)
     if _encoders_narrower(state, fresh):
-        what = f"encoders widened from {encoder_dims_of(state)} to {encoder_dims_of(fresh)} (the old channels compute the same)"
+        what = f"encoders widened from {encoder_dims_of(state)} to {encoder_dims_of(fresh)} (old channels unchanged)"
         state = _widen(checkpoint, widen_encoders, state, fresh, what)
     try:
         module.net.load_state_dict(state, strict=True)
