@@ -124,7 +124,7 @@ def run(args: argparse.Namespace) -> None:
 
     from dxq_lightning.calibration.direct import correction_matrix, refine_extrinsic
     from dxq_lightning.data.sources import SourceConfig, build_source
-    from dxq_lightning.geometry import calibration_error, sample_perturbation
+    from dxq_lightning.geometry import sample_perturbation
 
     torch.set_num_threads(args.threads)
     print(f"direct method over the start range: {args.starts} starts per data set, seed {args.seed}, "
@@ -152,16 +152,12 @@ def run(args: argparse.Namespace) -> None:
             fit = refine_extrinsic(frames, starts, estimate=args.estimate)
             seconds, cpu_seconds = time.perf_counter() - t0, time.process_time() - c0
 
-            def error(transforms: list) -> dict:
-                e = calibration_error(torch.as_tensor(np.stack(transforms)), truths)
-                return {c: float(e[c].mean()) for c in COLUMNS}
-
-            before, after = error(starts), error(fit.transforms(starts))
+            before, after = mean_errors(starts, truths), mean_errors(fit.transforms(starts), truths)
             row = {**key, "start_E_t": before["E_t"], "start_E_r": before["E_r"], **after,
                    "branch": fit.branch, "seconds": round(seconds, 1), "cpu_seconds": round(cpu_seconds, 1)}  # fmt: skip
             for b, q in fit.branches.items():
                 D = correction_matrix(np.concatenate([q[:3], np.deg2rad(q[3:])]))
-                e = error([T @ D for T in starts])
+                e = mean_errors([T @ D for T in starts], truths)
                 row |= {f"{b}_E_r": e["E_r"], f"{b}_E_t": e["E_t"]}
             if fit.arbitration is not None:
                 for b, s, inside in zip(fit.branches, fit.arbitration.scores, fit.arbitration.in_range):
@@ -177,30 +173,37 @@ def run(args: argparse.Namespace) -> None:
                   f"({cpu_seconds:.0f} s CPU)", flush=True)  # fmt: skip
 
 
-def replay_row(old: dict, key: dict, frames: list, starts: list, truths) -> dict:
-    """``old``'s row with its result moved by the wider search of the arbiter's score (``--replay``)."""
+def mean_errors(transforms: list, truths) -> dict:
+    """The paper's errors of ``transforms`` (each ``(4, 4)``) against ``truths (N, 4, 4)``, averaged over the frames."""
     import numpy as np
     import torch
 
-    from dxq_lightning.calibration.direct import correction_matrix, prepare_view
-    from dxq_lightning.calibration.direct.arbiter import START_RANGE
-    from dxq_lightning.calibration.direct.wide_search import search_wider
     from dxq_lightning.geometry import calibration_error
 
-    # the defaults of refine_extrinsic: its pyramid, histogram bins and bounds (+-0.3 m, +-10 deg)
-    bounds = np.array([[-0.3] * 3 + [-np.deg2rad(10.0)] * 3, [0.3] * 3 + [np.deg2rad(10.0)] * 3])
+    e = calibration_error(torch.as_tensor(np.stack(transforms)), truths)
+    return {c: float(e[c].mean()) for c in COLUMNS}
+
+
+def replay_row(old: dict, key: dict, frames: list, starts: list, truths) -> dict:
+    """``old``'s row with its result moved by the wider search of the arbiter's score (``--replay``)."""
+    import numpy as np
+
+    from dxq_lightning.calibration.direct import correction_matrix, prepare_view
+    from dxq_lightning.calibration.direct.arbiter import START_RANGE
+    from dxq_lightning.calibration.direct.refine import pyramid_levels, search_bounds
+    from dxq_lightning.calibration.direct.wide_search import search_wider
+
     t0, c0 = time.perf_counter(), time.process_time()
-    views = [prepare_view(f, T, 2) for f, T in zip(frames, starts)]
+    views = [prepare_view(f, T, pyramid_levels()) for f, T in zip(frames, starts)]  # as refine_extrinsic
     p = np.array([float(old[f"correction_{a}"]) for a in CORRECTION])
     p[3:] = np.deg2rad(p[3:])
-    p, wide = search_wider(views, p, 32, "nid", bounds, START_RANGE)
+    p, wide = search_wider(views, p, 32, "nid", search_bounds(), START_RANGE)
     seconds, cpu_seconds = time.perf_counter() - t0, time.process_time() - c0
     D = correction_matrix(p)
-    e = calibration_error(torch.as_tensor(np.stack([T @ D for T in starts])), truths)
-    row = dict(old) | key | {c: float(e[c].mean()) for c in COLUMNS}
+    row = dict(old) | key | mean_errors([T @ D for T in starts], truths)
     row |= {"seconds": round(float(old["seconds"]) + seconds, 1),
             "cpu_seconds": round(float(old["cpu_seconds"]) + cpu_seconds, 1)}  # fmt: skip
-    row |= {f"correction_{a}": float(v) for a, v in zip(CORRECTION, np.concatenate([p[:3], np.rad2deg(p[3:])]))}
+    row |= {f"correction_{a}": float(v) for a, v in zip(CORRECTION, wide.after)}
     row |= {"wide_replaced": int(wide.replaced), "wide_moved_deg": wide.moved_deg, "replayed": 1}
     print(f"  {key['dataset']} start {key['start']} (replayed): E_r {old['E_r']:.2f} -> {row['E_r']:.2f} deg, "
           f"moved {wide.moved_deg:.2f} deg, {seconds:.0f} s", flush=True)

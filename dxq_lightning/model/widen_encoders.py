@@ -39,8 +39,6 @@ def _widened(old: torch.Tensor, fresh: torch.Tensor) -> torch.Tensor:
         old: ``(O, I, ...)`` a weight, or ``(O,)`` a bias / norm parameter / running statistic.
         fresh: the same kind of tensor, ``O' >= O`` and ``I' >= I``.
     """
-    if old.dim() == 0:
-        return old.clone()
     out = fresh.detach().clone().to(old)
     rows = old.shape[0]
     if old.dim() == 1:
@@ -65,6 +63,10 @@ def widen_encoders(state: dict[str, torch.Tensor], fresh: dict[str, torch.Tensor
     if set(state) != set(fresh):
         missing = sorted(set(state) ^ set(fresh))[:2]
         raise ValueError(f"the weights and the network have different parameters ({', '.join(missing)} ...)")
+    widened = {key.split(".", 1)[0] for key in state if state[key].shape != fresh[key].shape}
+    for encoder in sorted(widened & set(ENCODERS)):
+        if _uses_group_norm(state, encoder):
+            raise ValueError(f"{encoder} uses a group norm, which mixes channels: it cannot be widened exactly")
     out = dict(state)
     for key, value in state.items():
         new = fresh[key]
@@ -81,11 +83,6 @@ def widen_encoders(state: dict[str, torch.Tensor], fresh: dict[str, torch.Tensor
         if key.endswith(".stem.0.weight") and value.shape[1] != new.shape[1]:
             raise ValueError(_differ(key, value, new) + ": an encoder's input differs")
         out[key] = _widened(value, new)
-    for encoder in ENCODERS:
-        if any(k.startswith(f"{encoder}.") for k in state) and _uses_group_norm(state, encoder) and any(
-            out[k].shape != state[k].shape for k in state if k.startswith(f"{encoder}.")
-        ):
-            raise ValueError(f"{encoder} uses a group norm, which mixes channels: it cannot be widened exactly")
     return out
 
 

@@ -113,6 +113,22 @@ class DirectResult:
         return [np.asarray(T) @ self.correction for T in T_starts]
 
 
+MAX_TRANSLATION_M = 0.3
+MAX_ROTATION_DEG = 10.0
+"""The search's bounds per axis around the start (:func:`search_bounds`)."""
+
+
+def search_bounds(max_translation_m: float = MAX_TRANSLATION_M, max_rotation_deg: float = MAX_ROTATION_DEG) -> np.ndarray:
+    """``(2, 6)`` lower and upper bounds of a correction ``p`` (m, rad)."""
+    limit = np.array([max_translation_m] * 3 + [np.deg2rad(max_rotation_deg)] * 3)
+    return np.stack([-limit, limit])
+
+
+def pyramid_levels(schedule: Sequence[Branch] = DEFAULT_SCHEDULE) -> int:
+    """How many image pyramid levels :func:`prepare_view` must build for ``schedule`` (and the arbiter)."""
+    return 1 + max(s.level for b in schedule for s in (*b.search, *b.finish, ARBITER))
+
+
 def _moved_far(stage: Stage, free: np.ndarray, before: np.ndarray, after: np.ndarray) -> bool:
     """Whether a pass of ``stage`` ended far from where it began: beyond one grid step on a gridded axis
     (the grid did not cover where it went), else beyond half the trust region on a free axis."""
@@ -137,8 +153,8 @@ def refine_views(
     measure: str = "nid",
     bins: int = 32,
     schedule: Sequence[Branch] = DEFAULT_SCHEDULE,
-    max_rotation_deg: float = 10.0,
-    max_translation_m: float = 0.3,
+    max_rotation_deg: float = MAX_ROTATION_DEG,
+    max_translation_m: float = MAX_TRANSLATION_M,
     hold_viewing_axis: bool = True,
     progress: Callable[[int, int, str], None] | None = None,
     start_range: tuple[float, float] | None = START_RANGE,
@@ -161,8 +177,7 @@ def refine_views(
         raise ValueError(f"estimate {estimate!r}: must be one of {ESTIMATES}")
     if not views:
         raise ValueError("refine_extrinsic: no frames")
-    limit = np.array([max_translation_m] * 3 + [np.deg2rad(max_rotation_deg)] * 3)
-    bounds = np.stack([-limit, limit])
+    bounds = search_bounds(max_translation_m, max_rotation_deg)
     held = viewing_axis(views[0].T_start) if hold_viewing_axis and estimate == "all" else None
     moves = np.array([estimate == "all" and i != held for i in range(3)] + [True] * 3)
     evaluations = [0]
@@ -297,7 +312,7 @@ def refine_extrinsic(
     starts = [np.asarray(T_start, dtype=np.float64)] * len(frames) if np.ndim(T_start) == 2 else list(T_start)
     if len(starts) != len(frames):
         raise ValueError(f"T_start: {len(starts)} extrinsics for {len(frames)} frames")
-    levels = 1 + max(s.level for b in schedule for s in (*b.search, *b.finish, ARBITER))
+    levels = pyramid_levels(schedule)
     views = [prepare_view(f, T, levels) for f, T in zip(frames, starts)]
     return refine_views(
         views, estimate, measure, bins, schedule, hold_viewing_axis=hold_viewing_axis, start_range=start_range,
