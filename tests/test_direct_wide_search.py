@@ -46,11 +46,23 @@ def test_it_leaves_a_local_minimum_for_a_deeper_one_a_few_degrees_away(monkeypat
     with_score(monkeypatch, TwoBasins(deep, shallow))
     p, found = search_wider([], correction(shallow), 32, "nid", BOUNDS, (0.10, 5.0))
     np.testing.assert_allclose(np.rad2deg(p[3:]), deep, atol=0.1)
-    np.testing.assert_array_equal(p[:3], [0.01, -0.02, 0.0])  # the translation is held
+    # the translation was fitted with a rotation 3.6 degrees off: it goes back to the start's
+    np.testing.assert_array_equal(p[:3], [0.0, 0.0, 0.0])
+    assert found.translation_reset and found.as_dict()["translation_back_to_start"] is True
     assert found.replaced and found.scores[0] == pytest.approx(0.5) and min(found.scores) < 0.02
     np.testing.assert_allclose(found.before[3:], shallow)
     assert found.moved_deg == pytest.approx(3.6, abs=0.1) and found.as_dict()["moved_deg"] == pytest.approx(found.moved_deg, abs=1e-4)
     assert found.as_dict()["replaced"] is True and len(found.as_dict()["ends"]) == len(found.ends)
+
+
+def test_a_move_within_a_degree_keeps_the_branch_translation(monkeypatch):
+    shallow, deep = np.array([0.5, -0.3, 1.0]), np.array([0.5, -0.3, 0.2])  # 0.8 degree apart in yaw
+    with_score(monkeypatch, TwoBasins(deep, shallow, depth=0.2))
+    p, found = search_wider([], correction(shallow), 32, "nid", BOUNDS, (0.10, 5.0))
+    assert found.replaced and found.moved_deg == pytest.approx(0.8, abs=0.1)
+    np.testing.assert_allclose(np.rad2deg(p[3:]), deep, atol=0.1)
+    np.testing.assert_array_equal(p[:3], [0.01, -0.02, 0.0])  # held: the branch's rotation was near
+    assert not found.translation_reset
 
 
 def test_a_deeper_minimum_beyond_the_start_range_does_not_win(monkeypatch):

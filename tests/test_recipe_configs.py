@@ -266,6 +266,10 @@ STACKS = [
         "stage4_resolution192", "stage7_resolution256", "stage8_pose_weight", "stage9_random_rigs", "stage13_bf16",
         "stage14_wider_gru",
     )], "configs/tried/longer_wider.yaml"],
+    ["configs/synthetic_cpu.yaml", *[f"configs/recipe/{name}.yaml" for name in (
+        "stage4_resolution192", "stage7_resolution256", "stage8_pose_weight", "stage9_random_rigs", "stage13_bf16",
+        "stage14_wider_gru",
+    )], "configs/tried/wider_encoders.yaml"],
 ]  # fmt: skip
 
 

@@ -255,6 +255,11 @@ def refine_views(
         )
     if arbitration.warning:
         confidence.warnings.insert(0, arbitration.warning)
+    if wide is not None and wide.translation_reset:
+        confidence.warnings.append(
+            f"the wider search moved the rotation {wide.moved_deg:.1f} deg from the {schedule[best].name} branch's "
+            "result, so the translation fitted with that rotation was set back to the start's"
+        )
     D = correction_matrix(p)
     return DirectResult(
         T=views[0].T_start @ D,

@@ -10,6 +10,12 @@ silhouette) was further off still. Here the arbiter's score itself is searched o
 corner of that box; Powell (finer steps, every point) runs from the best cells that are not neighbours, the
 result's own among them when it is one of the best, and an end replaces the result only when it scores better
 on the points in view under all the poses compared and stays within the start range.
+
+The translation is the chosen branch's, fitted jointly with that branch's rotation. When the search moves the
+rotation by more than :data:`REFIT_TRANSLATION_DEG`, that translation was fitted to a wrong rotation (it absorbs
+part of the rotation's error: on a KITTI-360 start the depth-edges branch ended 3.5 degrees off with its
+translation 9 cm the wrong way, and the search then found the rotation to 0.44 degree), so it goes back to the
+start's, which the gradients branch holds anyway.
 """
 
 from __future__ import annotations
@@ -39,6 +45,8 @@ WIDE_MIN_FRAMES = 8
 """The search runs on this many frames or more. On fewer the score's minima are not where the truth is: on four
 of the KITTI raw sample frames (0, 6, 13, 19) a roll 3 degrees off scores better than the truth on every one of
 them, and the search moves there from the truth; on 8 and on all 20 it stays at the truth."""
+REFIT_TRANSLATION_DEG = 1.0
+"""A move of the rotation beyond this (the largest angle, degrees) sets the translation back to the start's."""
 WIDE_GRID = Stage(0, point_step=2, step_m=0.01, step_deg=0.5, translation=False, grid_deg=1.0, grid_steps=4,
                   **_TERMS)  # fmt: skip
 """The grid: the arbiter's terms at full size on every second point, rotations ``{-4 .. 4}^3`` degrees (729)."""
@@ -58,6 +66,8 @@ class WideSearch:
         in_range: whether each end stays within the start range.
         replaced: whether an end replaced the result (it scored better and stayed within the range; a
             polish of the result's own cell counts).
+        translation_reset: whether the rotation moved beyond :data:`REFIT_TRANSLATION_DEG`, so that the
+            translation went back to the start's.
         after: ``(6,)`` the correction it returned (m, deg).
         evaluations: objective evaluations.
     """
@@ -67,6 +77,7 @@ class WideSearch:
     scores: list[float] = field(default_factory=list)
     in_range: list[bool] = field(default_factory=list)
     replaced: bool = False
+    translation_reset: bool = False
     after: np.ndarray | None = None
     evaluations: int = 0
 
@@ -80,6 +91,7 @@ class WideSearch:
         return {
             "replaced": self.replaced,
             "moved_deg": round(self.moved_deg, 4),
+            "translation_back_to_start": self.translation_reset,
             "score_of_result": float(self.scores[0]) if self.scores else None,
             "ends": [
                 {"correction": [round(float(v), 6) for v in end], "score": float(s), "within_start_range": bool(r)}
@@ -101,13 +113,15 @@ def search_wider(
     """Search the arbiter's score over rotations around the result ``p (6,)`` (m, rad); returns the new ``p``.
 
     Grid cells whose correction leaves ``start_range`` (m, deg; None: no limit) are not scored, and an end
-    beyond it cannot win. Ties go to ``p``.
+    beyond it cannot win. Ties go to ``p``. The translation stays ``p``'s unless the rotation moves by more
+    than :data:`REFIT_TRANSLATION_DEG`; then it is the start's (zero).
     """
     free = np.array([False] * 3 + [True] * 3)
     cells = _grid_cells(grid, free)
     if start_range is not None:
         cells = cells[[within_start_range(p + c, start_range) for c in cells]]
     before = np.concatenate([p[:3], np.rad2deg(p[3:])])
+    before_rad = p[3:].copy()
     if len(cells) < 2:  # only the result itself is within the range: nothing to compare
         return p, WideSearch(before, np.zeros((0, 6)))
     objective = stage_objective(views, grid, bins, measure, box_corners(p, np.abs(cells).max(0)))
@@ -128,5 +142,8 @@ def search_wider(
     )
     if better:
         p = ends[min(better, key=lambda k: scores[k + 1])]
+    if found.replaced and np.rad2deg(np.abs(p[3:] - before_rad)).max() > REFIT_TRANSLATION_DEG and p[:3].any():
+        p = np.concatenate([np.zeros(3), p[3:]])  # fitted jointly with a rotation that was wrong
+        found.translation_reset = True
     found.after = np.concatenate([p[:3], np.rad2deg(p[3:])])
     return p, found

@@ -1,0 +1,27 @@
+# A trial beyond stage 14: the RGB, depth and context encoders widened from (32, 32, 48, 64) to
+# (32, 32, 64, 96) channels (stem, stages 1-3; model.network.size_config encoder_dims), then 512 steps on
+# stage 14's scenes, in bfloat16, peak lr 1e-4 again, from stage 14's weights (checkpoints/dxq_small_anyrig.ckpt),
+# stacked like stage 14 (2026-12-25, at one thread beside a direct-method benchmark):
+#
+#   dxq fit --config configs/synthetic_cpu.yaml --config configs/recipe/stage4_resolution192.yaml \
+#       --config configs/recipe/stage7_resolution256.yaml --config configs/recipe/stage8_pose_weight.yaml \
+#       --config configs/recipe/stage9_random_rigs.yaml --config configs/recipe/stage13_bf16.yaml \
+#       --config configs/recipe/stage14_wider_gru.yaml --config configs/tried/wider_encoders.yaml \
+#       --model.init_from checkpoints/dxq_small_anyrig.ckpt --trainer.default_root_dir runs/tried/wider_encoders
+#
+# The narrower weights load widened so that the network computes the same at the first step (every new
+# channel is read by nothing old; dxq_lightning/model/widen_encoders.py), so the run starts from stage 14.
+#
+# Why: the network underfits the randomized rigs (no gap between seen and unseen scenes), widening the GRU
+# state (stage 14) helped a little, and more steps at stage 14's width traded one rig for another (the trial
+# configs/tried/longer_wider.yaml, 640 steps). The encoders see every camera and LiDAR the rigs draw; at
+# (32, 32, 48, 64) they are narrower than RAFT-small's (32, 32, 64, 96) at 1/4 and 1/8 resolution, where the
+# correlation and the context are read. These are RAFT-small's widths; the layers at 1/2 resolution, the
+# costly ones, stay as they were.
+trainer:
+  max_steps: 512
+model:
+  network:
+    size_config:  # replaces stage 14's whole: its GRU width is repeated
+      hidden_dim: 128
+      encoder_dims: [32, 32, 64, 96]
