@@ -287,11 +287,15 @@ def base_argv(checkpoint, data, out, *extra):
 
 
 # -- precision --------------------------------------------------------------------------------
-def test_bf16_runs_the_network_in_bfloat16_and_keeps_the_projection_exact(checkpoint, tmp_path, monkeypatch):
+def test_bf16_runs_the_network_in_bfloat16_and_keeps_the_projection_exact(checkpoint, tmp_path, monkeypatch, capsys):
     """``--precision bf16-mixed``: the network's layers compute in bfloat16 (and in float32 without it), and
     the estimate moves, but only a little (an untrained network: a check of the plumbing, not of accuracy;
-    the accuracy on real frames is in BENCHMARKS.md)."""
+    the accuracy on real frames is in BENCHMARKS.md). Where bfloat16 is emulated (made so here) a warning
+    says so; float32 has none."""
+    from dxq_lightning import precision as precision_module
     from dxq_lightning.model import DXQNet
+
+    monkeypatch.setattr(precision_module, "bfloat16_is_slow", lambda device_type: device_type == "cpu")
 
     rig = write_rig(tmp_path / "rig", n=2)
     dtypes = []
@@ -308,7 +312,10 @@ def test_bf16_runs_the_network_in_bfloat16_and_keeps_the_projection_exact(checkp
         out = tmp_path / precision
         argv = base_argv(checkpoint, rig, out, "--precision", precision, "--batch-size", "2", "--overlays", "0",
                          *NO_CHECKS)  # fmt: skip
+        capsys.readouterr()
         assert calibrate_main(argv) == 0
+        warned = "--precision bf16-mixed: this CPU has no bfloat16 instructions" in capsys.readouterr().err
+        assert warned == (precision == "bf16-mixed")
         rows[precision] = read_rows(out / "frames.csv")
         assert set(dtypes) == {torch.float32 if precision == "32-true" else torch.bfloat16}
     for full, mixed in zip(rows["32-true"], rows["bf16-mixed"]):

@@ -91,16 +91,22 @@ def test_last_checkpoint_holds_the_final_step_between_its_triggers(tmp_path, cap
     assert torch.load(last, map_location="cpu", weights_only=True)["global_step"] == 3
 
 
-def test_test_under_bf16_mixed_precision_runs_and_keeps_the_geometry_exact(tiny_trained_run, tmp_path, capsys):
+def test_test_under_bf16_mixed_precision_runs_and_keeps_the_geometry_exact(tiny_trained_run, tmp_path, capsys, monkeypatch):
     """``--trainer.precision bf16-mixed``: the network runs in bfloat16, the rendering and the pose
     layer do not, so the initial errors (ground truth and perturbations only) match float32's to
-    the printed digit and the calibrated ones are finite."""
+    the printed digit and the calibrated ones are finite. On a CPU where bfloat16 is emulated (made
+    so here, whatever this machine is) the run says so at its start; float32 does not."""
+    from dxq_lightning import precision as precision_module
+
+    monkeypatch.setattr(precision_module, "bfloat16_is_slow", lambda device_type: device_type == "cpu")
     cfg, ckpt = tiny_trained_run
     rows = {}
     for precision in ("32-true", "bf16-mixed"):
         root = tmp_path / precision
         argv = ["test", "--config", str(cfg), "--ckpt_path", str(ckpt), "--trainer.precision", precision]
         code, out, err = _run(argv + ["--trainer.default_root_dir", str(root)], capsys)
+        warned = "warning: --trainer.precision bf16-mixed: this CPU has no bfloat16 instructions" in err
+        assert warned == (precision == "bf16-mixed")
         assert code == 0, err
         assert "| calibrated | Mean |" in out
         rows[precision] = list(csv.DictReader(next(root.rglob("test_frames.csv")).open()))

@@ -1,7 +1,7 @@
 # A trial beyond stage 14: the RGB, depth and context encoders widened from (32, 32, 48, 64) to
-# (32, 32, 64, 96) channels (stem, stages 1-3; model.network.size_config encoder_dims), then 512 steps on
-# stage 14's scenes, in bfloat16, peak lr 1e-4 again, from stage 14's weights (checkpoints/dxq_small_anyrig.ckpt),
-# stacked like stage 14 (2026-12-25, at one thread beside a direct-method benchmark):
+# (32, 32, 64, 96) channels (stem, stages 1-3; model.network.size_config encoder_dims), then 256 steps on
+# stage 14's scenes, in float32, peak lr 1e-4 again, from stage 14's weights (checkpoints/dxq_small_anyrig.ckpt),
+# stacked like stage 14 (2026-12-25, two threads):
 #
 #   dxq fit --config configs/synthetic_cpu.yaml --config configs/recipe/stage4_resolution192.yaml \
 #       --config configs/recipe/stage7_resolution256.yaml --config configs/recipe/stage8_pose_weight.yaml \
@@ -19,7 +19,8 @@
 # correlation and the context are read. These are RAFT-small's widths; the layers at 1/2 resolution, the
 # costly ones, stay as they were.
 trainer:
-  max_steps: 512
+  max_steps: 256
+  precision: 32-true  # stage 13's bf16-mixed is emulated on a CPU without AVX512-BF16 or AMX: 20x slower there
 model:
   network:
     size_config:  # replaces stage 14's whole: its GRU width is repeated

@@ -47,6 +47,7 @@ from dxq_lightning.data.errors import DataError
 from dxq_lightning.data.layout import layout_source_config
 from dxq_lightning.data.sources import DEFAULT_CAMERA, build_source
 from dxq_lightning.geometry import inverse_transform, perturbation_from_parameters
+from dxq_lightning.precision import slow_bfloat16_message
 
 logger = logging.getLogger(__name__)
 
@@ -174,6 +175,9 @@ def calibrate(
     output = OutputFolder(args.out, args.overwrite, inputs)
     try:
         device = _device(args.device)
+        slow = slow_bfloat16_message("--precision bf16-mixed", device.type) if args.precision == "bf16-mixed" else None
+        if slow:
+            (warn or logger.warning)(slow)
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=args.precision == "bf16-mixed"):
             summary, rows = _calibrate_into(output.staging, args, device, warn or logger.warning)
         summary.paths = output.publish(summary.paths)

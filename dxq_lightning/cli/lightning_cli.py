@@ -122,6 +122,21 @@ def _lightning_cli_class():
             except (ValueError, DataError) as err:
                 self.parser.error(str(err))
             self.drop_lr_monitor_without_logger()
+            self.warn_of_slow_bfloat16()
+
+        def warn_of_slow_bfloat16(self) -> None:
+            """bf16-mixed on a CPU without bfloat16 kernels is many times slower than float32: say so at the start."""
+            from lightning.pytorch.utilities import rank_zero_warn
+
+            from dxq_lightning.precision import slow_bfloat16_message
+
+            trainer = getattr(self, "trainer", None)
+            precision = str(getattr(trainer, "precision", ""))
+            if trainer is None or "bf16" not in precision:
+                return
+            message = slow_bfloat16_message(f"--trainer.precision {precision}", trainer.strategy.root_device.type)
+            if message:
+                rank_zero_warn(message)
 
         def drop_lr_monitor_without_logger(self) -> None:
             """``--trainer.logger false`` is a valid choice: a run without a logger has no learning-rate
