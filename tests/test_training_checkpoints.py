@@ -61,3 +61,39 @@ def test_export_checkpoint_command(tiny_trained_run, tmp_path, capsys):
     assert len(err) == 1 and "missing.ckpt" in err[0]
     assert main(["export-checkpoint", str(ckpt), str(target), "--set", "no_such=1"]) == 2
     assert "no hyper-parameters named" in capsys.readouterr().err
+
+
+def test_a_float16_release_is_half_the_file_and_tests_like_the_float32_one(tiny_trained_run, tmp_path, capsys):
+    """``weights_dtype="float16"``: every floating-point weight rounded to half precision (half the bytes), read
+    back as float32 by every consumer, so ``dxq test`` gives the float32 release's errors to within the rounding."""
+    cfg, ckpt = tiny_trained_run
+    full, half = tmp_path / "full.ckpt", tmp_path / "half.ckpt"
+    export_release_checkpoint(ckpt, full)
+    export_release_checkpoint(ckpt, half, weights_dtype="float16")
+    stored = torch.load(half, map_location="cpu", weights_only=True)["state_dict"]
+    trained = torch.load(full, map_location="cpu", weights_only=True)["state_dict"]
+    weights = [k for k, v in trained.items() if v.is_floating_point()]
+    assert all(stored[k].dtype == torch.float16 for k in weights)
+    assert all(torch.equal(stored[k], trained[k]) for k in trained if k not in weights)  # counters as they were
+    assert sum(stored[k].nbytes for k in weights) * 2 == sum(trained[k].nbytes for k in weights)
+    from dxq_lightning.model.checkpoint import read_checkpoint
+
+    read = read_checkpoint(half)["state_dict"]
+    for k in weights:  # float32 again, within float16's rounding of the trained value
+        assert read[k].dtype == torch.float32
+        torch.testing.assert_close(read[k], trained[k], rtol=2**-11, atol=2**-24)
+    rows_full = _test_rows(cfg, full, tmp_path / "a", capsys)
+    rows_half = _test_rows(cfg, half, tmp_path / "b", capsys)
+    for a, b in zip(rows_full, rows_half, strict=True):
+        assert abs(float(a["calibrated_E_r"]) - float(b["calibrated_E_r"])) < 0.01  # degrees
+        assert abs(float(a["calibrated_E_t"]) - float(b["calibrated_E_t"])) < 0.1  # centimetres
+    with pytest.raises(ValueError, match="weights dtype 'int8'"):
+        export_release_checkpoint(ckpt, tmp_path / "x.ckpt", weights_dtype="int8")
+    # a weight float16 cannot hold is refused, with its name, rather than stored as inf
+    huge = torch.load(full, map_location="cpu", weights_only=True)
+    name = weights[0]
+    huge["state_dict"][name] = huge["state_dict"][name].clone().fill_(1e5)
+    torch.save(huge, tmp_path / "huge.ckpt")
+    with pytest.raises(ValueError, match=rf"huge\.ckpt: {name} holds a value beyond torch.float16's range"):
+        export_release_checkpoint(tmp_path / "huge.ckpt", tmp_path / "y.ckpt", weights_dtype="float16")
+    assert not (tmp_path / "y.ckpt").exists()

@@ -27,6 +27,10 @@ def build_parser() -> ToolParser:
         help="set an (inference) hyper-parameter in the copy, e.g. --set inference.gate_per_axis=true or "
         "--set pose_layer.prior_strength=1 (YAML value; the flat names of earlier releases also work)",
     )  # fmt: skip
+    p.add_argument(
+        "--weights-dtype", choices=("float32", "float16"), default="float32",
+        help="store the weights as trained (float32) or rounded to float16: half the file, read back as float32",
+    )  # fmt: skip
     return p
 
 
@@ -48,7 +52,7 @@ def export_main(argv: Sequence[str] | None = None) -> int:
         if target.exists() and not target.is_file():
             raise ValueError(f"{target}: the target is a folder or a device, not a file")
         with sigterm_as_interrupt():
-            released = export_release_checkpoint(source, target, updates)
+            released = export_release_checkpoint(source, target, updates, args.get("weights_dtype") or "float32")
     except (ValueError, OSError) as err:
         message = f"{err.filename}: {err.strerror}" if isinstance(err, OSError) and err.filename else str(err)
         sys.stderr.write(f"dxq export-checkpoint: error: {message}; {target} left as it was\n")

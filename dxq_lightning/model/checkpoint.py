@@ -30,7 +30,7 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
             DXQ-Net checkpoint (no ``state_dict`` with ``net.*`` weights), or holds more than a
             resume or an inference restores (:func:`check_checkpoint_content`, a ``DataError``).
 
-    The ``hyper_parameters`` come back in the nested layout (``network``, ``pose_layer``,
+    Weights stored in float16 or bfloat16 come back in float32. The ``hyper_parameters`` come back in the nested layout (``network``, ``pose_layer``,
     ``inference``, ``loss``, ``optim`` ...), whichever layout the file holds
     (:func:`~dxq_lightning.model.config.nested_hparams`).
     """
@@ -61,6 +61,10 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
             f"{path}: not a DXQ-Net checkpoint (no 'state_dict' with '{NETWORK_PREFIX}*' weights)"
         )
     check_checkpoint_content(checkpoint, path)
+    # a release may store its weights in float16 (half the file): every consumer computes in float32
+    checkpoint["state_dict"] = {
+        k: v.float() if v.dtype in (torch.float16, torch.bfloat16) else v for k, v in state.items()
+    }
     if checkpoint.get("hyper_parameters"):  # the nested layout, also for an earlier flat checkpoint
         checkpoint["hyper_parameters"] = nested_hparams(checkpoint["hyper_parameters"])
     check_architecture(checkpoint, path)

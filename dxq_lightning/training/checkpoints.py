@@ -47,8 +47,16 @@ RELEASE_DATA_KEYS = ("image_size", "pixel_budget", "max_points", "max_translatio
 """The training data settings a release records (``dxq calibrate`` runs the model at ``image_size``)."""
 
 
+WEIGHT_DTYPES = {"float32": torch.float32, "float16": torch.float16}
+"""How a release may store its floating-point weights; :func:`~dxq_lightning.model.checkpoint.read_checkpoint`
+turns float16 back into float32, so every consumer computes in float32."""
+
+
 def export_release_checkpoint(
-    source: str | Path, target: str | Path, hparam_updates: dict[str, Any] | None = None
+    source: str | Path,
+    target: str | Path,
+    hparam_updates: dict[str, Any] | None = None,
+    weights_dtype: str = "float32",
 ) -> dict[str, Any]:
     """Write the inference part of a training checkpoint: weights and hyper-parameters only.
 
@@ -70,6 +78,10 @@ def export_release_checkpoint(
             names of earlier checkpoints, ``{"pose_prior_strength": 0.1}``, are read too); unknown
             names or values the module does not accept raise ``ValueError``.
 
+        weights_dtype: ``"float32"`` (the weights as trained) or ``"float16"``: the floating-point weights
+            rounded to half precision, half the file (a release under a size limit); read back as float32.
+            A weight beyond float16's range (65504) is refused.
+
     The copy's ``hyper_parameters`` are in the nested layout, whichever layout ``source`` holds.
 
     Returns:
@@ -77,8 +89,11 @@ def export_release_checkpoint(
     """
     from dxq_lightning.training.hparams_check import check_hyper_parameters
 
+    if weights_dtype not in WEIGHT_DTYPES:
+        raise ValueError(f"weights dtype {weights_dtype!r}: expected one of {', '.join(WEIGHT_DTYPES)}")
     checkpoint = read_checkpoint(source)
     released = {k: checkpoint[k] for k in RELEASE_KEYS if k in checkpoint}
+    released["state_dict"] = _stored_as(released["state_dict"], WEIGHT_DTYPES[weights_dtype], source)
     if "datamodule_hyper_parameters" not in released:
         # Lightning stores no datamodule settings here; the run's config.yaml has them, and a
         # release travels without its run folder.
@@ -102,6 +117,17 @@ def export_release_checkpoint(
     with atomic_write(target) as f:
         torch.save(released, f)
     return released
+
+
+def _stored_as(state: dict[str, torch.Tensor], dtype: torch.dtype, source: str | Path) -> dict[str, torch.Tensor]:
+    """``state`` with its floating-point tensors in ``dtype`` (integers, e.g. batch-norm counters, as they are)."""
+    if dtype == torch.float32:
+        return state
+    limit = torch.finfo(dtype).max
+    for name, tensor in state.items():
+        if tensor.is_floating_point() and tensor.abs().max() > limit:
+            raise ValueError(f"{source}: {name} holds a value beyond {dtype}'s range ({limit:g}): export it as float32")
+    return {k: v.to(dtype) if v.is_floating_point() else v for k, v in state.items()}
 
 
 def parse_set_options(items: list[str]) -> dict[str, Any]:
