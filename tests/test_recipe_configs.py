@@ -181,7 +181,8 @@ def _write_recipe(tmp_path):
         "stages": [
             {"name": "a", "configs": ["configs/recipe/stage1_encoders.yaml"]},
             {"name": "b", "configs": ["configs/recipe/stage2_full.yaml"]},
-            {"name": "c", "configs": ["configs/recipe/stage3_residual.yaml"], "export_set": ["inference.refinement_rounds=4"]},
+            {"name": "c", "configs": ["configs/recipe/stage3_residual.yaml"], "export_set": ["inference.refinement_rounds=4"],
+             "weights_dtype": "float16"},
         ],
     }
     path = tmp_path / "recipe.yaml"
@@ -203,7 +204,9 @@ def test_the_runner_prints_the_commands_it_would_run_and_resumes(tmp_path, capsy
     loggers = json.loads(_option(fits[0], "--trainer.logger"))
     assert [lg["init_args"]["save_dir"] for lg in loggers] == [str(runs / "stage1_a")] * 2
     assert _option(fits[1], "--model.init_from") == str(runs / "stage1_a" / "weights.ckpt")
-    assert exports[2][-3:] == [str(runs / "stage3_c" / "weights.ckpt"), "--set", "inference.refinement_rounds=4"]
+    assert exports[2][-5:] == [str(runs / "stage3_c" / "weights.ckpt"), "--set", "inference.refinement_rounds=4",
+                               "--weights-dtype", "float16"]
+    assert "--weights-dtype" not in exports[1]  # float32 unless a stage asks
 
     # stage 1 done (its weights exist), stage 2 interrupted (a last.ckpt): skip 1, continue 2 from it
     (runs / "stage1_a").mkdir(parents=True)
@@ -289,3 +292,20 @@ def test_every_config_parses_into_the_nested_model_settings(capsys):
             main(argv)
         assert exit_info.value.code == 0, stack
         assert set(yaml.safe_load(capsys.readouterr().out)["model"]) == groups, stack
+
+
+def test_a_malformed_stage_is_refused_with_the_file_and_the_stage(tmp_path):
+    import pytest
+    import yaml
+
+    def recipe_with(stage):
+        path = tmp_path / "recipe.yaml"
+        path.write_text(yaml.safe_dump({"base": "configs/synthetic_cpu.yaml", "stages": [stage]}))
+        return path
+
+    with pytest.raises(ValueError, match=r"recipe\.yaml: every stage needs a name and a list of configs"):
+        load_recipe(recipe_with({"name": "a"}))
+    with pytest.raises(ValueError, match=r"recipe\.yaml: stage 'a' has unknown keys \['weight'\]"):
+        load_recipe(recipe_with({"name": "a", "configs": ["x.yaml"], "weight": "w.ckpt"}))
+    with pytest.raises(ValueError, match=r"stage 'a': weights_dtype 'int8' is not float32 or float16"):
+        load_recipe(recipe_with({"name": "a", "configs": ["x.yaml"], "weights_dtype": "int8"}))

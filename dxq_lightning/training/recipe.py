@@ -44,6 +44,8 @@ class Stage:
         weights: the exported weights (what the next stage starts from).
         export_set: ``NAME=VALUE`` settings of the export (``dxq export-checkpoint --set``).
         init_from: the weights the stage starts from (None: from scratch).
+        weights_dtype: how the export stores the weights (``float16``: half the file, for a network that
+            would not fit ``checkpoints/``' 10 MB in float32).
     """
 
     number: int
@@ -53,6 +55,7 @@ class Stage:
     weights: Path
     export_set: tuple[str, ...] = ()
     init_from: Path | None = None
+    weights_dtype: str = "float32"
 
 
 @dataclass(frozen=True)
@@ -67,9 +70,12 @@ class Recipe:
 def _stage(entry: Any, number: int, run_root: Path, previous: Stage | None, where: str) -> Stage:
     if not isinstance(entry, dict) or not isinstance(entry.get("name"), str) or not entry.get("configs"):
         raise ValueError(f"{where}: every stage needs a name and a list of configs, got {entry!r}")
-    unknown = sorted(set(entry) - {"name", "configs", "weights", "export_set", "init_from"})
+    unknown = sorted(set(entry) - {"name", "configs", "weights", "export_set", "init_from", "weights_dtype"})
     if unknown:
         raise ValueError(f"{where}: stage {entry['name']!r} has unknown keys {unknown}")
+    weights_dtype = entry.get("weights_dtype", "float32")
+    if weights_dtype not in ("float32", "float16"):
+        raise ValueError(f"{where}: stage {entry['name']!r}: weights_dtype {weights_dtype!r} is not float32 or float16")
     folder = f"stage{number}_{entry['name']}" if number else entry["name"]
     run_dir = run_root / folder
     init_from = entry.get("init_from")
@@ -81,6 +87,7 @@ def _stage(entry: Any, number: int, run_root: Path, previous: Stage | None, wher
         weights=Path(entry.get("weights") or run_dir / "weights.ckpt"),
         export_set=tuple(str(s) for s in entry.get("export_set") or ()),
         init_from=Path(init_from) if init_from else (previous.weights if previous else None),
+        weights_dtype=weights_dtype,
     )
 
 
@@ -134,6 +141,8 @@ def stage_commands(recipe: Recipe, stage: Stage, extra_args: Sequence[str] = ())
     export = ["dxq", "export-checkpoint", str(resume or stage.run_dir / "<its last.ckpt>"), str(stage.weights)]
     for setting in stage.export_set:
         export += ["--set", setting]
+    if stage.weights_dtype != "float32":
+        export += ["--weights-dtype", stage.weights_dtype]
     return [fit, export]
 
 
