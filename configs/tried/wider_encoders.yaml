@@ -18,6 +18,11 @@
 # (32, 32, 48, 64) they are narrower than RAFT-small's (32, 32, 64, 96) at 1/4 and 1/8 resolution, where the
 # correlation and the context are read. These are RAFT-small's widths; the layers at 1/2 resolution, the
 # costly ones, stay as they were.
+#
+# Result (docs/experiments.md, "Wider encoders from stage 14"): on the tuning rigs (seed 9300, 96) E_t 8.12 cm
+# (median 7.27) / E_r 0.70 deg against stage 14's 8.61 (7.17) / 0.77; the KITTI-like held-out set 4.03 / 0.19
+# (4.01 / 0.19); real KITTI frames one at a time 9.74 cm (9.47, the start 9.47); KITTI-360 one at a time 23.0 cm
+# against 14.3 (the start 9.4): not kept.
 trainer:
   max_steps: 256
   precision: 32-true  # stage 13's bf16-mixed is emulated on a CPU without AVX512-BF16 or AMX: 20x slower there
