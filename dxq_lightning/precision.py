@@ -4,7 +4,7 @@
 bfloat16 through oneDNN. On a CPU with AVX-512 (and more so with AVX512-BF16 or AMX) that is faster than float32
 (1.3x for a training step of the small network); on a CPU with AVX2 only, oneDNN has no bfloat16 kernels and the
 fallback is far slower: a 3x3 convolution's forward and backward took 10.6 s against 0.5 s in float32 on an AMD
-EPYC (Zen 3, AVX2) with one thread, and a training step over 5 minutes against 24 s.
+EPYC (Zen 3, AVX2) with one thread, and the first training step of the small network 5 min 19 s against 53 s.
 """
 
 from __future__ import annotations

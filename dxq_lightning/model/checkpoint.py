@@ -30,9 +30,9 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
             DXQ-Net checkpoint (no ``state_dict`` with ``net.*`` weights), or holds more than a
             resume or an inference restores (:func:`check_checkpoint_content`, a ``DataError``).
 
-    Weights stored in float16 or bfloat16 come back in float32. The ``hyper_parameters`` come back in the nested layout (``network``, ``pose_layer``,
-    ``inference``, ``loss``, ``optim`` ...), whichever layout the file holds
-    (:func:`~dxq_lightning.model.config.nested_hparams`).
+    Weights stored in float16 or bfloat16 come back in float32. The ``hyper_parameters`` come back in the
+    nested layout (``network``, ``pose_layer``, ``inference``, ``loss``, ``optim`` ...), whichever layout
+    the file holds (:func:`~dxq_lightning.model.config.nested_hparams`).
     """
     path = Path(path)
     if path.is_dir():

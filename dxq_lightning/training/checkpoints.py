@@ -77,7 +77,6 @@ def export_release_checkpoint(
             ``{"inference.refinement_rounds": 2}`` (dotted names of the nested groups; the flat
             names of earlier checkpoints, ``{"pose_prior_strength": 0.1}``, are read too); unknown
             names or values the module does not accept raise ``ValueError``.
-
         weights_dtype: ``"float32"`` (the weights as trained) or ``"float16"``: the floating-point weights
             rounded to half precision, half the file (a release under a size limit); read back as float32.
             A weight beyond float16's range (65504) is refused.
@@ -125,7 +124,7 @@ def _stored_as(state: dict[str, torch.Tensor], dtype: torch.dtype, source: str |
         return state
     limit = torch.finfo(dtype).max
     for name, tensor in state.items():
-        if tensor.is_floating_point() and tensor.abs().max() > limit:
+        if tensor.is_floating_point() and tensor.numel() and tensor.abs().max() > limit:
             raise ValueError(f"{source}: {name} holds a value beyond {dtype}'s range ({limit:g}): export it as float32")
     return {k: v.to(dtype) if v.is_floating_point() else v for k, v in state.items()}
 

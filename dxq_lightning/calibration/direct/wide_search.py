@@ -121,7 +121,6 @@ def search_wider(
     if start_range is not None:
         cells = cells[[within_start_range(p + c, start_range) for c in cells]]
     before = np.concatenate([p[:3], np.rad2deg(p[3:])])
-    before_rad = p[3:].copy()
     if len(cells) < 2:  # only the result itself is within the range: nothing to compare
         return p, WideSearch(before, np.zeros((0, 6)))
     objective = stage_objective(views, grid, bins, measure, box_corners(p, np.abs(cells).max(0)))
@@ -142,7 +141,7 @@ def search_wider(
     )
     if better:
         p = ends[min(better, key=lambda k: scores[k + 1])]
-    if found.replaced and np.rad2deg(np.abs(p[3:] - before_rad)).max() > REFIT_TRANSLATION_DEG and p[:3].any():
+    if found.replaced and np.abs(np.rad2deg(p[3:]) - before[3:]).max() > REFIT_TRANSLATION_DEG and p[:3].any():
         p = np.concatenate([np.zeros(3), p[3:]])  # fitted jointly with a rotation that was wrong
         found.translation_reset = True
     found.after = np.concatenate([p[:3], np.rad2deg(p[3:])])
