@@ -175,11 +175,13 @@ def calibrate(
     output = OutputFolder(args.out, args.overwrite, inputs)
     try:
         device = _device(args.device)
-        slow = slow_bfloat16_message("--precision bf16-mixed", device.type) if args.precision == "bf16-mixed" else None
+        warn = warn or logger.warning
+        bf16 = args.precision == "bf16-mixed"
+        slow = slow_bfloat16_message("--precision bf16-mixed", device.type) if bf16 else None
         if slow:
-            (warn or logger.warning)(slow)
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=args.precision == "bf16-mixed"):
-            summary, rows = _calibrate_into(output.staging, args, device, warn or logger.warning)
+            warn(slow)
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+            summary, rows = _calibrate_into(output.staging, args, device, warn)
         summary.paths = output.publish(summary.paths)
     except BaseException:
         output.discard()

@@ -130,11 +130,10 @@ def _lightning_cli_class():
 
             from dxq_lightning.precision import slow_bfloat16_message
 
-            trainer = getattr(self, "trainer", None)
-            precision = str(getattr(trainer, "precision", ""))
-            if trainer is None or "bf16" not in precision:
+            precision = str(self.trainer.precision)
+            if "bf16" not in precision:
                 return
-            message = slow_bfloat16_message(f"--trainer.precision {precision}", trainer.strategy.root_device.type)
+            message = slow_bfloat16_message(f"--trainer.precision {precision}", self.trainer.strategy.root_device.type)
             if message:
                 rank_zero_warn(message)
 
