@@ -105,8 +105,8 @@ def test_a_replay_runs_the_wider_search_from_the_recorded_rows_only(benchmark, t
         q = as_parameters(np.linalg.inv(start) @ truth)
         np.testing.assert_allclose(correction_matrix(q), np.linalg.inv(start) @ truth, atol=1e-9)
         before = np.concatenate([p[:3], np.rad2deg(p[3:])])
-        return q, wide_search.WideSearch(before, np.zeros((0, 6)), [1.0], [], True,
-                                         np.concatenate([q[:3], np.rad2deg(q[3:])]))  # fmt: skip
+        after = np.concatenate([q[:3], np.rad2deg(q[3:])])
+        return q, wide_search.WideSearch(before, np.zeros((0, 6)), [1.0], [], replaced=True, after=after)
 
     monkeypatch.setattr(wide_search, "search_wider", to_truth)
     benchmark.main([*common, "--starts", "3", "--csv", str(new), "--replay", str(old)])
