@@ -8,6 +8,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from dxq_lightning.cli.options import ToolParser
+from dxq_lightning.training.weight_dtypes import RELEASE_WEIGHT_DTYPES
 
 __all__ = ["build_parser", "export_main"]
 
@@ -28,7 +29,7 @@ def build_parser() -> ToolParser:
         "--set pose_layer.prior_strength=1 (YAML value; the flat names of earlier releases also work)",
     )  # fmt: skip
     p.add_argument(
-        "--weights-dtype", choices=("float32", "float16"), default="float32",
+        "--weights-dtype", choices=RELEASE_WEIGHT_DTYPES, default="float32",
         help="store the weights as trained (float32) or rounded to float16: half the file, read back as float32",
     )  # fmt: skip
     return p

@@ -6,7 +6,8 @@ the LightningModule wrapping :class:`~dxq_lightning.model.DXQCalibrator`) -> ``m
 ``flow_metrics`` (the ``dxq test`` statistics) -> ``reports`` (the written test report) -> ``probes``
 (:class:`DiagnosticProbes`: per-axis flow metrics and the training panel), ``callbacks`` (prediction
 writer), ``curriculum`` (:class:`PerturbationSchedule`, easy to full perturbations), ``resume`` (exact
-resume, fine-tuning), ``checkpoints`` (release) and ``recipe`` (the training recipe's runner).
+resume, fine-tuning), ``checkpoints`` (release; ``weight_dtypes``, the types it may store) and ``recipe``
+(the training recipe's runner).
 
 The names are loaded on first use, so that ``import dxq_lightning.training.losses`` (or the
 metrics) does not pull in Lightning; :class:`DXQNetModule` and ``callbacks`` do.

@@ -19,6 +19,7 @@ from dxq_lightning.model.config import SECTIONS, nested_hparams
 from dxq_lightning.safe_files import atomic_write
 from dxq_lightning.safe_yaml import load_yaml_text
 from dxq_lightning.training.resume import collect_rng_states, load_network_weights, restore_rng_states
+from dxq_lightning.training.weight_dtypes import RELEASE_WEIGHT_DTYPES
 
 logger = logging.getLogger(__name__)
 
@@ -47,7 +48,7 @@ RELEASE_DATA_KEYS = ("image_size", "pixel_budget", "max_points", "max_translatio
 """The training data settings a release records (``dxq calibrate`` runs the model at ``image_size``)."""
 
 
-WEIGHT_DTYPES = {"float32": torch.float32, "float16": torch.float16}
+WEIGHT_DTYPES = {name: getattr(torch, name) for name in RELEASE_WEIGHT_DTYPES}
 """How a release may store its floating-point weights; :func:`~dxq_lightning.model.checkpoint.read_checkpoint`
 turns float16 back into float32, so every consumer computes in float32."""
 

@@ -26,6 +26,7 @@ from typing import Any
 
 from dxq_lightning.data.errors import DataError
 from dxq_lightning.safe_yaml import load_yaml_file
+from dxq_lightning.training.weight_dtypes import RELEASE_WEIGHT_DTYPES
 
 __all__ = ["DEFAULT_RECIPE", "Recipe", "Stage", "load_recipe", "main", "stage_commands"]
 
@@ -74,8 +75,9 @@ def _stage(entry: Any, number: int, run_root: Path, previous: Stage | None, wher
     if unknown:
         raise ValueError(f"{where}: stage {entry['name']!r} has unknown keys {unknown}")
     weights_dtype = entry.get("weights_dtype", "float32")
-    if weights_dtype not in ("float32", "float16"):
-        raise ValueError(f"{where}: stage {entry['name']!r}: weights_dtype {weights_dtype!r} is not float32 or float16")
+    if weights_dtype not in RELEASE_WEIGHT_DTYPES:
+        raise ValueError(f"{where}: stage {entry['name']!r}: weights_dtype {weights_dtype!r} is not "
+                         f"{' or '.join(RELEASE_WEIGHT_DTYPES)}")
     folder = f"stage{number}_{entry['name']}" if number else entry["name"]
     run_dir = run_root / folder
     init_from = entry.get("init_from")
