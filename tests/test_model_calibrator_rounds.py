@@ -84,8 +84,34 @@ def test_refinement_with_a_real_network_reuses_the_image_features_exactly(batch,
         assert len(encodings) == 1  # the image encoded once for four passes
         original = DXQCalibrator.predict
         monkeypatch.setattr(DXQCalibrator, "predict", lambda self, image, depth, return_features=False,
-                            rgb_features=None: original(self, image, depth, return_features))  # fmt: skip
+                            rgb_features=None, iterations=None: original(self, image, depth, return_features))  # fmt: skip
         encoded_again = calibrator(*args)
     assert len(encodings) == 1 + 4
     assert len(cached.rounds) == 4
     assert torch.equal(cached.T_pred, encoded_again.T_pred)
+
+
+def test_later_rounds_run_the_gru_refinement_iterations_times(batch):
+    """``refinement_iterations``: round 1 runs the network's own GRU iterations, every later round its
+    own count (counted at the update block); equal to the network's, it is the default, bit for bit."""
+    torch.manual_seed(0)
+    weights = DXQCalibrator.from_hparams(dict(size="small", iterations=4)).net.state_dict()
+    args = (batch["image"], batch["points"], batch["K"], batch["T_init"], batch["point_mask"])
+    results = {}
+    for later in (None, 4, 2):
+        calibrator = DXQCalibrator.from_hparams(dict(size="small", iterations=4), refinement_rounds=3,
+                                                refinement_iterations=later).eval()  # fmt: skip
+        calibrator.net.load_state_dict(weights)
+        updates = []
+        calibrator.net.update_block.register_forward_hook(lambda *_: updates.append(1))
+        with torch.no_grad():
+            results[later] = calibrator(*args)
+        assert len(updates) == 4 + 2 * (4 if later is None else later)
+    assert torch.equal(results[None].T_pred, results[4].T_pred)
+    assert not torch.equal(results[None].T_pred, results[2].T_pred)
+    assert torch.equal(results[None].rounds[0], results[2].rounds[0])  # round 1 untouched
+
+
+def test_refinement_iterations_must_be_positive():
+    with pytest.raises(ValueError, match="refinement_iterations"):
+        DXQNetModule.from_hparams(dict(size="small", refinement_iterations=0))

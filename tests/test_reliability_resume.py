@@ -99,6 +99,8 @@ def test_a_symbolic_link_out_of_the_folder_is_refused(tiny_trained_run, tmp_path
         (lambda c: c["hyper_parameters"]["network"].update(iterations=10**9), "hyper_parameters.network.iterations"),
         (lambda c: c["hyper_parameters"]["optim"].update(lr=math.nan), "hyper_parameters.optim.lr"),
         (lambda c: c["hyper_parameters"].update(gn_iterations=10**9), "hyper_parameters.pose_layer.iterations"),
+        (lambda c: c["hyper_parameters"]["inference"].update(refinement_iterations=10**9),
+         "hyper_parameters.inference.refinement_iterations"),
         (lambda c: c.update(global_step=-5), "global_step"),
         (lambda c: c.update(datamodule_hyper_parameters={"image_size": [10**6, 10**6]}), "image_size"),
         (lambda c: c.update(datamodule_hyper_parameters={"pixel_budget": 10**15}), "pixel_budget"),

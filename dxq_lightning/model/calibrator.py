@@ -137,7 +137,7 @@ class DXQCalibrator(nn.Module):
     # -- the steps ---------------------------------------------------------------------------
     def predict(
         self, image: torch.Tensor, depth: torch.Tensor, return_features: bool = False,
-        rgb_features: torch.Tensor | None = None,
+        rgb_features: torch.Tensor | None = None, iterations: int | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, torch.Tensor] | None]:  # fmt: skip
         """The network's last flow and uncertainty maps (fused with the mirrored input's
         prediction when ``flip_averaging`` is set, :func:`fuse_flows`).
@@ -152,15 +152,16 @@ class DXQCalibrator(nn.Module):
             return_features: also return the correlation features of the unmirrored pass.
             rgb_features: ``(B, C, H/8, W/8)`` the unmirrored image's RGB features from an earlier
                 pass over the same image (``features[1]``), so that its encoder is not run again.
+            iterations: GRU iterations (None: the network's own).
 
         Returns:
             ``(flow (B, 2, H, W), sigma (B, 2, H, W), features)``, ``features`` ``(f_depth, f_rgb)``
             each ``(B, C, H/8, W/8)`` or ``None``.
         """
-        out = self.net(image, depth, return_features=return_features, rgb_features=rgb_features)
+        out = self.net(image, depth, iterations, return_features=return_features, rgb_features=rgb_features)
         flow, sigma = out[0][-1], out[1][-1]
         if self.settings.flip_averaging:
-            flows_m, sigmas_m = self.net(image.flip(-1), depth.flip(-1))[:2]
+            flows_m, sigmas_m = self.net(image.flip(-1), depth.flip(-1), iterations)[:2]
             flow, sigma = fuse_flows(flow, sigma, mirrored_flow(flows_m[-1]), sigmas_m[-1].flip(-1))
         return flow, sigma, (out[2] if return_features else None)
 
@@ -347,7 +348,7 @@ class DXQCalibrator(nn.Module):
         rgb_features: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor], list[torch.Tensor]]:
         """Rounds 2..``refinement_rounds``: re-render through the last estimate, run the network
-        and the gated pose layer again from there.
+        (``refinement_iterations`` GRU iterations) and the gated pose layer again from there.
 
         Args:
             image, points, K, point_mask: as in :meth:`forward`.
@@ -361,10 +362,12 @@ class DXQCalibrator(nn.Module):
         """
         rounds = [T_pred]
         dtype = T_pred.dtype
+        iterations = self.settings.refinement_iterations
         for _ in range(int(self.settings.refinement_rounds) - 1):
             start = T_pred.to(dtype)
             targets = self.render(points, K, start, tuple(image.shape[-2:]), point_mask)
-            flow_map, sigma_map, _ = self.predict(image, targets.depth, rgb_features=rgb_features)
+            flow_map, sigma_map, _ = self.predict(image, targets.depth, rgb_features=rgb_features,
+                                                  iterations=iterations)  # fmt: skip
             T_pred, diagnostics, _ = self.solve_from_maps(points, K, start, targets, flow_map, sigma_map)
             rounds.append(T_pred)
         return T_pred, diagnostics, rounds

@@ -27,6 +27,9 @@ class CalibratorSettings:
             as in training).
         ransac_reprojection_px: EPnP-RANSAC inlier threshold in pixels.
         refinement_rounds: rounds; round ``k > 1`` re-renders through round ``k - 1``'s estimate.
+        refinement_iterations: GRU iterations of rounds 2 and later (None: the network's own, as in
+            round 1). A later round starts nearer the truth, so its flow is smaller and may need
+            fewer iterations; each one is about a sixth of a small network's pass.
         flip_averaging: run the network a second time on the mirrored image and depth image (left
             to right) and fuse the two flows by their uncertainty
             (:mod:`~dxq_lightning.model.flip_averaging`); twice the network's cost (not in the paper).
@@ -40,6 +43,7 @@ class CalibratorSettings:
     inference_weighting: Literal["gated", "weighted"] = "gated"
     ransac_reprojection_px: float = 3.0
     refinement_rounds: int = 1
+    refinement_iterations: int | None = None
     flip_averaging: bool = False
 
     def __post_init__(self) -> None:
@@ -49,6 +53,8 @@ class CalibratorSettings:
             raise ValueError(f"inference_weighting must be 'gated' or 'weighted', got {self.inference_weighting!r}")
         if int(self.refinement_rounds) < 1:
             raise ValueError(f"refinement_rounds must be >= 1, got {self.refinement_rounds}")
+        if self.refinement_iterations is not None and int(self.refinement_iterations) < 1:
+            raise ValueError(f"refinement_iterations must be >= 1 or None, got {self.refinement_iterations}")
 
     @classmethod
     def from_hparams(cls, hparams: Mapping[str, Any], **overrides: Any) -> CalibratorSettings:

@@ -64,6 +64,7 @@ COUNT_BOUNDS = {
     "network.iterations": (1, 1000),
     "pose_layer.iterations": (0, 1000),
     "inference.refinement_rounds": (1, 100),
+    "inference.refinement_iterations": (1, 1000),
     "network.radius": (1, 32),
     "network.depth_dilation": (1, 64),
 }

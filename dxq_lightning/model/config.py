@@ -124,6 +124,7 @@ FLAT_NAMES: dict[str, tuple[str, str]] = {
             "inference_weighting",
             "ransac_reprojection_px",
             "refinement_rounds",
+            "refinement_iterations",
             "flip_averaging",
         )
     },

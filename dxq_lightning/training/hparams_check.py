@@ -120,7 +120,7 @@ def _check_value(name: str, value: Any, annotation: Any, where: str) -> None:
         hint = f"one of {list(allowed)}" if allowed else f"a value of type {_type_name(annotation)}"
         raise ValueError(f"{where}: hyper-parameter {name} = {value!r} is not allowed; expected {hint}")
     low, high = COUNT_BOUNDS.get(name, (None, None))
-    if low is not None and not low <= value <= high:
+    if low is not None and value is not None and not low <= value <= high:  # None: the default count
         raise ValueError(f"{where}: hyper-parameter {name} = {value!r} is out of range; expected {low} to {high}")
 
 
