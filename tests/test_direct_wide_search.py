@@ -118,7 +118,8 @@ def test_refine_views_runs_it_on_enough_frames_only(walls_view, monkeypatch, fra
 
     def record(views, p, *args):
         calls.append(len(views))
-        return p + np.array([0, 0, 0, 0, 0, DEG]), WideSearch(np.zeros(6), np.zeros((0, 6)), [1.0], [], replaced=True)
+        found = WideSearch(np.zeros(6), np.zeros((0, 6)), [1.0], [], replaced=True)
+        return p + np.array([0, 0, 0, 0, 0, DEG]), found
 
     monkeypatch.setattr(refine, "search_wider", record)
     one = Branch("one", search=(Stage(0, 4, 0.02, 0.5, False, radius=0.01, info_weight=20.0),), finish=())
