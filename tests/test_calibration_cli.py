@@ -369,3 +369,36 @@ def test_flip_averaging_needs_on_or_off_and_a_model(checkpoint, tmp_path, capsys
     assert "--flip-averaging" in err and "on|off" in err and "'yes'" in err  # the parser's one line
     argv = ["--method", "mi", "--data", str(rig), "--out", str(tmp_path / "o2"), "--flip-averaging", "on"]
     assert "--flip_averaging" in run_bad(argv, capsys)
+
+
+def test_an_image_size_far_from_the_training_pixels_is_warned_of(checkpoint, tmp_path, capsys):
+    """The run folder says the model trained at 64 x 192 (12288 pixels): ``--image_size`` with 2.5x those
+    pixels is warned of, naming the option and the ratio; the trained size itself and 2x are not."""
+    rig = write_rig(tmp_path / "rig", n=2)
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "checkpoints" / "last.ckpt").write_bytes(checkpoint.read_bytes())
+    (run / "config.yaml").write_text(yaml.safe_dump({"data": {"image_size": [64, 192]}}))
+    argv = ["--ckpt", str(run / "checkpoints" / "last.ckpt"), "--data", str(rig), "--min-points", "200",
+            "--overlays", "0", "--threads", "1", "--no-progress", *NO_CHECKS]  # fmt: skip
+    for k, (size, warned) in enumerate([((96, 320), True), ((64, 192), False), ((96, 256), False)]):
+        out = tmp_path / f"out{k}"
+        assert calibrate_main([*argv, "--out", str(out), "--image_size", *map(str, size)]) == 0
+        err = capsys.readouterr().err
+        said = f"--image_size {size[0]} {size[1]} gives the network 2.5x the 12288 pixels it was trained with"
+        assert (said in err) is warned, err
+        assert yaml.safe_load((out / "extrinsic.yaml").read_text())["image_size"] == list(size)
+
+
+def test_the_size_warning_reads_a_pixel_budget_and_keeps_quiet_without_a_training_size(tmp_path):
+    from types import SimpleNamespace
+
+    from dxq_lightning.calibration.methods import untrained_size_message
+
+    args = SimpleNamespace(image_size=(128, 416), ckpt=tmp_path / "model.ckpt")
+    budget = {"datamodule_hyper_parameters": {"pixel_budget": 256 * 832}}
+    assert "0.25x the 212992 pixels" in untrained_size_message(args, budget, (128, 416))
+    assert untrained_size_message(args, budget, (192, 624)) is None  # 0.56x: near enough
+    assert untrained_size_message(args, {}, (128, 416)) is None  # nothing says what it was trained at
+    args.image_size = None  # the size was derived from the training's
+    assert untrained_size_message(args, budget, (128, 416)) is None

@@ -77,7 +77,8 @@ class CalibrationMethod(Protocol):
         ...
 
     def fit_batches(self, args: CalibrateOptions, image_size: tuple[int, int], warn: Callable[[str], None]) -> None:
-        """Shrink ``args.batch_size`` to what fits in memory (saying so through ``warn``)."""
+        """Shrink ``args.batch_size`` to what fits in memory, and say through ``warn`` when the network's
+        input is far from the size it was trained at."""
         ...
 
     def image_check(
@@ -94,6 +95,31 @@ class CalibrationMethod(Protocol):
     def finish(self, out: Path, last: RoundOutcome, summary: CalibrationSummary) -> None:
         """Add what only this method has to the written outputs and to ``summary``."""
         ...
+
+
+UNTRAINED_PIXEL_RATIO = 2.0
+"""An input with more than this many times the training pixels, or fewer than its inverse, gets a warning."""
+
+
+def untrained_size_message(args: CalibrateOptions, checkpoint, image_size: tuple[int, int]) -> str | None:
+    """What to tell the user when ``--image_size`` gives the network far more or fewer pixels than it was
+    trained with (:data:`UNTRAINED_PIXEL_RATIO`), or None. On 24 KITTI-like frames at a quarter of its
+    training pixels, the shipped model's mean pitch error grew from 0.04 to 0.20 deg: an error every frame
+    shares, which neither the frames' spread nor the start check can see."""
+    if args.image_size is None:
+        return None  # the size follows the training's
+    trained = training_pixel_budget(checkpoint, args.ckpt)
+    if trained is None:
+        size = training_image_size(checkpoint, args.ckpt)
+        if size is None:
+            return None
+        trained = size[0] * size[1]
+    ratio = image_size[0] * image_size[1] / trained
+    if 1 / UNTRAINED_PIXEL_RATIO <= ratio <= UNTRAINED_PIXEL_RATIO:
+        return None
+    return (f"--image_size {image_size[0]} {image_size[1]} gives the network {ratio:.2g}x the {trained} pixels it "
+            f"was trained with: its accuracy at this size is not measured, and an error all frames share (which "
+            "the quality checks cannot see) can grow there; leave --image_size out to use the trained size")  # fmt: skip
 
 
 def network_image_size(args: CalibrateOptions, calibrator, checkpoint, source, indices) -> tuple[int, int]:
@@ -150,6 +176,8 @@ class ModelMethod:
         return network_image_size(args, self.calibrator, self.checkpoint, source, indices)
 
     def fit_batches(self, args: CalibrateOptions, image_size: tuple[int, int], warn: Callable[[str], None]) -> None:
+        if (message := untrained_size_message(args, self.checkpoint, image_size)) is not None:
+            warn(message)
         args.batch_size = fit_to_memory(self.calibrator, image_size, args.batch_size, self.device,
                                         args.memory_limit_gb, warn)  # fmt: skip
 
