@@ -118,7 +118,7 @@ def untrained_size_message(args: CalibrateOptions, checkpoint, image_size: tuple
     if 1 / UNTRAINED_PIXEL_RATIO <= ratio <= UNTRAINED_PIXEL_RATIO:
         return None
     return (f"--image_size {image_size[0]} {image_size[1]} gives the network {ratio:.2g}x the {trained} pixels it "
-            f"was trained with: its accuracy at this size is not measured, and an error all frames share (which "
+            "was trained with: its accuracy at this size is not measured, and an error all frames share (which "
             "the quality checks cannot see) can grow there; leave --image_size out to use the trained size")  # fmt: skip
 
 
