@@ -103,9 +103,8 @@ UNTRAINED_PIXEL_RATIO = 2.0
 
 def untrained_size_message(args: CalibrateOptions, checkpoint, image_size: tuple[int, int]) -> str | None:
     """What to tell the user when ``--image_size`` gives the network far more or fewer pixels than it was
-    trained with (:data:`UNTRAINED_PIXEL_RATIO`), or None. On 24 KITTI-like frames at a quarter of its
-    training pixels, the shipped model's mean pitch error grew from 0.04 to 0.20 deg: an error every frame
-    shares, which neither the frames' spread nor the start check can see."""
+    trained with (:data:`UNTRAINED_PIXEL_RATIO`), or None. The model's accuracy there is not measured, and
+    an error every frame shares is one that neither the frames' spread nor the start check can see."""
     if args.image_size is None:
         return None  # the size follows the training's
     trained = training_pixel_budget(checkpoint, args.ckpt)
