@@ -21,6 +21,7 @@ the cases it lacks (the same seed, case, data, frames, method and start), so an 
 
     python experiments/uncertainty_coverage.py --cases 100 --seed 2 --out experiments/results/uncertainty_coverage
         [--data-root DATA] [--ckpt checkpoints/dxq_small_synthetic.ckpt] [--rounds 1] [--threads 1] [--shard K N]
+        [--network-input quarter|model]
     python experiments/uncertainty_coverage.py --tiny --out coverage_tiny     # 3 small synthetic cases, seconds
 
 Develop the rules on one ``--seed`` and report another: the cases of different seeds do not overlap.
@@ -46,8 +47,12 @@ REAL = {  # name: (folder under --data-root, calibrate() options, frames availab
 SYNTHETIC_SIZE = (128, 416)
 TINY_SIZE = (64, 208)
 REAL_SIZE = (128, 416)
-"""Network input for the real frames: a quarter of the training size's pixels (CPU time); the model is
-fully convolutional, and a harder input is a fair test of the uncertainty."""
+"""Network input for the real frames with ``--network-input quarter``: a quarter of the training size's
+pixels (CPU time); the model is fully convolutional, and a harder input is a fair test of the uncertainty."""
+MODEL_SIZE = (256, 832)
+"""With ``--network-input model``: the synthetic KITTI-like frames are rendered at the shipped models'
+training size, randomized rigs at its pixel budget (each camera at its own aspect), and no ``image_size``
+is passed to ``calibrate()``, so the network sees what ``dxq calibrate`` gives it by default."""
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -61,6 +66,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--ckpt", type=Path, default=REPO / "checkpoints" / "dxq_small_synthetic.ckpt")
     p.add_argument("--rounds", type=int, default=1, help="the model's refinement rounds (default: 1, CPU time)")
     p.add_argument("--methods", nargs="+", choices=("dxq", "mi", "dxq+mi"), default=["dxq", "mi"])
+    p.add_argument("--network-input", choices=("quarter", "model"), default="quarter",
+                   help="the model's input: 'quarter' (128 x 416 and its pixel count, CPU time; the default) or "
+                   "'model' (the size dxq calibrate chooses from the checkpoint: its training pixel budget)")  # fmt: skip
     p.add_argument("--real-share", type=float, default=0.4, help="fraction of cases on the real frames")
     p.add_argument("--tiny", action="store_true", help="3 synthetic cases at 64 x 208 (the test suite's mode)")
     p.add_argument("--threads", type=int, default=1)
@@ -132,7 +140,8 @@ def run_case(case: dict, args, ckpt: Path, work: Path) -> dict:
     from dxq_lightning.calibration.errors import CalibrateError
     from dxq_lightning.data.errors import DataError
 
-    size = TINY_SIZE if args.tiny else SYNTHETIC_SIZE
+    at_model_size = args.network_input == "model" and not args.tiny
+    size = TINY_SIZE if args.tiny else MODEL_SIZE if at_model_size else SYNTHETIC_SIZE
     if case["data"] == "synthetic":
         data, options = synthetic_folder(case, size, work), {"kind": "kitti_object"}
         if case["rig"] == "random":  # the network sees the drawn camera's whole image at its own aspect
@@ -145,7 +154,7 @@ def run_case(case: dict, args, ckpt: Path, work: Path) -> dict:
         data, size = Path(args.data_root) / folder, REAL_SIZE
     options = dict(options, frames=case["frames"], perturb=case["perturb"], overlays=0, progress=False,
                    max_points=20000 if args.tiny else None, min_points=200)  # fmt: skip
-    if case["method"] != "mi":
+    if case["method"] != "mi" and not at_model_size:
         options["image_size"] = size
     t0 = time.perf_counter()
     row = {"seed": args.seed} | {k: case[k] for k in ("case", "data", "rig", "frames", "method")} | {
@@ -307,6 +316,7 @@ def main(argv=None) -> dict:
     command = "python experiments/uncertainty_coverage.py " + (
         "--tiny" if args.tiny else f"--cases {args.cases} --seed {args.seed} --rounds {args.rounds} "
         f"--methods {' '.join(args.methods)} --real-share {args.real_share}"
+        + (f" --network-input {args.network_input}" if args.network_input != "quarter" else "")
     )  # fmt: skip
     return report(rows, args.out, command)
 

@@ -58,3 +58,37 @@ def test_shards_partition_the_cases_of_a_seed():
     assert not set(keys(shards[0])) & set(keys(shards[1])) and coverage.shard_cases(cases, None) == cases
     with pytest.raises(SystemExit):
         coverage.parse_args(["--shard", "3", "3"])
+
+
+def test_network_input_model_leaves_the_size_to_calibrate(tmp_path, monkeypatch):
+    """``--network-input model``: no ``image_size`` reaches ``calibrate()`` (it then picks the checkpoint's
+    training size, as ``dxq calibrate`` does); the default passes the quarter size for the real frames."""
+    import types
+
+    import dxq_lightning.calibration as calibration
+
+    coverage = load_experiment("uncertainty_coverage")
+    seen = []
+    zero = {a: 0.0 for a in AXES}
+    errors = {"E_t": 1.0, "E_r": 0.1, **{e: 0.0 for e in coverage.ERRORS}}
+
+    def fake_calibrate(data, out, ckpt, method, warn, **options):
+        seen.append(options)
+        return types.SimpleNamespace(quality={"verdict": "uncertain", "reasons": [], "uncertainty_95": zero},
+                                     summary={"final_errors": errors, "initial_errors": errors})  # fmt: skip
+
+    monkeypatch.setattr(calibration, "calibrate", fake_calibrate)
+    case = {"case": 0, "data": "kitti_raw", "rig": "real", "frames": 2, "method": "dxq", "perturb": [0.0] * 6}
+    for mode in ("quarter", "model"):
+        args = coverage.parse_args(["--network-input", mode, "--data-root", str(tmp_path)])
+        row = coverage.run_case(case, args, tmp_path / "model.ckpt", tmp_path)
+        assert row["verdict"] == "uncertain"
+    assert seen[0]["image_size"] == coverage.REAL_SIZE and "image_size" not in seen[1]
+    shipped = EXPERIMENTS.parent / "checkpoints" / "dxq_small_anyrig.ckpt"
+    if shipped.is_file():  # the synthetic frames are rendered at the pixel budget the shipped model trained with
+        import torch
+
+        from dxq_lightning.calibration.estimate import training_pixel_budget
+
+        checkpoint = torch.load(shipped, map_location="cpu", weights_only=True)
+        assert training_pixel_budget(checkpoint, shipped) == coverage.MODEL_SIZE[0] * coverage.MODEL_SIZE[1]
