@@ -38,12 +38,14 @@ from dxq_lightning.model.checkpoint import read_checkpoint
 def timed_refinement(calibrator: DXQCalibrator, batch: dict, reuse: bool) -> tuple[float, torch.Tensor]:
     """Seconds of rounds 2..N of one batch and their estimate ``(B, 4, 4)``; round 1 is not timed."""
     image, points, K, T_init, mask = (batch[k] for k in ("image", "points", "K", "T_init", "point_mask"))
+    intensity = batch["intensity"] if calibrator.lidar_intensity else None
     with torch.no_grad():
-        targets = calibrator.render(points, K, T_init, tuple(image.shape[-2:]), mask)
-        flow, sigma, features = calibrator.predict(image, targets.depth, return_features=True)
+        targets = calibrator.render(points, K, T_init, tuple(image.shape[-2:]), mask, intensity)
+        flow, sigma, features = calibrator.predict(image, calibrator.lidar_input(targets), return_features=True)
         T_pred, diagnostics, _ = calibrator.solve_from_maps(points, K, T_init, targets, flow, sigma)
         clock = time.perf_counter()
-        T_pred, _, _ = calibrator.refine(image, points, K, T_pred, diagnostics, mask, features[1] if reuse else None)
+        reused = features[1] if reuse else None
+        T_pred, _, _ = calibrator.refine(image, points, K, T_pred, diagnostics, mask, reused, intensity=intensity)
     return time.perf_counter() - clock, T_pred
 
 

@@ -68,7 +68,7 @@ def timed_step(module: DXQNetModule, dataset, indices: list[int], optimizer, pre
     lap("targets")
     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16-mixed"):
         flows, sigmas, features = module.net(
-            batch["image"], t.depth, return_features=True,
+            batch["image"], module.calibrator.lidar_input(t), return_features=True,
             upsampled_iterations=module.loss_config.supervised_iterations,
         )  # fmt: skip
         lap("forward")

@@ -58,10 +58,12 @@ def late_round_rows(calibrator, batch: dict, generator: torch.Generator) -> tupl
         start = result.rounds[-2] if len(result.rounds) > 1 else batch["T_init"]
         start = start.float()
         H, W = batch["image"].shape[-2:]
+        intensity = batch["intensity"] if calibrator.lidar_intensity else None
         targets = render_calibration_targets(
-            batch["points"].float(), batch["K"].float(), T_gt.float(), start, H, W, point_mask=batch["point_mask"]
-        )
-        flow_map, sigma_map, _ = calibrator.predict(batch["image"], targets.depth)
+            batch["points"].float(), batch["K"].float(), T_gt.float(), start, H, W,
+            point_mask=batch["point_mask"], intensity=intensity,
+        )  # fmt: skip
+        flow_map, sigma_map, _ = calibrator.predict(batch["image"], calibrator.lidar_input(targets))
         T_last, _, per_point = calibrator.solve_from_maps(batch["points"], batch["K"], start, targets, flow_map, sigma_map)
         rows["last round, recomputed"] = _errors(T_last, T_gt)
         weights, visible = per_point["weights"], per_point["visible"]

@@ -80,7 +80,7 @@ def correspondence_sets(
         return sets
     hp = calibrator.settings
     with torch.no_grad():
-        flows, sigmas = calibrator.net(batch["image"], t.depth)
+        flows, sigmas = calibrator.net(batch["image"], calibrator.lidar_input(t))
     flow = gather_pixels(flows[-1], t.pixel)  # (B, N, 2)
     sigma = gather_pixels(sigmas[-1], t.pixel)
 

@@ -273,6 +273,10 @@ STACKS = [
         "stage4_resolution192", "stage7_resolution256", "stage8_pose_weight", "stage9_random_rigs", "stage13_bf16",
         "stage14_wider_gru",
     )], "configs/tried/wider_encoders.yaml"],
+    ["configs/synthetic_cpu.yaml", *[f"configs/recipe/{name}.yaml" for name in (
+        "stage4_resolution192", "stage7_resolution256", "stage8_pose_weight", "stage9_random_rigs", "stage13_bf16",
+        "stage14_wider_gru",
+    )], "configs/tried/lidar_intensity.yaml"],
 ]  # fmt: skip
 
 

@@ -106,6 +106,8 @@ class FrameEstimate:
         kept_points: points kept by the uncertainty gate.
         ok: the pose layer's success flag.
         skipped: why the frame was skipped (None when it was processed).
+        constant_intensity: the model reads the LiDAR intensity and this frame's is the same at every
+            point (a scan without intensities): an input the model never saw in training.
     """
 
     index: int
@@ -120,6 +122,7 @@ class FrameEstimate:
     kept_points: int = 0
     ok: bool = False
     skipped: str | None = None
+    constant_intensity: bool = False
 
 
 def frame_file(source: Sequence[Frame], index: int) -> str:
@@ -188,6 +191,11 @@ def prepare_sample(
     return sample, estimate
 
 
+def is_constant(values: torch.Tensor) -> bool:
+    """Whether ``(N,)`` values are all the same (or none): a scan with no intensity reads as all 0."""
+    return values.numel() == 0 or bool(values.min() == values.max())
+
+
 @torch.no_grad()
 def run_batch(calibrator: DXQCalibrator, samples: list[dict[str, Any]]) -> CalibrationResult:
     """The calibrator on samples of :func:`prepare_sample`: collated, on its device, every round."""
@@ -234,6 +242,8 @@ def estimate_frames(
         for index in indices:
             sample, est = prepare_sample(source, index, start, image_size, min_points, max_points)
             results.append(est)
+            if sample is not None and getattr(calibrator, "lidar_intensity", False):
+                est.constant_intensity = is_constant(sample["intensity"])
             if sample is None:
                 logger.info("%s", est.skipped)  # the caller reports est.skipped
             else:

@@ -25,7 +25,13 @@ from dxq_lightning.calibration.direct.calibrate_round import (
     resolve_method,
 )
 from dxq_lightning.calibration.errors import CalibrateError
-from dxq_lightning.calibration.estimate import StartFn, load_model, training_image_size, training_pixel_budget
+from dxq_lightning.calibration.estimate import (
+    FrameEstimate,
+    StartFn,
+    load_model,
+    training_image_size,
+    training_pixel_budget,
+)
 from dxq_lightning.calibration.image_check import ImageCheck
 from dxq_lightning.calibration.memory import fit_to_memory
 from dxq_lightning.calibration.report_frames import NetworkViews
@@ -50,6 +56,7 @@ __all__ = [
     "ModelMethod",
     "ModelThenDirect",
     "calibration_method",
+    "constant_intensity_message",
     "network_image_size",
 ]
 
@@ -119,6 +126,18 @@ def untrained_size_message(args: CalibrateOptions, checkpoint, image_size: tuple
     return (f"--image_size {image_size[0]} {image_size[1]} gives the network {ratio:.2g}x the {trained} pixels it "
             "was trained with: its accuracy at this size is not measured, and an error all frames share (which "
             "the quality checks cannot see) can grow there; leave --image_size out to use the trained size")  # fmt: skip
+
+
+def constant_intensity_message(args: CalibrateOptions, estimates: Sequence[FrameEstimate]) -> str | None:
+    """What to tell the user when the model reads the LiDAR intensity and some frames' intensities are all
+    the same (e.g. ``.npy`` scans of ``x, y, z`` only, read with intensity 0), or None. The network then sees
+    a constant channel, an input it was never trained on, so its accuracy there is not measured."""
+    frames = sorted({e.index for e in estimates if e.constant_intensity})
+    if not frames:
+        return None
+    return (f"--data {args.data}: {len(frames)} frame(s) have the same LiDAR intensity at every point (a scan "
+            "without intensities?), and the model was trained with the intensity as an input "
+            "(network.lidar_intensity): its accuracy on such frames is not measured")  # fmt: skip
 
 
 def network_image_size(args: CalibrateOptions, calibrator, checkpoint, source, indices) -> tuple[int, int]:

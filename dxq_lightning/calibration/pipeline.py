@@ -35,7 +35,7 @@ import torch
 from dxq_lightning.calibration.errors import CalibrateError
 from dxq_lightning.calibration.estimate import FrameEstimate
 from dxq_lightning.calibration.extrinsic_io import read_extrinsic
-from dxq_lightning.calibration.methods import calibration_method
+from dxq_lightning.calibration.methods import calibration_method, constant_intensity_message
 from dxq_lightning.calibration.outputs import OutputFolder, pick_overlays, round_rows, write_outputs
 from dxq_lightning.calibration.phase_times import PhaseTimes
 from dxq_lightning.calibration.quality import assess_quality, check_settings
@@ -324,6 +324,8 @@ def _calibrate_into(
             warn(est.skipped)
         if (T_truth := policy.truth(est)) is not None:
             truth[est.index] = T_truth
+    if (message := constant_intensity_message(args, [e for o in outcomes for e in o.estimates])) is not None:
+        warn(message)  # once, for every round's frames
     with times.phase("image check"):
         image_check = method.image_check(args, source, policy.start, image_size, outcomes[0], select_frames)
     if image_check is not None and image_check.passed is False:

@@ -372,7 +372,8 @@ def render_batch_targets(batch: dict[str, Any]) -> dict[str, Any]:
     Args:
         batch: a :func:`collate_calibration` batch: ``image`` ``(B, 3, H, W)``, ``points``
             ``(B, N, 3)``, ``point_mask`` ``(B, N)``, ``K`` ``(B, 3, 3)``, ``T_gt`` and
-            ``T_init`` ``(B, 4, 4)``.
+            ``T_init`` ``(B, 4, 4)``; ``intensity`` ``(B, N)`` where present (the targets then give
+            the intensity image a network with ``lidar_intensity`` reads, built when read).
 
     Returns:
         ``batch`` itself with ``"targets"``, a
@@ -387,5 +388,6 @@ def render_batch_targets(batch: dict[str, Any]) -> dict[str, Any]:
         H,
         W,
         point_mask=batch["point_mask"],
+        intensity=batch.get("intensity"),
     )
     return batch

@@ -17,7 +17,9 @@ from dxq_lightning.geometry.perturbation import (
 from dxq_lightning.geometry.projection import MIN_DEPTH, project_points, project_rows, transform_points
 from dxq_lightning.geometry.rasterize import (
     CalibrationTargets,
+    frame_intensity_cdf,
     gather_pixels,
+    lidar_input,
     pixel_indices,
     render_calibration_targets,
 )
@@ -36,9 +38,11 @@ __all__ = [
     "CalibrationTargets",
     "calibration_error",
     "euler_to_matrix",
+    "frame_intensity_cdf",
     "gather_pixels",
     "geodesic_angle",
     "inverse_transform",
+    "lidar_input",
     "make_transform",
     "matrix_to_euler",
     "AxisRange",

@@ -1,4 +1,4 @@
-"""Sparse inverse-depth images (a z-buffer) and the ground-truth calibration flow."""
+"""Sparse inverse-depth images (a z-buffer), the ground-truth calibration flow and the LiDAR intensity image."""
 
 from __future__ import annotations
 
@@ -157,7 +157,54 @@ def _depth_image(inv_depth: torch.Tensor, zb: _ZBuffer, height: int, width: int)
     return depth.view(B, 1, height, width)
 
 
-def _check_scan_inputs(points, K, T_gt, T_init, point_mask) -> None:
+def frame_intensity_cdf(values: torch.Tensor, batch: torch.Tensor, num_frames: int) -> torch.Tensor:
+    """Each value's empirical CDF within its frame: (the frame's values ``<=`` it) / (the frame's count).
+
+    LiDARs report raw echo, calibrated reflectivity, 0-1 or 0-255; the CDF is the same for any monotone
+    response (gain, gamma, scale), so the network sees one channel whatever the vendor. Ties get the same
+    value; NaN counts as the lowest value. Vectorised: one padded row per frame, sorted, then searched.
+
+    Args:
+        values: ``(M,)`` intensities (here: of the pixel owners).
+        batch: ``(M,)`` long, the frame of each value (``< num_frames``, any order).
+        num_frames: B.
+
+    Returns:
+        ``(M,)`` float64 in ``(0, 1]``.
+    """
+    # NaN below everything; +-inf become the finite extremes, so the +inf padding below sorts after all
+    values = torch.nan_to_num(values.detach().double(), nan=-torch.inf)
+    M = values.shape[0]
+    if M == 0:
+        return values
+    counts = torch.bincount(batch, minlength=num_frames)
+    order = torch.argsort(batch, stable=True)
+    starts = torch.cumsum(counts, 0) - counts
+    slot = torch.empty_like(batch)
+    slot[order] = torch.arange(M, device=batch.device) - starts.index_select(0, batch.index_select(0, order))
+    rows = values.new_full((num_frames, int(counts.max())), torch.inf)  # padding sorts last
+    rows[batch, slot] = values
+    below = torch.searchsorted(rows.sort(dim=1).values, rows, right=True)[batch, slot]
+    return below.double() / counts.index_select(0, batch)
+
+
+def _intensity_image(
+    intensity: torch.Tensor, key: torch.Tensor, point: torch.Tensor, height: int, width: int, dtype: torch.dtype
+) -> torch.Tensor:
+    """``(B, 1, H, W)``: each owned pixel's :func:`frame_intensity_cdf` of its owner's intensity, 0 elsewhere.
+
+    ``intensity`` ``(B, N)``; ``key`` / ``point`` ``(M,)``: a z-buffer's owned pixels (batch offset included)
+    and their owners.
+    """
+    B = intensity.shape[0]
+    batch = torch.div(key, height * width, rounding_mode="floor")
+    values = frame_intensity_cdf(_take_points(intensity, batch, point), batch, B)
+    image = torch.zeros(B * height * width, dtype=dtype, device=intensity.device)
+    image.index_put_((key,), values.to(dtype))
+    return image.view(B, 1, height, width)
+
+
+def _check_scan_inputs(points, K, T_gt, T_init, point_mask, intensity=None) -> None:
     check_shape("points", points, "B", "N", 3)
     B, N = points.shape[:2]
     check_shape("K", K, B, 3, 3)
@@ -165,6 +212,8 @@ def _check_scan_inputs(points, K, T_gt, T_init, point_mask) -> None:
     check_shape("T_init", T_init, B, 4, 4)
     if point_mask is not None:
         check_shape("point_mask", point_mask, B, N)
+    if intensity is not None:
+        check_shape("intensity", intensity, B, N)
 
 
 class CalibrationTargets(NamedTuple):
@@ -182,10 +231,12 @@ class CalibrationTargets(NamedTuple):
         owner_key: ``(M,)`` flat index ``b * H * W + row * W + col`` of every owned pixel.
         owner_point: ``(M,)`` the index of the point that owns it.
         points, K, T_gt: the inputs ``(B, N, 3)``, ``(B, 3, 3)``, ``(B, 4, 4)`` (references, no copy).
+        point_intensity: ``(B, N)`` the points' intensities as given (a reference), or None.
 
-    Two outputs that training never reads are built on demand, since on a full scan they are a
-    large part of the cost: :attr:`winner` (the owner image, ``B * H * W`` longs to fill) and
-    :attr:`uv_gt` (every point under ``T_gt``; the flow needs only the pixel owners).
+    Outputs that training may not read are built on demand, since on a full scan they are a
+    large part of the cost: :attr:`winner` (the owner image, ``B * H * W`` longs to fill),
+    :attr:`uv_gt` (every point under ``T_gt``; the flow needs only the pixel owners) and
+    :attr:`intensity` (a sort per frame; only a network with ``lidar_intensity`` reads it).
     """
 
     depth: torch.Tensor
@@ -199,6 +250,17 @@ class CalibrationTargets(NamedTuple):
     points: torch.Tensor
     K: torch.Tensor
     T_gt: torch.Tensor
+    point_intensity: torch.Tensor | None = None
+
+    @property
+    def intensity(self) -> torch.Tensor | None:
+        """``(B, 1, H, W)`` each owned pixel's owner intensity, normalised per frame to its empirical CDF
+        over the owned pixels (:func:`frame_intensity_cdf`, in ``(0, 1]``), 0 where no point; None when
+        rendered without intensities. Built on each access: read it once."""
+        if self.point_intensity is None:
+            return None
+        _, _, H, W = self.depth.shape
+        return _intensity_image(self.point_intensity, self.owner_key, self.owner_point, H, W, self.depth.dtype)
 
     @property
     def uv_gt(self) -> torch.Tensor:
@@ -234,6 +296,7 @@ def render_calibration_targets(
     height: int,
     width: int,
     point_mask: torch.Tensor | None = None,
+    intensity: torch.Tensor | None = None,
 ) -> CalibrationTargets:
     """The renderer: project a (padded) batch of scans once and derive depth image, flow and visibility.
 
@@ -253,11 +316,13 @@ def render_calibration_targets(
         height: image height H.
         width: image width W.
         point_mask: optional ``(B, N)`` bool, False for padding.
+        intensity: optional ``(B, N)`` LiDAR intensities (any scale): the targets then give the
+            intensity image (:attr:`CalibrationTargets.intensity`, built when read).
 
     Returns:
         A :class:`CalibrationTargets`.
     """
-    _check_scan_inputs(points, K, T_gt, T_init, point_mask)
+    _check_scan_inputs(points, K, T_gt, T_init, point_mask, intensity)
     B, N = points.shape[:2]
     # Per-point work on contiguous (B, N) rows; uv_init is returned as a (B, N, 2) view of them.
     uv_init, inv_init, valid_init = project_rows(points, K, T_init)
@@ -286,8 +351,32 @@ def render_calibration_targets(
     mask[key] = True
     return CalibrationTargets(
         depth, flow, mask.view(B, 1, height, width), uv_init.transpose(1, 2), zb.pixel, visible.view(B, N),
-        zb.key, zb.point, points, K, T_gt,
+        zb.key, zb.point, points, K, T_gt, intensity,
     )  # fmt: skip
+
+
+def lidar_input(targets: CalibrationTargets, with_intensity: bool) -> torch.Tensor:
+    """The network's LiDAR input from rendered targets: every caller that feeds the network goes through here.
+
+    Args:
+        targets: a :class:`CalibrationTargets`.
+        with_intensity: the network takes the intensity channel (``network.lidar_intensity``).
+
+    Returns:
+        ``(B, 1, H, W)`` inverse depth, or ``(B, 2, H, W)`` inverse depth and normalised intensity.
+
+    Raises:
+        ValueError: ``with_intensity`` and the targets were rendered without intensities.
+    """
+    if not with_intensity:
+        return targets.depth
+    intensity = targets.intensity
+    if intensity is None:
+        raise ValueError(
+            "the network takes LiDAR intensity (network.lidar_intensity) but the targets were rendered "
+            "without it: pass the points' intensity to the renderer"
+        )
+    return torch.cat((targets.depth, intensity), dim=1)
 
 
 def gather_pixels(image: torch.Tensor, pixel: torch.Tensor) -> torch.Tensor:

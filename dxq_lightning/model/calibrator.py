@@ -25,7 +25,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from dxq_lightning.geometry import CalibrationTargets, gather_pixels, render_calibration_targets
+from dxq_lightning.geometry import CalibrationTargets, gather_pixels, lidar_input, render_calibration_targets
 from dxq_lightning.model.config import NetworkConfig, PoseLayerConfig, nested_hparams
 from dxq_lightning.model.calibration_result import CalibrationResult
 from dxq_lightning.model.calibrator_settings import CalibratorSettings
@@ -134,6 +134,16 @@ class DXQCalibrator(nn.Module):
         """Smallest image side the network takes (its correlation pyramid must not vanish)."""
         return self.net.smallest_input
 
+    @property
+    def lidar_intensity(self) -> bool:
+        """Whether the network takes the LiDAR intensity channel (``network.lidar_intensity``)."""
+        return bool(getattr(self.net, "lidar_intensity", False))
+
+    def lidar_input(self, targets: CalibrationTargets) -> torch.Tensor:
+        """The network's LiDAR input ``(B, 1 or 2, H, W)`` from rendered targets
+        (:func:`~dxq_lightning.geometry.lidar_input`)."""
+        return lidar_input(targets, self.lidar_intensity)
+
     # -- the steps ---------------------------------------------------------------------------
     def predict(
         self, image: torch.Tensor, depth: torch.Tensor, return_features: bool = False,
@@ -148,7 +158,9 @@ class DXQCalibrator(nn.Module):
         within the noise: BENCHMARKS.md, "Flip averaging").
 
         Args:
-            image: ``(B, 3, H, W)`` in ``[0, 1]``; depth: ``(B, 1, H, W)`` sparse inverse depth.
+            image: ``(B, 3, H, W)`` in ``[0, 1]``; depth: the LiDAR input :meth:`lidar_input`,
+                ``(B, 1, H, W)`` sparse inverse depth (with the intensity, ``(B, 2, H, W)``; both
+                channels are mirrored alike).
             return_features: also return the correlation features of the unmirrored pass.
             rgb_features: ``(B, C, H/8, W/8)`` the unmirrored image's RGB features from an earlier
                 pass over the same image (``features[1]``), so that its encoder is not run again.
@@ -172,6 +184,7 @@ class DXQCalibrator(nn.Module):
         T_init: torch.Tensor,
         image_size: tuple[int, int],
         point_mask: torch.Tensor | None = None,
+        intensity: torch.Tensor | None = None,
     ) -> CalibrationTargets:
         """The network's depth input and the points' pixels through ``T_init`` (no ground truth).
 
@@ -179,13 +192,23 @@ class DXQCalibrator(nn.Module):
             points: ``(B, N, 3)`` LiDAR points; K: ``(B, 3, 3)``; T_init: ``(B, 4, 4)``.
             image_size: ``(H, W)``.
             point_mask: ``(B, N)`` bool, False for padding.
+            intensity: ``(B, N)`` the points' intensities, or None: the targets give the intensity
+                image (built when read) only when given.
 
         Returns:
             :class:`~dxq_lightning.geometry.CalibrationTargets` rendered with ``T_gt = T_init``:
             its ``visible`` marks the points that own their pixel; its flow is zero.
         """
         T = T_init.float()
-        return render_calibration_targets(points.float(), K.float(), T, T, *image_size, point_mask=point_mask)
+        return render_calibration_targets(
+            points.float(), K.float(), T, T, *image_size, point_mask=point_mask, intensity=intensity
+        )
+
+    def _render(self, points, K, T_init, image_size, point_mask, intensity) -> CalibrationTargets:
+        """:meth:`render`, given the intensity only where the network reads it (a network without it
+        renders what it always did)."""
+        extra = () if intensity is None else (intensity,)
+        return self.render(points, K, T_init, image_size, point_mask, *extra)
 
     def point_weights(self, sigma: torch.Tensor, visible: torch.Tensor, mode: str = "gated") -> torch.Tensor:
         """The pose layer's weights: the one place the uncertainty gate is applied.
@@ -297,6 +320,7 @@ class DXQCalibrator(nn.Module):
         T_init: torch.Tensor,
         point_mask: torch.Tensor | None = None,
         return_features: bool = False,
+        intensity: torch.Tensor | None = None,
     ) -> CalibrationResult:
         """Calibrate a batch of frames.
 
@@ -307,15 +331,23 @@ class DXQCalibrator(nn.Module):
             T_init: ``(B, 4, 4)`` the extrinsic to start from.
             point_mask: ``(B, N)`` bool, False for padding.
             return_features: also return round 1's correlation features.
+            intensity: ``(B, N)`` the points' intensities (any scale); needed by a network with
+                ``lidar_intensity``, ignored by one without.
 
         Returns:
             A :class:`CalibrationResult`.
+
+        Raises:
+            ValueError: the network takes the intensity and none is given.
         """
+        intensity = self._needed_intensity(intensity)
         size = tuple(image.shape[-2:])
-        targets = self.render(points, K, T_init, size, point_mask)
-        flow_map, sigma_map, features = self.predict(image, targets.depth, return_features=True)
+        targets = self._render(points, K, T_init, size, point_mask, intensity)
+        flow_map, sigma_map, features = self.predict(image, self.lidar_input(targets), return_features=True)
         T_pred, diagnostics, first = self.solve_from_maps(points, K, T_init, targets, flow_map, sigma_map)
-        T_pred, diagnostics, rounds = self.refine(image, points, K, T_pred, diagnostics, point_mask, features[1])
+        T_pred, diagnostics, rounds = self.refine(
+            image, points, K, T_pred, diagnostics, point_mask, features[1], intensity=intensity
+        )
         kept = self.kept_points(first["sigma"], first["visible"])
         mean_sigma = (first["sigma"].mean(-1) * kept).sum(1) / kept.sum(1).clamp(min=1)
         return CalibrationResult(
@@ -346,6 +378,7 @@ class DXQCalibrator(nn.Module):
         diagnostics: dict[str, torch.Tensor],
         point_mask: torch.Tensor | None = None,
         rgb_features: torch.Tensor | None = None,
+        intensity: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor], list[torch.Tensor]]:
         """Rounds 2..``refinement_rounds``: re-render through the last estimate, run the network
         (``refinement_iterations`` GRU iterations) and the gated pose layer again from there.
@@ -355,29 +388,45 @@ class DXQCalibrator(nn.Module):
             T_pred: ``(B, 4, 4)`` round 1's estimate; diagnostics: its diagnostics.
             rgb_features: ``(B, C, H/8, W/8)`` round 1's RGB features of ``image`` (reused: only the
                 depth image changes between rounds), or None to encode the image again.
+            intensity: ``(B, N)`` as in :meth:`forward`.
 
         Returns:
             ``(T_pred, diagnostics)`` of the last round (round 1's when ``refinement_rounds`` is 1)
             and the estimate after every round, round 1's first.
         """
+        intensity = self._needed_intensity(intensity)
         rounds = [T_pred]
         dtype = T_pred.dtype
         iterations = self.settings.refinement_iterations
         for _ in range(int(self.settings.refinement_rounds) - 1):
             start = T_pred.to(dtype)
-            targets = self.render(points, K, start, tuple(image.shape[-2:]), point_mask)
-            flow_map, sigma_map, _ = self.predict(image, targets.depth, rgb_features=rgb_features,
+            targets = self._render(points, K, start, tuple(image.shape[-2:]), point_mask, intensity)
+            flow_map, sigma_map, _ = self.predict(image, self.lidar_input(targets), rgb_features=rgb_features,
                                                   iterations=iterations)  # fmt: skip
             T_pred, diagnostics, _ = self.solve_from_maps(points, K, start, targets, flow_map, sigma_map)
             rounds.append(T_pred)
         return T_pred, diagnostics, rounds
 
+    def _needed_intensity(self, intensity: torch.Tensor | None) -> torch.Tensor | None:
+        """``intensity`` where the network reads it (None where it does not: nothing to render)."""
+        if not self.lidar_intensity:
+            return None
+        if intensity is None:
+            raise ValueError(
+                "the network was trained with LiDAR intensity (network.lidar_intensity): pass the points' "
+                "intensity (B, N) to the calibrator"
+            )
+        return intensity
+
     @torch.no_grad()
     def calibrate_batch(self, batch: Mapping[str, Any]) -> CalibrationResult:
         """:meth:`forward` on a :func:`~dxq_lightning.data.dataset.collate_calibration` batch
-        (``image``, ``points``, ``point_mask``, ``K``, ``T_init``), moved to the calibrator's device."""
+        (``image``, ``points``, ``point_mask``, ``K``, ``T_init``, and ``intensity`` where the network
+        reads it), moved to the calibrator's device."""
         device = self.device
         image, points, K, T_init, mask = (
             batch[k].to(device) for k in ("image", "points", "K", "T_init", "point_mask")
         )
-        return self(image, points, K, T_init, point_mask=mask)
+        intensity = batch.get("intensity") if self.lidar_intensity else None
+        intensity = None if intensity is None else intensity.to(device)
+        return self(image, points, K, T_init, point_mask=mask, intensity=intensity)

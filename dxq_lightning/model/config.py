@@ -48,6 +48,9 @@ class NetworkConfig:
             pixel-aligned RGB image) or ``"depth"`` (the depth image only, as in RAFT).
         global_motion: the GRU also sees a code pooled from the whole image's motion features
             (zero at the start, so weights trained without it load and compute the same).
+        lidar_intensity: the network also sees the LiDAR intensity, normalised per frame to its
+            empirical CDF over the drawn pixels (a second channel of the depth and context encoders'
+            input; weights trained without it load with zero weights on that channel).
     """
 
     size: str = "paper"
@@ -59,6 +62,7 @@ class NetworkConfig:
     depth_dilation: int = 1
     context_input: Literal["depth_rgb", "depth"] = "depth_rgb"
     global_motion: bool = False
+    lidar_intensity: bool = False
 
     WEIGHT_FIELDS: ClassVar[tuple[str, ...]] = (
         "size",
@@ -68,6 +72,7 @@ class NetworkConfig:
         "encoder_init",
         "depth_dilation",
         "global_motion",
+        "lidar_intensity",
     )
     """The fields trained weights are tied to (the others may change after training)."""
 

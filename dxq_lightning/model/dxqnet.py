@@ -18,6 +18,13 @@ The context encoder sees the depth image and the RGB image concatenated (4 chann
 ``context_input="depth_rgb"``): the flow lives on the depth image's pixels, so the depth
 image plays RAFT's image1; adding the pixel-aligned RGB image gives the GRU and the
 upsampling mask the image edges that the sparse depth lacks. ``"depth"`` feeds depth only.
+
+LiDAR intensity (``lidar_intensity=True``, off by default and in the paper): the LiDAR input is
+``(B, 2, H, W)``, inverse depth and the owner's intensity normalised per frame to its empirical CDF
+over the drawn pixels (:func:`~dxq_lightning.geometry.rasterize.frame_intensity_cdf`: in (0, 1], 0 =
+no point, the same for any vendor's monotone response). The depth and context encoders take one
+more channel (the context encoder sees depth, intensity, RGB). Painted edges (lane markings, kerbs,
+signs) are the same curve from every viewpoint, where a depth silhouette (a hedge) is not.
 """
 
 from __future__ import annotations
@@ -134,11 +141,23 @@ def count_parameters(module: nn.Module, trainable_only: bool = True) -> int:
     return sum(p.numel() for p in module.parameters() if p.requires_grad or not trainable_only)
 
 
-def check_inputs(image: torch.Tensor, depth: torch.Tensor) -> None:
-    """Raise ``ValueError`` unless image is (B, 3, H, W), depth (B, 1, H, W), H and W divisible by 8."""
-    for name, tensor, channels in (("image", image, 3), ("depth", depth, 1)):
+def _lidar_layout(channels: int) -> str:
+    return "inverse depth and LiDAR intensity" if channels == 2 else "inverse depth"
+
+
+def check_inputs(image: torch.Tensor, depth: torch.Tensor, lidar_channels: int = 1) -> None:
+    """Raise ``ValueError`` unless image is (B, 3, H, W), depth (B, lidar_channels, H, W), H, W divisible by 8.
+
+    ``lidar_channels``: 1 (inverse depth) or 2 (inverse depth and intensity, ``lidar_intensity=True``).
+    """
+    for name, tensor, channels in (("image", image, 3), ("depth", depth, lidar_channels)):
         if not isinstance(tensor, torch.Tensor):
             raise TypeError(f"DXQNet {name} must be a torch.Tensor, got {type(tensor).__name__}")
+        if name == "depth" and tensor.dim() == 4 and tensor.shape[1] in (1, 2) and tensor.shape[1] != channels:
+            raise ValueError(
+                f"DXQNet depth must be (B, {channels}, H, W) ({_lidar_layout(channels)}: the network has "
+                f"lidar_intensity={channels == 2}), got {tuple(tensor.shape)} ({_lidar_layout(tensor.shape[1])})"
+            )
         if tensor.dim() != 4 or tensor.shape[1] != channels:
             raise ValueError(f"DXQNet {name} must be (B, {channels}, H, W), got {tuple(tensor.shape)}")
         if not tensor.is_floating_point():
@@ -176,6 +195,25 @@ def mirror_encoder(source: Encoder, target: Encoder) -> None:
     target.load_state_dict(state)
 
 
+def dilate_lidar(lidar: torch.Tensor, k: int) -> torch.Tensor:
+    """A ``k x k`` max filter on the inverse depth (channel 0): the nearest surface wins each window.
+
+    Args:
+        lidar: ``(B, C, H, W)``, channel 0 inverse depth, channel 1 (if any) intensity.
+        k: odd kernel size > 1.
+
+    Returns:
+        ``(B, C, H, W)``; the intensity is the one of the pixel that won the depth max, so that both
+        channels describe the same surface.
+    """
+    if lidar.shape[1] == 1:
+        return F.max_pool2d(lidar, kernel_size=k, stride=1, padding=k // 2)
+    depth, winner = F.max_pool2d(lidar[:, :1], kernel_size=k, stride=1, padding=k // 2, return_indices=True)
+    others = lidar[:, 1:].flatten(2)
+    taken = others.gather(2, winner.flatten(2).expand(-1, others.shape[1], -1))
+    return torch.cat((depth, taken.view_as(lidar[:, 1:])), dim=1)
+
+
 class DXQNet(nn.Module):
     """RAFT-derived network predicting calibration flow and its uncertainty.
 
@@ -201,6 +239,10 @@ class DXQNet(nn.Module):
         global_motion: the GRU also sees a code pooled from the whole image's motion features
             (:mod:`~dxq_lightning.model.global_motion`; off, the default and the paper). It starts
             at zero, so weights trained without it load and give the same numbers.
+        lidar_intensity: the LiDAR input has a second channel, the per-frame normalised intensity
+            (off, the default and the paper): the depth encoder takes 2 channels, the context encoder
+            5 (``"depth_rgb"``) or 2 (``"depth"``). Weights trained without it load with zero weights
+            on the new channel (:func:`~dxq_lightning.training.resume.load_network_weights`).
     """
 
     SIZES = SIZES
@@ -218,6 +260,7 @@ class DXQNet(nn.Module):
         encoder_init: str = "independent",
         depth_dilation: int = 1,
         global_motion: bool = False,
+        lidar_intensity: bool = False,
     ) -> None:
         super().__init__()
         if int(depth_dilation) < 1 or int(depth_dilation) % 2 == 0:
@@ -235,14 +278,15 @@ class DXQNet(nn.Module):
         self.config = resolve_size(size, size_config)
         self.iterations, self.corr, self.radius, self.levels = int(iterations), corr, int(radius), int(levels)
         self.context_input, self.corr_chunk_size = context_input, int(corr_chunk_size)
+        self.lidar_intensity = bool(lidar_intensity)
         cfg = self.config
         self.rgb_encoder = Encoder(3, cfg.feature_dim, cfg.encoder_dims, cfg.feature_norm)
-        self.depth_encoder = Encoder(1, cfg.feature_dim, cfg.encoder_dims, cfg.feature_norm)
+        self.depth_encoder = Encoder(self.lidar_channels, cfg.feature_dim, cfg.encoder_dims, cfg.feature_norm)
         if encoder_init == "mirrored":
             mirror_encoder(self.rgb_encoder, self.depth_encoder)
         elif encoder_init != "independent":
             raise ValueError(f"encoder_init must be 'independent' or 'mirrored', got {encoder_init!r}")
-        context_channels = 4 if context_input == "depth_rgb" else 1
+        context_channels = self.lidar_channels + (3 if context_input == "depth_rgb" else 0)
         self.context_encoder = Encoder(
             context_channels, cfg.hidden_dim + cfg.context_dim, cfg.encoder_dims, cfg.context_norm
         )
@@ -260,20 +304,27 @@ class DXQNet(nn.Module):
         )
 
     @property
+    def lidar_channels(self) -> int:
+        """Channels of the LiDAR input: 1 (inverse depth) or 2 (and intensity, ``lidar_intensity``)."""
+        return 2 if self.lidar_intensity else 1
+
+    @property
     def smallest_input(self) -> int:
         """Smallest image side the network takes: the coarsest correlation level keeps one cell."""
         return FEATURE_STRIDE * 2 ** (self.levels - 1)
 
     @staticmethod
     def normalize_inputs(image: torch.Tensor, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """image (B, 3, H, W) in [0, 1] -> [-1, 1]; depth (B, 1, H, W) in 1/m -> times DEPTH_SCALE."""
-        return image * 2.0 - 1.0, depth * DEPTH_SCALE
+        """image (B, 3, H, W) in [0, 1] -> [-1, 1]; depth (B, 1 or 2, H, W): inverse depth (1/m) times
+        DEPTH_SCALE, the intensity channel (already in (0, 1], 0 = no point) as it is."""
+        if depth.shape[1] == 1:
+            return image * 2.0 - 1.0, depth * DEPTH_SCALE
+        return image * 2.0 - 1.0, torch.cat((depth[:, :1] * DEPTH_SCALE, depth[:, 1:]), dim=1)
 
     def _prepare_inputs(self, image: torch.Tensor, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         image, depth = self.normalize_inputs(image, depth)
         if self.depth_dilation > 1:
-            k = self.depth_dilation
-            depth = F.max_pool2d(depth, kernel_size=k, stride=1, padding=k // 2)
+            depth = dilate_lidar(depth, self.depth_dilation)
         return image, depth
 
     def encode(self, image: torch.Tensor, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -281,12 +332,14 @@ class DXQNet(nn.Module):
 
         Args:
             image: (B, 3, H, W) RGB in [0, 1]; H and W divisible by 8.
-            depth: (B, 1, H, W) sparse inverse depth in 1/m.
+            depth: (B, 1, H, W) sparse inverse depth in 1/m; (B, 2, H, W) with the normalised
+                intensity as channel 1 when ``lidar_intensity``
+                (:func:`~dxq_lightning.geometry.lidar_input`).
 
         Returns:
             ``(f_depth, f_rgb)``, each (B, C, H/8, W/8), exactly those :meth:`forward` correlates.
         """
-        check_inputs(image, depth)
+        check_inputs(image, depth, self.lidar_channels)
         image, depth = self._prepare_inputs(image, depth)
         return self.depth_encoder(depth), self.rgb_encoder(image)
 
@@ -304,7 +357,10 @@ class DXQNet(nn.Module):
 
         Args:
             image: (B, 3, H, W) RGB in [0, 1]; H and W divisible by 8.
-            depth: (B, 1, H, W) sparse inverse depth in 1/m, 0 where there is no point.
+            depth: (B, 1, H, W) sparse inverse depth in 1/m, 0 where there is no point; with
+                ``lidar_intensity`` (B, 2, H, W), channel 1 the normalised intensity in (0, 1], 0 where
+                there is no point (:func:`~dxq_lightning.geometry.lidar_input` makes either from
+                rendered targets).
             iterations: GRU iterations N (default: the constructor's).
             return_features: also return the correlation features ``(f_depth, f_rgb)``,
                 each (B, C, H/8, W/8) (for a feature-matching loss).
@@ -326,7 +382,7 @@ class DXQNet(nn.Module):
             one tensor, the last iteration's, when only the last is upsampled;
             ``(flows, sigmas, (f_depth, f_rgb))`` with ``return_features``.
         """
-        check_inputs(image, depth)
+        check_inputs(image, depth, self.lidar_channels)
         steps = self.iterations if iterations is None else int(iterations)
         if steps < 1:
             raise ValueError(f"iterations must be >= 1, got {iterations}")

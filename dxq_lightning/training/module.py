@@ -177,7 +177,8 @@ class DXQNetModule(L.LightningModule):
     # on the device by DXQDataModule.on_after_batch_transfer (dxq_lightning.data.dataset.
     # render_batch_targets, which callers without a Trainer use directly).
     def forward(self, image: torch.Tensor, depth: torch.Tensor, iterations: int | None = None):
-        """Network only: ``(flows, sigmas)``, lists of N ``(B, 2, H, W)`` tensors."""
+        """Network only: ``(flows, sigmas)``, lists of N ``(B, 2, H, W)`` tensors; ``depth`` is the LiDAR
+        input (``(B, 1 or 2, H, W)``, :meth:`~dxq_lightning.model.DXQCalibrator.lidar_input`)."""
         return self.net(image, depth, iterations)
 
     def solve_pose(self, batch, flow: torch.Tensor, sigma: torch.Tensor, mode: str):
@@ -203,6 +204,7 @@ class DXQNetModule(L.LightningModule):
             batch["T_init"],
             point_mask=batch["point_mask"],
             return_features=return_features,
+            intensity=batch.get("intensity"),
         )
 
     # -- training ----------------------------------------------------------------------------
@@ -212,7 +214,7 @@ class DXQNetModule(L.LightningModule):
         if self.global_step < self.optim_config.feature_warmup_steps:
             return self._feature_warmup_step(batch)
         flows, sigmas, features = self.net(
-            batch["image"], t.depth, return_features=True,
+            batch["image"], self.calibrator.lidar_input(t), return_features=True,
             upsampled_iterations=self.loss_config.supervised_iterations,
         )  # fmt: skip
         T_pred = T_gt = None
@@ -230,7 +232,7 @@ class DXQNetModule(L.LightningModule):
     def _feature_warmup_step(self, batch):
         """One step of ``optim.feature_warmup_steps``: the encoders and the matching cross-entropy only."""
         t = batch["targets"]
-        f_depth, f_rgb = self.net.encode(batch["image"], t.depth)
+        f_depth, f_rgb = self.net.encode(batch["image"], self.calibrator.lidar_input(t))
         loss = feature_matching_loss(f_depth, f_rgb, t.flow, t.mask)
         logs = {"train_feature_loss": loss.detach(), "train_loss": loss.detach()}
         self.log_dict(logs, prog_bar=True, batch_size=batch["image"].shape[0])

@@ -17,6 +17,7 @@ import torch
 from dxq_lightning.model.checkpoint import read_network_state
 from dxq_lightning.model.widen import GRU_STATE_KEY, hidden_width, widen_hidden_state
 from dxq_lightning.model.widen_encoders import ENCODERS, encoder_dims_of, widen_encoders
+from dxq_lightning.model.widen_inputs import add_intensity_input, lacks_intensity_input
 
 logger = logging.getLogger(__name__)
 
@@ -88,6 +89,8 @@ def load_network_weights(module, checkpoint: str | Path) -> None:
     with a wider GRU state (``size_config.hidden_dim``) takes a narrower checkpoint's weights widened
     so that it computes the same (:func:`~dxq_lightning.model.widen.widen_hidden_state`), and one with wider
     encoders (``size_config.encoder_dims``) likewise (:func:`~dxq_lightning.model.widen_encoders.widen_encoders`).
+    A network with ``network.lidar_intensity`` takes weights trained without it: the intensity's input
+    columns start at zero (:func:`~dxq_lightning.model.widen_inputs.add_intensity_input`).
 
     Raises:
         ValueError: the file is missing, is not a DXQ-Net checkpoint, or its network has
@@ -100,6 +103,9 @@ def load_network_weights(module, checkpoint: str | Path) -> None:
         # a zero-initialised add-on the checkpoint predates: keep its fresh (zero) weights
         state = {**state, **{k: v for k, v in fresh.items() if k.startswith(grown)}}
         logger.info("%s has no %s; it starts at zero, as in a fresh network", checkpoint, ", ".join(grown))
+    if lacks_intensity_input(state, fresh):
+        what = "LiDAR intensity input added to the depth and context encoders (its weights start at zero)"
+        state = _widen(checkpoint, add_intensity_input, state, fresh, what)
     if GRU_STATE_KEY in state and GRU_STATE_KEY in fresh and hidden_width(state) < hidden_width(fresh):
         what = f"GRU state widened from {hidden_width(state)} to {hidden_width(fresh)} channels (new ones start at zero)"
         state = _widen(checkpoint, widen_hidden_state, state, fresh, what)
