@@ -32,6 +32,12 @@ def test_tiny_coverage_run_scores_real_calibrations(tmp_path, monkeypatch):
         u = np.array([float(r[f"u_{a}"]) for a in AXES])
         e = np.array([float(r[f"e_{a}"]) for a in AXES])
         assert [int(r[f"covered_{a}"]) for a in AXES] == (e <= u).astype(int).tolist()
+    for r in rows:  # the evidence's pieces are in the row; the half-width is at least their root sum of squares
+        pieces = {k.split("_")[1] for k in r if k.startswith("c_") and r[k] != ""}
+        assert "starts" in pieces  # the start check is on by default
+        if r["method"] == "dxq":
+            rss = np.sqrt(sum(np.array([float(r[f"c_{p}_{a}"]) for a in AXES]) ** 2 for p in pieces))
+            assert (np.array([float(r[f"u_{a}"]) for a in AXES]) >= rss - 2e-3).all()
     single = rows[0]
     # one frame, one truth: the per-axis errors are those of one transform (more frames average their own)
     e = np.array([float(single[f"e_{a}"]) for a in AXES])
