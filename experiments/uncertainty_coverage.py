@@ -4,10 +4,13 @@ Every case is one full ``calibrate()`` run (the library call behind ``dxq calibr
 from a start drawn uniformly per axis in +-10 cm / +-5 deg, on one of:
 
 - **synthetic** rigs written to a temporary KITTI-object folder: 2-20 frames of the KITTI-like rig
-  (``rig_rotation_deg`` 0, one rig, or 0.6, the generator's default, where every frame's extrinsic
-  varies about the nominal one), or single frames of a KITTI-like rig turned by up to 4 deg or of a
-  randomized camera / LiDAR / mount (``rig="random"``); scene seeds 900000 + 1000 * seed + case, used
-  nowhere else;
+  (``rig_rotation_deg`` 0, the nominal rig, or 0.6, the generator's default: the rig turned by a draw of
+  0.6 deg per axis, one rig shared by all the case's frames), or single frames of a KITTI-like rig turned
+  by up to 4 deg or of a randomized camera / LiDAR / mount (``rig="random"``); scene seeds 900000 + 1000 *
+  seed + case, used nowhere else. ``--per-frame-rigs`` gives every frame of a 0.6 case its own draw
+  instead (how seeds 4 and 5 were run): such a case has no one true extrinsic, and its errors, averaged
+  over the frames' own truths, include their spread (about 0.5 deg per axis), which no half-width of one
+  extrinsic claims to cover;
 - the **real** sample frames: KITTI raw, KITTI-360, KITTI object (1-8 frames spread over the set).
 
 Methods: ``dxq`` (the shipped model, ``--rounds`` refinement rounds) and ``mi``. A case's errors are
@@ -21,7 +24,7 @@ the cases it lacks (the same seed, case, data, frames, method and start), so an 
 
     python experiments/uncertainty_coverage.py --cases 100 --seed 2 --out experiments/results/uncertainty_coverage
         [--data-root DATA] [--ckpt checkpoints/dxq_small_synthetic.ckpt] [--rounds 1] [--threads 1] [--shard K N]
-        [--network-input quarter|model]
+        [--network-input quarter|model] [--per-frame-rigs]
     python experiments/uncertainty_coverage.py --tiny --out coverage_tiny     # 3 small synthetic cases, seconds
 
 Develop the rules on one ``--seed`` and report another: the cases of different seeds do not overlap.
@@ -66,6 +69,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--ckpt", type=Path, default=REPO / "checkpoints" / "dxq_small_synthetic.ckpt")
     p.add_argument("--rounds", type=int, default=1, help="the model's refinement rounds (default: 1, CPU time)")
     p.add_argument("--methods", nargs="+", choices=("dxq", "mi", "dxq+mi"), default=["dxq", "mi"])
+    p.add_argument("--per-frame-rigs", action="store_true",
+                   help="every frame of a multi-frame synthetic case draws its own rig rotation (seeds 4 and 5)")
     p.add_argument("--network-input", choices=("quarter", "model"), default="quarter",
                    help="the model's input: 'quarter' (128 x 416 and its pixel count, CPU time; the default) or "
                    "'model' (the size dxq calibrate chooses from the checkpoint: its training pixel budget)")  # fmt: skip
@@ -123,11 +128,12 @@ def draw_cases(args, real_available: bool) -> list[dict]:
     return cases
 
 
-def synthetic_folder(case: dict, size, work: Path) -> Path:
-    """The case's synthetic frames in the KITTI object layout; the folder ``calibrate()`` reads."""
+def synthetic_folder(case: dict, size, work: Path, shared_rig: bool = True) -> Path:
+    """The case's synthetic frames in the KITTI object layout; the folder ``calibrate()`` reads.
+    ``shared_rig``: all frames have one rig (a real rig's calibration), else each its own draw."""
     from dxq_lightning.data.synthetic import SyntheticScenes, write_kitti_object
 
-    options = {"rig": case["rig"], "rig_rotation_deg": case["rig_rotation_deg"]}
+    options = {"rig": case["rig"], "rig_rotation_deg": case["rig_rotation_deg"], "shared_rig": shared_rig}
     if case["rig"] == "random":
         options["pixel_budget"] = size[0] * size[1]
     scenes = SyntheticScenes(case["frames"], seed=case["scene_seed"], image_size=size, scan="fov", **options)
@@ -143,7 +149,7 @@ def run_case(case: dict, args, ckpt: Path, work: Path) -> dict:
     at_model_size = args.network_input == "model" and not args.tiny
     size = TINY_SIZE if args.tiny else MODEL_SIZE if at_model_size else SYNTHETIC_SIZE
     if case["data"] == "synthetic":
-        data, options = synthetic_folder(case, size, work), {"kind": "kitti_object"}
+        data, options = synthetic_folder(case, size, work, not args.per_frame_rigs), {"kind": "kitti_object"}
         if case["rig"] == "random":  # the network sees the drawn camera's whole image at its own aspect
             from dxq_lightning.data.kitti import KittiObject
 
@@ -321,6 +327,7 @@ def main(argv=None) -> dict:
         "--tiny" if args.tiny else f"--cases {args.cases} --seed {args.seed} --rounds {args.rounds} "
         f"--methods {' '.join(args.methods)} --real-share {args.real_share}"
         + (f" --network-input {args.network_input}" if args.network_input != "quarter" else "")
+        + (" --per-frame-rigs" if args.per_frame_rigs else "")
     )  # fmt: skip
     return report(rows, args.out, command)
 

@@ -98,3 +98,19 @@ def test_network_input_model_leaves_the_size_to_calibrate(tmp_path, monkeypatch)
 
         checkpoint = torch.load(shipped, map_location="cpu", weights_only=True)
         assert training_pixel_budget(checkpoint, shipped) == coverage.MODEL_SIZE[0] * coverage.MODEL_SIZE[1]
+
+
+def test_multi_frame_synthetic_cases_share_one_rig(tmp_path):
+    """A case's frames are one rig (one K, one true extrinsic) unless ``--per-frame-rigs`` is given."""
+    from dxq_lightning.data.kitti import KittiObject
+
+    coverage = load_experiment("uncertainty_coverage")
+    case = {"case": 0, "rig": "kitti", "rig_rotation_deg": 0.6, "frames": 2, "scene_seed": 906000}
+    extrinsics = {}
+    for shared in (True, False):
+        folder = coverage.synthetic_folder(case, coverage.TINY_SIZE, tmp_path / str(shared), shared_rig=shared)
+        frames = KittiObject(folder, "training")
+        extrinsics[shared] = [frames[i].T_cam_lidar for i in range(2)]
+    np.testing.assert_allclose(extrinsics[True][0], extrinsics[True][1], atol=1e-6)
+    assert np.abs(extrinsics[False][0] - extrinsics[False][1]).max() > 1e-3
+    assert coverage.parse_args(["--per-frame-rigs"]).per_frame_rigs and not coverage.parse_args([]).per_frame_rigs

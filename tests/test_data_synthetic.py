@@ -256,3 +256,23 @@ def test_depth_camera_image_encodes_the_camera_depth_and_changes_nothing_else(tm
     with pytest.raises(ValueError, match=r"data\.train\.camera_image"):
         check_source_config(SourceConfig(kind="synthetic", camera_image="clay"), "data.train")
 
+
+
+@pytest.mark.parametrize("rig", ["kitti", "random"])
+def test_shared_rig_gives_every_frame_frame_zeros_rig(rig):
+    """``shared_rig``: one physical rig in many scenes -- every frame has frame 0's K and true extrinsic
+    (of the set drawn per frame), while the scenes, and so the images and scans, differ."""
+    own = SyntheticScenes(3, seed=41, image_size=(48, 160), scan="fov", rig=rig, pixel_budget=64 * 160)
+    shared = SyntheticScenes(3, seed=41, image_size=(48, 160), scan="fov", rig=rig, pixel_budget=64 * 160,
+                             shared_rig=True)  # fmt: skip
+    first = own[0]
+    for i in range(3):
+        frame = shared[i]
+        np.testing.assert_array_equal(frame.K, first.K)
+        np.testing.assert_array_equal(frame.T_cam_lidar, first.T_cam_lidar)
+        assert shared.image_size_of(i) == own.image_size_of(0)
+    # without sharing the rig differs between frames, and the scenes differ either way
+    assert not np.array_equal(own[1].T_cam_lidar, first.T_cam_lidar)
+    assert not np.array_equal(shared[1].image, shared[0].image)
+    np.testing.assert_array_equal(shared[0].image, first.image)  # frame 0 is the same frame
+    assert "shared_rig=True" in repr(shared) and "shared_rig" not in repr(own)

@@ -72,6 +72,7 @@ def generate_sample(
     pixel_budget: int = DEFAULT_PIXEL_BUDGET,
     scene_types: Sequence[str] = ("street",),
     rig_factors: Sequence[str] = RIG_FACTORS,
+    rig_index: int | None = None,
 ) -> SyntheticSample:
     """Generate frame ``index`` of the set ``seed`` (a pure function of its arguments).
 
@@ -82,9 +83,13 @@ def generate_sample(
     ``rig="random"`` draws the camera, the LiDAR and the mount per frame
     (:func:`~dxq_lightning.data.synthetic.random_rig.draw_rig`); the image then has the drawn
     camera's aspect at ``pixel_budget`` pixels and ``image_size`` is not used; ``rig_factors`` draws only
-    some of camera, LiDAR and mount, the others the KITTI-like rig's.
+    some of camera, LiDAR and mount, the others the KITTI-like rig's. ``rig_index``: draw the rig (``K``,
+    the extrinsic, a random rig's sensors and mount) as frame ``rig_index`` does instead of as frame
+    ``index`` (None: its own), so that frames can share one rig.
     """
     scene_rng, rig_rng, camera_rng, lidar_rng = _streams(seed, index)
+    if rig_index is not None:
+        rig_rng = _streams(seed, int(rig_index))[1]
     scene = generate_typed_scene(scene_rng, scene_types)
     drawn, lidar_model = None, HDL64E
     if rig == "random":
@@ -148,6 +153,9 @@ class SyntheticScenes(Sequence):
             ``parking``, ``offroad``, ``suburb`` (:mod:`~dxq_lightning.data.synthetic.scene_types`).
         rig_factors: ``rig="random"``: what each frame draws, a subset of ``("camera", "lidar", "mount")``
             (default: all); the others are the KITTI-like rig's.
+        shared_rig: every frame has frame 0's rig (the same ``K``, true extrinsic and, with
+            ``rig="random"``, sensors and mount): one physical rig seen in many scenes, as a real
+            calibration sees it. Default False: each frame draws its own (training, where variety matters).
     """
 
     def __init__(
@@ -163,6 +171,7 @@ class SyntheticScenes(Sequence):
         pixel_budget: int = DEFAULT_PIXEL_BUDGET,
         scene_types: Sequence[str] = ("street",),
         rig_factors: Sequence[str] = RIG_FACTORS,
+        shared_rig: bool = False,
     ) -> None:
         if int(num_frames) < 0:
             raise ValueError(f"num_frames must be >= 0, got {num_frames}")
@@ -189,6 +198,7 @@ class SyntheticScenes(Sequence):
         self.image_size = (int(image_size[0]), int(image_size[1]))
         self.scan = scan
         self.shadows = bool(shadows)
+        self.shared_rig = bool(shared_rig)
 
     def __len__(self) -> int:
         return self.num_frames
@@ -210,7 +220,8 @@ class SyntheticScenes(Sequence):
         """Frame ``index``'s drawn rig without rendering the frame (``None`` for the KITTI-like rig)."""
         if self.rig == "kitti":
             return None
-        rng = _streams(self.seed, self._index(index))[1]
+        i = self._index(index)
+        rng = _streams(self.seed, 0 if self.shared_rig else i)[1]
         return draw_rig(rng, self.pixel_budget, self.rig_rotation_deg, self.rig_factors)
 
     def image_size_of(self, index: int) -> tuple[int, int]:
@@ -232,6 +243,7 @@ class SyntheticScenes(Sequence):
             self.pixel_budget,
             self.scene_types,
             self.rig_factors,
+            0 if self.shared_rig else None,
         )
 
     def __getitem__(self, index):  # type: ignore[override]
@@ -247,5 +259,6 @@ class SyntheticScenes(Sequence):
             f"rig={self.rig!r}, pixel_budget={self.pixel_budget}, scene_types={list(self.scene_types)}"
             # only when not the default, so that the caches of the sets written before it keep their key
             + ("" if self.rig_factors == RIG_FACTORS else f", rig_factors={list(self.rig_factors)}")
+            + (", shared_rig=True" if self.shared_rig else "")
             + ")"
         )
