@@ -178,6 +178,11 @@ def run_case(case: dict, args, ckpt: Path, work: Path) -> dict:
     for axis, error in zip(AXES, ERRORS):
         half = q["uncertainty_95"][axis]
         row |= {f"u_{axis}": half, f"e_{axis}": errors[error], f"covered_{axis}": int(errors[error] <= half)}
+    check = getattr(run.summary, "image_check", None)  # the image-swap check: change / correction, first pass
+    if check and check.get("frames", 0) >= 2:
+        for part, unit in (("rotation", "deg"), ("translation", "cm")):
+            fix = check[f"{part}_correction_{unit}"]
+            row[f"swap_{part}_ratio"] = check[f"{part}_change_{unit}"] / fix if fix > 0 else float("nan")
     # each piece of evidence's half-width before combining (extrinsic.yaml's quality_evidence.components_95)
     evidence = getattr(run.summary, "quality_evidence", None) or {}
     for name, halves in evidence.get("components_95", {}).items():
@@ -266,7 +271,7 @@ def read_rows(path: Path) -> list[dict]:
         rows = list(csv.DictReader(f))
     for row in rows:
         for key, value in row.items():
-            if key.startswith(("u_", "e_", "c_", "covered_", "E_", "start_E_")) or key in ("case", "frames", "seconds"):
+            if key.startswith(("u_", "e_", "c_", "swap_", "covered_", "E_", "start_E_")) or key in ("case", "frames", "seconds"):
                 row[key] = float(value) if value != "" else float("nan")
     return rows
 

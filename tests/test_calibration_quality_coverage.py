@@ -38,6 +38,9 @@ def test_tiny_coverage_run_scores_real_calibrations(tmp_path, monkeypatch):
         if r["method"] == "dxq":
             rss = np.sqrt(sum(np.array([float(r[f"c_{p}_{a}"]) for a in AXES]) ** 2 for p in pieces))
             assert (np.array([float(r[f"u_{a}"]) for a in AXES]) >= rss - 2e-3).all()
+    # the image check's ratios are those its verdict was drawn from (a check that ran on 2 or 3 frames)
+    checked = rows[2]
+    assert checked["method"] == "dxq" and float(checked["swap_rotation_ratio"]) >= 0
     single = rows[0]
     # one frame, one truth: the per-axis errors are those of one transform (more frames average their own)
     e = np.array([float(single[f"e_{a}"]) for a in AXES])
