@@ -16,6 +16,17 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_DATA_ROOT = REPO_ROOT.parent / "shared" / "data"
 
 
+def pytest_configure(config):
+    """Under pytest-xdist (``-n 2``) each worker process gets one core: one thread each, so that the
+    workers do not oversubscribe the cores (OpenMP's spinning threads then slow every test several-fold)."""
+    if int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) > 1:
+        for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+            os.environ.setdefault(var, "1")
+        import torch
+
+        torch.set_num_threads(1)
+
+
 def _data_root() -> Path:
     return Path(os.environ.get("DXQ_DATA_ROOT", DEFAULT_DATA_ROOT))
 
