@@ -22,7 +22,8 @@
 # Its peer is configs/tried/longer_wider.yaml (the same steps, scenes and schedule without the channel, in
 # bfloat16). Time: 12 steps took 151 s at two threads on an AMD EPYC with AVX2 (2026-12-25), so the 640 steps take
 # about 2.2 hours there. (Its first losses differ from the peer's although the grown network computes the same:
-# the extra parameters' random initialisation moves the random stream the data's perturbations are drawn from.)
+# the difference is in the first batch, most likely because the extra parameters' random initialisation moves the
+# random stream its perturbations are drawn from.)
 # Result: not run yet.
 trainer:
   max_steps: 640
