@@ -13,9 +13,10 @@ def render_the_truth_into(oracle: torch.nn.Module, T_gt: torch.Tensor, monkeypat
     and to leave those targets on ``oracle.targets``: its depth image is what the calibrator renders
     (it does not depend on ``T_gt``), its flow the true flow from that start."""
 
-    def rendering_the_truth(points, K, T_init, image_size, point_mask=None):
+    def rendering_the_truth(points, K, T_init, image_size, point_mask=None, intensity=None):
         oracle.targets = render_calibration_targets(
-            points.float(), K.float(), T_gt.float(), T_init.float(), *image_size, point_mask=point_mask
+            points.float(), K.float(), T_gt.float(), T_init.float(), *image_size, point_mask=point_mask,
+            intensity=intensity,
         )
         return oracle.targets
 

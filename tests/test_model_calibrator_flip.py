@@ -82,9 +82,9 @@ def _calibrate(batch, monkeypatch, bias: float, flip: bool, rounds: int = 1):
     oracle = MirrorAwareOracle(batch, bias)
     original_render = DXQCalibrator.render
 
-    def render_and_remember(points, K, T_init, image_size, point_mask=None):
+    def render_and_remember(points, K, T_init, image_size, point_mask=None, intensity=None):
         oracle.T_init = T_init  # the oracle's truth is that of the start the calibrator renders
-        return original_render(points, K, T_init, image_size, point_mask)
+        return original_render(points, K, T_init, image_size, point_mask, intensity)
 
     monkeypatch.setattr(DXQCalibrator, "render", staticmethod(render_and_remember))
     calibrator = DXQCalibrator(

@@ -324,8 +324,8 @@ def _calibrate_into(
             warn(est.skipped)
         if (T_truth := policy.truth(est)) is not None:
             truth[est.index] = T_truth
-    if (message := constant_intensity_message(args, [e for o in outcomes for e in o.estimates])) is not None:
-        warn(message)  # once, for every round's frames
+    if (message := constant_intensity_message(args, outcomes[0].estimates)) is not None:
+        warn(message)  # once: every round reads the same scans
     with times.phase("image check"):
         image_check = method.image_check(args, source, policy.start, image_size, outcomes[0], select_frames)
     if image_check is not None and image_check.passed is False:

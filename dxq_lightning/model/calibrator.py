@@ -204,12 +204,6 @@ class DXQCalibrator(nn.Module):
             points.float(), K.float(), T, T, *image_size, point_mask=point_mask, intensity=intensity
         )
 
-    def _render(self, points, K, T_init, image_size, point_mask, intensity) -> CalibrationTargets:
-        """:meth:`render`, given the intensity only where the network reads it (a network without it
-        renders what it always did)."""
-        extra = () if intensity is None else (intensity,)
-        return self.render(points, K, T_init, image_size, point_mask, *extra)
-
     def point_weights(self, sigma: torch.Tensor, visible: torch.Tensor, mode: str = "gated") -> torch.Tensor:
         """The pose layer's weights: the one place the uncertainty gate is applied.
 
@@ -342,7 +336,7 @@ class DXQCalibrator(nn.Module):
         """
         intensity = self._needed_intensity(intensity)
         size = tuple(image.shape[-2:])
-        targets = self._render(points, K, T_init, size, point_mask, intensity)
+        targets = self.render(points, K, T_init, size, point_mask, intensity)
         flow_map, sigma_map, features = self.predict(image, self.lidar_input(targets), return_features=True)
         T_pred, diagnostics, first = self.solve_from_maps(points, K, T_init, targets, flow_map, sigma_map)
         T_pred, diagnostics, rounds = self.refine(
@@ -400,7 +394,7 @@ class DXQCalibrator(nn.Module):
         iterations = self.settings.refinement_iterations
         for _ in range(int(self.settings.refinement_rounds) - 1):
             start = T_pred.to(dtype)
-            targets = self._render(points, K, start, tuple(image.shape[-2:]), point_mask, intensity)
+            targets = self.render(points, K, start, tuple(image.shape[-2:]), point_mask, intensity)
             flow_map, sigma_map, _ = self.predict(image, self.lidar_input(targets), rgb_features=rgb_features,
                                                   iterations=iterations)  # fmt: skip
             T_pred, diagnostics, _ = self.solve_from_maps(points, K, start, targets, flow_map, sigma_map)
