@@ -1,5 +1,5 @@
 # A trial beyond stage 14: stage 14's network grown with the LiDAR intensity as a second input channel
-# (model.network.lidar_intensity), then 640 steps on stage 14's scenes, in float32, peak lr 1e-4 again, from
+# (model.network.lidar_intensity), then 384 steps on stage 14's scenes, in float32, peak lr 1e-4 again, from
 # stage 14's weights (checkpoints/dxq_small_anyrig.ckpt), stacked like stage 14:
 #
 #   dxq fit --config configs/synthetic_cpu.yaml --config configs/recipe/stage4_resolution192.yaml \
@@ -19,14 +19,15 @@
 # viewpoint. The intensity is normalised per frame to its empirical CDF over the drawn pixels, so the
 # synthetic LiDAR models' responses (gain, gamma) and a real sensor's scale all give the same channel.
 #
-# Its peer is configs/tried/longer_wider.yaml (the same steps, scenes and schedule without the channel, in
-# bfloat16). Time: 12 steps took 151 s at two threads on an AMD EPYC with AVX2 (2026-12-25), so the 640 steps take
-# about 2.2 hours there. (Its first losses differ from the peer's although the grown network computes the same:
+# Its peers are stage 14 itself and two trials from it on the same scenes at the same peak lr:
+# configs/tried/longer_wider.yaml (640 steps without the channel, bfloat16) and configs/tried/wider_encoders.yaml
+# (256 steps, float32). Time: 14-15 s a step at two threads on an AMD EPYC with AVX2 (2026-12-25), so the 384 steps
+# take about 1.6 hours there (640 steps would not have fitted with their evaluation in one working block). (Its first losses differ from the peer's although the grown network computes the same:
 # the difference is in the first batch, most likely because the extra parameters' random initialisation moves the
 # random stream its perturbations are drawn from.)
 # Result: not run yet.
 trainer:
-  max_steps: 640
+  max_steps: 384
   precision: 32-true  # stage 13's bf16-mixed is emulated on a CPU without AVX512-BF16 or AMX: 20x slower there
 model:
   network:
