@@ -21,11 +21,13 @@
 #
 # Its peers are stage 14 itself and two trials from it on the same scenes at the same peak lr:
 # configs/tried/longer_wider.yaml (640 steps without the channel, bfloat16) and configs/tried/wider_encoders.yaml
-# (256 steps, float32). Time: 14-15 s a step at two threads on an AMD EPYC with AVX2 (2026-12-25), so the 384 steps
-# take about 1.6 hours there (640 steps would not have fitted with their evaluation in one working block). (Its first losses differ from the peer's although the grown network computes the same:
-# the difference is in the first batch, most likely because the extra parameters' random initialisation moves the
-# random stream its perturbations are drawn from.)
-# Result: not run yet.
+# (256 steps, float32). Time: 13-15 s a step at two threads on an AMD EPYC with AVX2 (2026-12-25), so the 384 steps
+# took 88 min there (the peer's 640 would have taken about 2.6 hours). Its first losses differ from stage 14's
+# although the grown network computes the same: the difference is in the first batch, most likely because the
+# extra parameters' random initialisation moves the random stream its perturbations are drawn from.
+# Result (2026-12-25): not kept. Tuning rigs 8.22 (6.88) cm / 0.75 deg, KITTI-like 4.14 / 0.19, real KITTI 10.62 / 0.77
+# (start 9.47), KITTI-360 17.43 / 0.54 (start 9.37): the rotation on the rig never seen improves, the translation
+# does not (docs/experiments.md).
 trainer:
   max_steps: 384
   precision: 32-true  # stage 13's bf16-mixed is emulated on a CPU without AVX512-BF16 or AMX: 20x slower there
