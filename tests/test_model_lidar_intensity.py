@@ -297,7 +297,10 @@ def test_a_config_turning_the_intensity_on_parses(tmp_path, capsys):
         assert exit_info.value.code == 0
         config = yaml.safe_load(capsys.readouterr().out)
         assert config["model"]["network"]["lidar_intensity"] is True
-    assert config["trainer"]["precision"] == "32-true" and config["trainer"]["max_steps"] == 640
+    # the trial's own trainer settings win over stage 14's (bf16-mixed, 768 steps) in the stack
+    trial = yaml.safe_load(open("configs/tried/lidar_intensity.yaml"))["trainer"]
+    assert config["trainer"]["precision"] == trial["precision"] == "32-true"
+    assert config["trainer"]["max_steps"] == trial["max_steps"] != 768
     assert NetworkConfig().lidar_intensity is False and "lidar_intensity" in NetworkConfig.WEIGHT_FIELDS
 
 
