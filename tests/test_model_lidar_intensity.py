@@ -5,6 +5,7 @@ without it growing into a network with it (the same numbers), and every path tha
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -297,10 +298,11 @@ def test_a_config_turning_the_intensity_on_parses(tmp_path, capsys):
         assert exit_info.value.code == 0
         config = yaml.safe_load(capsys.readouterr().out)
         assert config["model"]["network"]["lidar_intensity"] is True
-    # the trial's own trainer settings win over stage 14's (bf16-mixed, 768 steps) in the stack
-    trial = yaml.safe_load(open("configs/tried/lidar_intensity.yaml"))["trainer"]
+    # the trial's own trainer settings win over stage 14's (bf16-mixed, more steps) in the stack
+    trial, stage14 = (yaml.safe_load(Path(f"configs/{name}.yaml").read_text())["trainer"]
+                      for name in ("tried/lidar_intensity", "recipe/stage14_wider_gru"))  # fmt: skip
     assert config["trainer"]["precision"] == trial["precision"] == "32-true"
-    assert config["trainer"]["max_steps"] == trial["max_steps"] != 768
+    assert config["trainer"]["max_steps"] == trial["max_steps"] != stage14["max_steps"]
     assert NetworkConfig().lidar_intensity is False and "lidar_intensity" in NetworkConfig.WEIGHT_FIELDS
 
 
