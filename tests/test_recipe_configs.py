@@ -277,6 +277,10 @@ STACKS = [
         "stage4_resolution192", "stage7_resolution256", "stage8_pose_weight", "stage9_random_rigs", "stage13_bf16",
         "stage14_wider_gru",
     )], "configs/tried/lidar_intensity.yaml"],
+    ["configs/synthetic_cpu.yaml", *[f"configs/recipe/{name}.yaml" for name in (
+        "stage4_resolution192", "stage7_resolution256", "stage8_pose_weight", "stage9_random_rigs", "stage13_bf16",
+        "stage14_wider_gru",
+    )], "configs/tried/translation_residuals.yaml"],
 ]  # fmt: skip
 
 
