@@ -9,7 +9,8 @@ size (``--crop`` forces that for every checkpoint).
 
 Prints, per checkpoint, markdown tables of the mean and median E_t (cm) and E_r (deg), at the start
 and after calibration, and the share of frames made worse than their start, for all frames and per
-rig family: by LiDAR model, by camera facing, by aspect (rounded), and by horizontal field of view.
+rig family: by LiDAR model, by camera facing, by aspect (rounded), by horizontal field of view, and by how near
+the scene is (the median depth of the points in view under the truth).
 
     python experiments/random_rigs.py --ckpt checkpoints/dxq_small_synthetic.ckpt [--ckpt other.ckpt]
 """
@@ -33,7 +34,10 @@ from dxq_lightning.data.buckets import SizeBucketBatchSampler
 from dxq_lightning.data.dataset import CalibrationDataset, collate_calibration
 from dxq_lightning.data.synthetic import SyntheticScenes
 from dxq_lightning.data.synthetic.random_rig import RIG_FACTORS
-from dxq_lightning.geometry import calibration_error
+from dxq_lightning.geometry import calibration_error, project_points
+
+DEPTH_BINS_M = (6.0, 10.0)
+"""Edges of the view-depth groups (metres): near (a facade or hedge across a sidewalk), middle, far."""
 
 
 def family_keys(scenes: SyntheticScenes, index: int) -> dict[str, str]:
@@ -43,6 +47,35 @@ def family_keys(scenes: SyntheticScenes, index: int) -> dict[str, str]:
     hfov = math.degrees(2 * math.atan(W / 2 / rig.K[0, 0]))
     fov_bin = "40-70" if hfov < 70 else "70-95" if hfov < 95 else "95-120"
     return {"lidar": rig.lidar.name, "facing": rig.facing, "aspect": f"{W / H:.1f}", "hfov_deg": fov_bin}
+
+
+def view_depths(batch: dict) -> torch.Tensor:
+    """The median camera depth (m) of each sample's points that land in its image under ``T_gt``.
+
+    Args:
+        batch: a :func:`~dxq_lightning.data.dataset.collate_calibration` batch (``points`` (B, N, 3),
+            ``point_mask`` (B, N), ``K`` (B, 3, 3), ``T_gt`` (B, 4, 4), ``image`` (B, 3, H, W)).
+
+    Returns:
+        ``(B,)`` float64; NaN for a sample with no point in view.
+    """
+    H, W = batch["image"].shape[-2:]
+    uv, inv_depth, valid = project_points(batch["points"].double(), batch["T_gt"].double(), batch["K"].double())
+    inside = valid & batch["point_mask"] & (uv[..., 0] >= -0.5) & (uv[..., 0] < W - 0.5)
+    inside &= (uv[..., 1] >= -0.5) & (uv[..., 1] < H - 0.5)
+    depth = torch.where(inside, 1.0 / inv_depth.clamp(min=1e-12), torch.full_like(inv_depth, float("nan")))
+    return depth.nanmedian(dim=1).values
+
+
+def depth_group(depth_m: float) -> str:
+    """The view-depth group of a median depth (:data:`DEPTH_BINS_M`)."""
+    near, far = DEPTH_BINS_M
+    if not math.isfinite(depth_m):
+        return "none in view"
+    return f"< {near:g} m" if depth_m < near else f"{near:g}-{far:g} m" if depth_m < far else f">= {far:g} m"
+
+
+DEPTH_ORDER = [depth_group(d) for d in (0.0, DEPTH_BINS_M[0], DEPTH_BINS_M[1], float("nan"))]
 
 
 def held_out_scenes(frames: int, seed: int, pixel_budget: int = 256 * 832, scene_types=("street",),
@@ -77,15 +110,17 @@ def evaluate(ckpt: Path, scenes: SyntheticScenes, crop, batch_size: int, rounds:
     if huber_delta is not None:  # 0: no kernel
         calibrator.pose_layer.huber_delta = float(huber_delta) or None
     batches, view = model_batches(checkpoint, ckpt, scenes, batch_size, crop)
-    start_err, final_err = {}, {}
+    start_err, final_err, depth = {}, {}, {}
     for indices, batch in batches:
         result = calibrator.calibrate_batch(batch)
         e0 = calibration_error(batch["T_init"].double(), batch["T_gt"].double())
         e1 = calibration_error(result.T_pred.double().cpu(), batch["T_gt"].double())
+        depths = view_depths(batch)
         for j, i in enumerate(indices):
             start_err[i] = (e0["E_t"][j].item(), e0["E_r"][j].item())
             final_err[i] = (e1["E_t"][j].item(), e1["E_r"][j].item())
-    return start_err, final_err, view
+            depth[i] = depths[j].item()
+    return start_err, final_err, view, depth
 
 
 def group_row(name: str, idx: list[int], start: dict, final: dict, translation_only: bool = False) -> str:
@@ -99,10 +134,11 @@ def group_row(name: str, idx: list[int], start: dict, final: dict, translation_o
             f"{s[:, 1].mean():.2f} | {f[:, 1].mean():.2f} | {np.median(f[:, 1]):.2f} | {100 * np.mean(worse):.0f} % |")  # fmt: skip
 
 
-def table(title: str, groups: dict[str, list[int]], start: dict, final: dict) -> list[str]:
+def table(title: str, groups: dict[str, list[int]], start: dict, final: dict, order=sorted) -> list[str]:
+    """A markdown table of :func:`group_row` rows, the groups in ``order(groups)`` (default: by name)."""
     lines = [f"\n{title}\n", "| group | frames | E_t start | E_t mean | E_t median | E_r start | E_r mean | "
              "E_r median | worse than start |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    return lines + [group_row(name, groups[name], start, final) for name in sorted(groups)]
+    return lines + [group_row(name, groups[name], start, final) for name in order(groups)]
 
 
 def main() -> None:
@@ -133,8 +169,8 @@ def main() -> None:
     keys = {i: family_keys(scenes, i) for i in range(args.frames)}
     for path in args.ckpt:
         t0 = time.perf_counter()
-        start, final, view = evaluate(path, scenes, args.crop, args.batch_size, args.rounds,
-                                      args.prior_strength, args.huber_delta)
+        start, final, view, depth = evaluate(path, scenes, args.crop, args.batch_size, args.rounds,
+                                             args.prior_strength, args.huber_delta)
         print(f"\n### {path} ({view}; {time.perf_counter() - t0:.0f} s)")
         lines = table("all frames", {"all": sorted(final)}, start, final)
         for family in ("lidar", "facing", "aspect", "hfov_deg"):
@@ -142,6 +178,11 @@ def main() -> None:
             for i in final:
                 groups[keys[i][family]].append(i)
             lines += table(f"by {family}", groups, start, final)
+        groups = defaultdict(list)
+        for i in final:
+            groups[depth_group(depth[i])].append(i)
+        lines += table("by view depth (median depth of the points in view)", groups, start, final,
+                       order=lambda g: sorted(g, key=lambda name: DEPTH_ORDER.index(name)))
         print("\n".join(lines))
 
 

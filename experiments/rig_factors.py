@@ -63,7 +63,7 @@ def main() -> None:
         for factors in factor_sets():
             # no factor drawn: the KITTI-like rig, rendered as the others are (at the same pixel budget)
             scenes = held_out_scenes(args.frames, args.seed, rig_factors=factors)
-            start, final, _ = evaluate(path, scenes, None, args.batch_size, None)
+            start, final, _, _ = evaluate(path, scenes, None, args.batch_size, None)
             lines.append(summary_row(" + ".join(factors) or "none (the KITTI-like rig)", start, final))
         print(f"\n### {path} ({time.perf_counter() - t0:.0f} s)\n")
         print("\n".join(lines))

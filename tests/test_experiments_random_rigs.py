@@ -14,8 +14,9 @@ CKPT = EXPERIMENTS.parent / "checkpoints" / "dxq_small_anyrig.ckpt"
 def test_a_huge_prior_keeps_the_start_and_the_options_change_the_result():
     rigs = load_experiment("random_rigs")
     scenes = SyntheticScenes(2, seed=5, scan="fov", rig="random", pixel_budget=128 * 416, rig_rotation_deg=3.0)
-    start, shipped, _ = rigs.evaluate(CKPT, scenes, None, 2, 1)
-    held_start, held, _ = rigs.evaluate(CKPT, scenes, None, 2, 1, prior_strength=1e8, huber_delta=0)
+    start, shipped, _, depth = rigs.evaluate(CKPT, scenes, None, 2, 1)
+    held_start, held, _, _ = rigs.evaluate(CKPT, scenes, None, 2, 1, prior_strength=1e8, huber_delta=0)
+    assert all(1.0 < depth[i] < 80.0 for i in start)  # metres: a street seen from a car
     assert held_start == start  # the same samples and starts
     for i in start:
         assert held[i][0] == pytest.approx(start[i][0], abs=0.05)  # cm: the prior holds the start
@@ -32,3 +33,24 @@ def test_rig_factors_covers_every_subset_and_summarises_by_hand(monkeypatch):
     final = {0: (4.0, 0.2), 1: (9.0, 0.4), 2: (2.0, 0.9)}  # frame 1's translation ends worse
     row = factors.summary_row("camera", start, final)
     assert row == "| camera | 3 | 8.00 | 5.00 | 4.00 | 4.00 | 0.50 | 0.40 | 33 % |"
+
+
+def test_view_depth_is_the_median_depth_of_the_points_inside_the_image():
+    import torch
+
+    rigs = load_experiment("random_rigs")
+    K = torch.tensor([[100.0, 0.0, 40.0], [0.0, 100.0, 20.0], [0.0, 0.0, 1.0]])
+    # camera = LiDAR frame; in view: depths 4, 8, 20 m on the optical axis (u = 40, v = 20); out of view:
+    # one at 2 m far to the side (u = 40 + 100 * 5 / 2 = 290 > W), one behind the camera, one masked out
+    points = torch.tensor([[0.0, 0.0, 4.0], [0.0, 0.0, 8.0], [0.0, 0.0, 20.0], [5.0, 0.0, 2.0],
+                           [0.0, 0.0, -3.0], [0.0, 0.0, 1.0]])  # fmt: skip
+    batch = {
+        "points": points[None], "point_mask": torch.tensor([[True] * 5 + [False]]), "K": K[None],
+        "T_gt": torch.eye(4, dtype=torch.float64)[None], "image": torch.zeros(1, 3, 40, 80),
+    }  # fmt: skip
+    assert rigs.view_depths(batch).tolist() == pytest.approx([8.0])
+    batch["point_mask"][:] = False
+    assert torch.isnan(rigs.view_depths(batch)).all()
+    assert [rigs.depth_group(d) for d in (5.9, 6.0, 9.9, 10.0, float("nan"))] == [
+        "< 6 m", "6-10 m", "6-10 m", ">= 10 m", "none in view"
+    ]  # fmt: skip
