@@ -19,7 +19,11 @@
 #
 # Its peers are stage 14 itself and the trials from it on the same scenes at the same peak lr:
 # configs/tried/lidar_intensity.yaml (384 steps, float32, the same length), configs/tried/longer_wider.yaml
-# (640 steps) and configs/tried/wider_encoders.yaml (256 steps).
+# (640 steps) and configs/tried/wider_encoders.yaml (256 steps). Time: 12-14 s a step at two threads on an AMD EPYC
+# with AVX2 (2026-12-25), 84 min.
+# Result (2026-12-25): not kept. Tuning rigs 8.41 (7.01) cm / 0.83 deg, KITTI-like 4.22 / 0.19, real KITTI 10.01 / 0.99
+# (start 9.47 / 4.63), KITTI-360 13.62 / 0.59 (start 9.37): within the other trials' spread, the real KITTI rotation
+# worse (docs/experiments.md).
 trainer:
   max_steps: 384
   precision: 32-true  # stage 13's bf16-mixed is emulated on a CPU without AVX512-BF16 or AMX: 20x slower there
