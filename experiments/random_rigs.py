@@ -141,7 +141,7 @@ def table(title: str, groups: dict[str, list[int]], start: dict, final: dict, or
     return lines + [group_row(name, groups[name], start, final) for name in order(groups)]
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--ckpt", type=Path, action="append", required=True, help="a checkpoint (repeat to compare)")
     parser.add_argument("--frames", type=int, default=96)
@@ -156,15 +156,19 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--scene-types", nargs="+", default=["street"], metavar="TYPE",
                         help="kinds of scene (default: the town street, as the tables in BENCHMARKS.md)")
-    args = parser.parse_args()
+    parser.add_argument("--rig-factors", nargs="+", choices=RIG_FACTORS, default=list(RIG_FACTORS), metavar="PART",
+                        help="the parts of the rig drawn at random (camera, lidar, mount; default: all three), the "
+                        "others the KITTI-like rig's")
+    args = parser.parse_args(argv)
     for path in args.ckpt:
         if not path.is_file():
             parser.error(f"--ckpt {path}: no such file")
     torch.set_num_threads(args.threads)
-    scenes = held_out_scenes(args.frames, args.seed, args.pixel_budget, args.scene_types)
+    scenes = held_out_scenes(args.frames, args.seed, args.pixel_budget, args.scene_types,
+                             rig_factors=tuple(f for f in RIG_FACTORS if f in args.rig_factors))
     print(f"machine: {platform.machine()}, torch {torch.__version__}, threads {torch.get_num_threads()}, {date.today()}")
     print(f"scenes: {args.frames} random rigs, seed {args.seed}, {args.pixel_budget} pixels, "
-          f"{' / '.join(args.scene_types)}; start uniform "
+          f"{' / '.join(args.scene_types)}, drawn: {' + '.join(args.rig_factors)}; start uniform "
           "±10 cm / ±5 deg per axis (test seed 7)")
     keys = {i: family_keys(scenes, i) for i in range(args.frames)}
     for path in args.ckpt:

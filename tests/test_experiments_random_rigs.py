@@ -24,6 +24,22 @@ def test_a_huge_prior_keeps_the_start_and_the_options_change_the_result():
         assert abs(shipped[i][1] - start[i][1]) > 0.5  # the checkpoint's own prior lets the rotation move
 
 
+@pytest.mark.skipif(not CKPT.is_file(), reason="the shipped random-rig checkpoint is not in this checkout")
+def test_drawing_only_the_camera_keeps_the_kitti_like_lidar_and_mount(capsys):
+    import torch
+
+    rigs = load_experiment("random_rigs")
+    threads = torch.get_num_threads()
+    try:
+        rigs.main(["--ckpt", str(CKPT), "--frames", "2", "--seed", "5", "--pixel-budget", str(64 * 208),
+                   "--threads", "1", "--rounds", "1", "--rig-factors", "camera"])  # fmt: skip
+    finally:
+        torch.set_num_threads(threads)
+    out = capsys.readouterr().out
+    assert "drawn: camera;" in out
+    assert "\n| hdl64 | 2 |" in out and "\n| front | 2 |" in out  # the KITTI-like LiDAR, facing forward
+
+
 def test_rig_factors_covers_every_subset_and_summarises_by_hand(monkeypatch):
     monkeypatch.syspath_prepend(str(EXPERIMENTS))
     factors = load_experiment("rig_factors")
