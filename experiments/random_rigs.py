@@ -13,6 +13,9 @@ rig family: by LiDAR model, by camera facing, by aspect (rounded), by horizontal
 the scene is (the median depth of the points in view under the truth).
 
     python experiments/random_rigs.py --ckpt checkpoints/dxq_small_synthetic.ckpt [--ckpt other.ckpt]
+
+``--rig-factors camera`` (or ``lidar``, ``mount``, any subset) draws only those parts of the same rigs and keeps
+the KITTI-like rig's others, as ``experiments/rig_factors.py`` does for every subset.
 """
 
 from __future__ import annotations
