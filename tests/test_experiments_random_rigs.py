@@ -1,4 +1,5 @@
-"""`experiments/random_rigs.py`: the pose layer's options reach the calibration it runs, the rig parts it draws, its view depth."""
+"""`experiments/random_rigs.py`: the pose layer's options reach the calibration it runs; the rig parts it
+draws; its view depth."""
 
 from __future__ import annotations
 
