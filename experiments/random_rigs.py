@@ -167,8 +167,9 @@ def main(argv: list[str] | None = None) -> None:
         if not path.is_file():
             parser.error(f"--ckpt {path}: no such file")
     torch.set_num_threads(args.threads)
+    # the scenes order the factors themselves (SyntheticScenes checks them)
     scenes = held_out_scenes(args.frames, args.seed, args.pixel_budget, args.scene_types,
-                             rig_factors=tuple(f for f in RIG_FACTORS if f in args.rig_factors))
+                             rig_factors=args.rig_factors)
     print(f"machine: {platform.machine()}, torch {torch.__version__}, threads {torch.get_num_threads()}, {date.today()}")
     print(f"scenes: {args.frames} random rigs, seed {args.seed}, {args.pixel_budget} pixels, "
           f"{' / '.join(args.scene_types)}, drawn: {' + '.join(args.rig_factors)}; start uniform "
@@ -189,7 +190,7 @@ def main(argv: list[str] | None = None) -> None:
         for i in final:
             groups[depth_group(depth[i])].append(i)
         lines += table("by view depth (median depth of the points in view)", groups, start, final,
-                       order=lambda g: sorted(g, key=lambda name: DEPTH_ORDER.index(name)))
+                       order=lambda g: sorted(g, key=DEPTH_ORDER.index))
         print("\n".join(lines))
 
 
